@@ -1,0 +1,80 @@
+"""What every learner shares: the state object, optimisers, Polyak averaging, Gaussian sampling."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from apaa_jax import losses
+from apaa_jax.config import AgentConfig
+from apaa_jax.networks import GaussianPolicy
+
+__all__ = ["AgentState", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "apply_adam"]
+
+Params = Any
+
+
+@struct.dataclass
+class AgentState:
+    """Everything a learner needs to resume: one instance per seed (leading seed axis when vmapped).
+
+    ``extra_params`` holds what only some algorithms learn besides actor and critic (SAC-t's
+    log α); ``steps`` counts gradient iterations done (the t of k_t = 1 − β^t).
+    """
+
+    actor_params: Params
+    target_actor_params: Params
+    critic_params: Params
+    target_critic_params: Params
+    actor_opt_state: optax.OptState
+    critic_opt_state: optax.OptState
+    extra_params: Params
+    extra_opt_state: optax.OptState
+    steps: jax.Array
+    config: AgentConfig = struct.field(pytree_node=False)
+    obs_size: int = struct.field(pytree_node=False)
+    action_size: int = struct.field(pytree_node=False)
+
+
+def adam(learning_rate: float) -> optax.GradientTransformation:
+    return optax.adam(learning_rate)
+
+
+def apply_adam(learning_rate: float, loss_fn, params: Params, opt_state: optax.OptState, *args):
+    """One Adam step on ``loss_fn(params, *args) -> (loss, aux)``; returns (params, opt_state, loss, aux)."""
+    (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
+    updates, opt_state = adam(learning_rate).update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state, loss, aux
+
+
+def polyak(target: Params, online: Params, tau: float) -> Params:
+    """ω' ← τ·ω + (1 − τ)·ω' (Eq. 15); τ = 1 returns ``online`` itself, exactly."""
+    if tau == 1.0:
+        return online
+    return optax.incremental_update(online, target, tau)
+
+
+def gaussian_policy(config: AgentConfig, action_size: int) -> GaussianPolicy:
+    return GaussianPolicy(config.hidden_sizes, action_size, config.min_scale, config.squash)
+
+
+def sample_gaussian(mean: jax.Array, scale: jax.Array, key: jax.Array, squash: bool):
+    """Reparameterised a = μ + σ·ε (tanh of it when ``squash``) and log π(a|s), summed over actions."""
+    raw = mean + scale * jax.random.normal(key, mean.shape, mean.dtype)
+    logp = losses.gaussian_log_prob(raw, mean, scale)
+    if not squash:
+        return raw, logp
+    action = jnp.tanh(raw)
+    # log|d tanh(u)/du| = 2·(log 2 − u − softplus(−2u)), numerically stable
+    log_det = jnp.sum(2.0 * (jnp.log(2.0) - raw - jax.nn.softplus(-2.0 * raw)), axis=-1)
+    return action, logp - log_det
+
+
+def explore(action: jax.Array, key: jax.Array, noise_std: float) -> jax.Array:
+    """The collected action clip(a + ε_x, −1, 1), ε_x ~ N(0, noise_std²) (SPEC §1)."""
+    noise = noise_std * jax.random.normal(key, action.shape, action.dtype)
+    return jnp.clip(action + noise, -1.0, 1.0)

@@ -1,0 +1,346 @@
+"""The typed configuration: every number of the paper's Table 1 and every SPEC choice is a field.
+
+``TrainConfig`` holds the run (env, seeds, budget, loop shape); its ``agent`` field, an
+``AgentConfig``, holds the learner's hyperparameters. Both are frozen dataclasses, so a
+jitted function can close over them. Each field carries a one-line ``doc`` and the range
+it allows in its metadata; ``validate`` checks them all and raises ``ConfigError`` with a
+message that names the key.
+
+Configs are built as: dataclass defaults < preset file (``preset=NAME``, a YAML file in
+``apaa_jax/presets/``, with an optional per-env section) < ``key=value`` overrides.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import yaml
+
+__all__ = [
+    "AgentConfig",
+    "TrainConfig",
+    "ConfigError",
+    "build_config",
+    "parse_overrides",
+    "config_to_dict",
+    "config_from_dict",
+    "describe_fields",
+    "available_presets",
+]
+
+PRESET_DIR = Path(__file__).parent / "presets"
+
+
+class ConfigError(ValueError):
+    """A configuration value that is unknown, of the wrong type or out of range."""
+
+
+def _field(default: Any, doc: str, *, low: float | None = None, high: float | None = None,
+           low_open: bool = False, high_open: bool = False, choices: Sequence[Any] | None = None):
+    """A dataclass field with a one-line doc and its allowed range or choices."""
+    metadata = dict(doc=doc, low=low, high=high, low_open=low_open, high_open=high_open, choices=choices)
+    if isinstance(default, (list, dict)):
+        raise TypeError("use tuples for sequence defaults")
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentConfig:
+    """Learner hyperparameters (paper Table 1 and SPEC §1–§6)."""
+
+    hidden_sizes: tuple[int, ...] = _field((256, 256), "hidden layer sizes of every network (paper: 256, 256)")
+    actor_lr: float = _field(3e-4, "LR_a, Adam learning rate of the actor (policy, Λ and Γ heads)", low=0.0, low_open=True)
+    critic_lr: float = _field(3e-4, "LR_c, Adam learning rate of the critics", low=0.0, low_open=True)
+    discount: float = _field(0.99, "γ, the discount factor", low=0.0, high=1.0)
+    tau_critic: float = _field(0.005, "τ_c, Polyak rate of the target critics (Eq. 15)", low=0.0, high=1.0, low_open=True)
+    tau_actor: float = _field(1.0, "τ_a, Polyak rate of the target actor; 1 = the target actor is the actor (paper)",
+                              low=0.0, high=1.0, low_open=True)
+    alpha: float = _field(0.1, "α, the fixed temperature (APAA, SAC, BRAC; SAC-t's initial value)", low=0.0)
+    beta: float = _field(0.9995, "β, rise rate of the asymptotic variable k_t = 1 − β^t", low=0.0, high=1.0,
+                         low_open=True, high_open=True)
+    exploration_noise_std: float = _field(0.2, "scale of the Gaussian noise added to actions when collecting "
+                                               "(paper's 'var 0.2' read as the scale)", low=0.0)
+    min_scale: float = _field(1e-4, "floor added to the policy scale σ_θ(s) so log π stays finite",
+                              low=0.0, low_open=True)
+    squash: bool = _field(False, "tanh-squash the Gaussian policy (standard SAC head) instead of a tanh mean")
+    critic_loss: str = _field("joint", "APAA critic loss: 'joint' regresses the pairwise Q (Eq. 9-10), "
+                                       "'independent' regresses Q1 and Q2 each", choices=("joint", "independent"))
+    critic_layer_norm: bool = _field(False, "LayerNorm after each hidden layer of the critics (off in the paper)")
+    target_noise: float = _field(0.2, "TD3 target policy smoothing noise scale", low=0.0)
+    target_noise_clip: float = _field(0.5, "TD3 clip of the target smoothing noise", low=0.0)
+    policy_delay: int = _field(2, "TD3 actor and target update delay, in iterations", low=1)
+    target_entropy: float = _field(0.5, "SAC-t target entropy H̄ (paper: 0.5)")
+    alpha_lr: float = _field(3e-4, "SAC-t Adam learning rate of log α", low=0.0, low_open=True)
+    kl_weight: float = _field(0.1, "BRAC α_d, weight of KL(π_θ ‖ π_θ_old) in the actor loss", low=0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """One training run: environment, seeds, budget and loop shape. Steps count per seed."""
+
+    env: str = _field("hopper", "task name (see apaa_jax.envs.ENV_NAMES)")
+    algo: str = _field("apaa", "algorithm (see apaa_jax.agents.ALGORITHMS)")
+    preset: str = _field("", "preset applied under the overrides (a file in apaa_jax/presets/); '' for none")
+    seed: int = _field(0, "first seed; seed index i of the run uses seed + i", low=0)
+    num_seeds: int = _field(1, "independent seeds trained side by side (vmapped)", low=1)
+    num_envs: int = _field(1, "environments per seed stepped together (paper protocol: 1)", low=1)
+    total_steps: int = _field(10_000, "environment steps per seed (rounded up to whole evaluation periods)", low=1)
+    warmup_steps: int = _field(2_000, "environment steps per seed of uniform random actions before learning "
+                                      "(the paper names none)", low=0)
+    updates_per_step: int = _field(1, "gradient iterations per vectorised environment step (paper: 1)", low=1)
+    batch_size: int = _field(256, "transitions per gradient iteration and seed", low=1)
+    buffer_size: int = _field(1_000_000, "replay capacity per seed, in transitions", low=1)
+    episode_length: int = _field(0, "time limit of an episode, reaching it truncates (bootstraps); 0 = the task's own (1000; pendulum 200)", low=0)
+    eval_every: int = _field(2_500, "environment steps per seed between evaluations (paper: 500)", low=1)
+    eval_episodes: int = _field(10, "evaluation episodes per seed, run in parallel with the policy mean", low=1)
+    run_dir: str = _field("", "where the run writes; '' = runs/<env>-<algo>-<time>")
+    overwrite: bool = _field(False, "allow writing into an existing non-empty run_dir")
+    tensorboard: bool = _field(True, "write TensorBoard event files beside metrics.jsonl")
+    agent: AgentConfig = dataclasses.field(default_factory=AgentConfig, metadata=dict(doc="learner hyperparameters"))
+
+    @property
+    def iterations_per_epoch(self) -> int:
+        """Vectorised env steps (each of ``num_envs`` envs) between two evaluations."""
+        return max(1, math.ceil(self.eval_every / self.num_envs))
+
+    @property
+    def steps_per_epoch(self) -> int:
+        """Environment steps per seed collected by one epoch."""
+        return self.iterations_per_epoch * self.num_envs
+
+    @property
+    def num_epochs(self) -> int:
+        return math.ceil(self.total_steps / self.steps_per_epoch)
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+def _leaf_fields(cls, prefix: str = ""):
+    """(dotted key, field, owning class) for every leaf field, nested sections flattened."""
+    for f in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(_field_type(cls, f)):
+            yield from _leaf_fields(_field_type(cls, f), prefix + f.name + ".")
+        else:
+            yield prefix + f.name, f, cls
+
+
+def _field_type(cls, f):
+    return typing.get_type_hints(cls)[f.name]
+
+
+def _type_name(tp) -> str:
+    if typing.get_origin(tp) is tuple:
+        return "list of int"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(key: str, tp, value: Any) -> Any:
+    """Turn a parsed YAML scalar (or a raw string) into the field's type, or raise ConfigError."""
+    if isinstance(value, str) and tp is not str:
+        try:
+            value = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise ConfigError(f"{key}: cannot parse {value!r} as {_type_name(tp)}") from None
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{key}: expected true or false, got {value!r}")
+    if tp is int:
+        if isinstance(value, bool):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        if isinstance(value, str):  # YAML 1.1 reads 1e6 as a string
+            try:
+                as_float = float(value)
+            except ValueError:
+                as_float = math.nan
+            if as_float.is_integer():
+                return int(as_float)
+        if isinstance(value, int):
+            return value
+        raise ConfigError(f"{key}: expected an integer, got {value!r}")
+    if tp is float:
+        if isinstance(value, bool):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                raise ConfigError(f"{key}: expected a number, got {value!r}") from None
+        if isinstance(value, (int, float)):
+            return float(value)
+        raise ConfigError(f"{key}: expected a number, got {value!r}")
+    if tp is str:
+        if value is None:
+            return ""
+        if isinstance(value, (str, int, float)) and not isinstance(value, bool):
+            return str(value)
+        raise ConfigError(f"{key}: expected a string, got {value!r}")
+    if typing.get_origin(tp) is tuple:
+        if isinstance(value, int) and not isinstance(value, bool):
+            value = [value]
+        if isinstance(value, str):
+            value = [v for v in value.replace("(", "").replace(")", "").split(",") if v.strip()]
+        if isinstance(value, (list, tuple)):
+            try:
+                items = tuple(int(v) for v in value)
+            except (TypeError, ValueError):
+                items = None
+            if items and all(i >= 1 for i in items):
+                return items
+        raise ConfigError(f"{key}: expected a comma-separated list of positive integers, got {value!r}")
+    raise TypeError(f"unsupported field type {tp} for {key}")
+
+
+def _check_range(key: str, f: dataclasses.Field, value: Any) -> None:
+    m = f.metadata
+    if m.get("choices") is not None and value not in m["choices"]:
+        raise ConfigError(f"{key}: must be one of {', '.join(map(str, m['choices']))}; got {value!r}")
+    low, high = m.get("low"), m.get("high")
+    if low is None and high is None:
+        return
+    ok = True
+    if low is not None:
+        ok &= value > low if m["low_open"] else value >= low
+    if high is not None:
+        ok &= value < high if m["high_open"] else value <= high
+    if not ok or (isinstance(value, float) and not math.isfinite(value)):
+        lo = "-inf" if low is None else f"{low:g}"
+        hi = "inf" if high is None else f"{high:g}"
+        interval = ("(" if m["low_open"] or low is None else "[") + f"{lo}, {hi}" + (
+            ")" if m["high_open"] or high is None else "]")
+        raise ConfigError(f"{key}: must be in {interval}; got {value!r}")
+
+
+def parse_overrides(args: Sequence[str]) -> dict[str, str]:
+    """``["env=ant", "agent.alpha=0.2"]`` -> ``{"env": "ant", "agent.alpha": "0.2"}``; later ones win."""
+    out: dict[str, str] = {}
+    for arg in args:
+        key, sep, value = arg.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"{arg!r}: overrides are key=value (see --help for the keys)")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in mapping.items():
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, prefix + str(k) + "."))
+        else:
+            out[prefix + str(k)] = v
+    return out
+
+
+def _unknown_key_message(key: str, known: Sequence[str]) -> str:
+    leaf = key.rsplit(".", 1)[-1]
+    similar = [k for k in known if k.rsplit(".", 1)[-1] == leaf]
+    hint = f"; did you mean {similar[0]}?" if similar else "; run with --help to list the keys"
+    return f"{key}: unknown config key{hint}"
+
+
+def _apply(cfg: TrainConfig, flat: Mapping[str, Any]) -> TrainConfig:
+    """Return ``cfg`` with dotted-key values set, each coerced to its field's type."""
+    leaves = {k: (f, owner) for k, f, owner in _leaf_fields(TrainConfig)}
+    sections: dict[str, dict[str, Any]] = {"": {}}
+    for key, raw in flat.items():
+        if key not in leaves:
+            raise ConfigError(_unknown_key_message(key, list(leaves)))
+        f, owner = leaves[key]
+        section, _, name = key.rpartition(".")
+        sections.setdefault(section, {})[name] = _coerce(key, _field_type(owner, f), raw)
+    agent = dataclasses.replace(cfg.agent, **sections.get("agent", {}))
+    return dataclasses.replace(cfg, **sections[""], agent=agent)
+
+
+def available_presets() -> list[str]:
+    return sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
+
+
+def _load_preset(name: str) -> dict[str, Any]:
+    path = PRESET_DIR / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"preset: unknown preset {name!r}; available: {', '.join(available_presets())}")
+    with path.open() as fh:
+        data = yaml.safe_load(fh) or {}
+    if not isinstance(data, dict) or not set(data) <= {"description", "defaults", "envs"}:
+        raise ConfigError(f"preset: {path.name} must hold only 'description', 'defaults' and 'envs'")
+    return data
+
+
+def build_config(overrides: Mapping[str, Any] | Sequence[str] = ()) -> TrainConfig:
+    """Defaults < preset < preset's section for the env < overrides; validated.
+
+    ``overrides`` is a mapping of dotted keys or a list of ``key=value`` strings.
+    """
+    flat = _flatten(overrides) if isinstance(overrides, Mapping) else parse_overrides(overrides)
+    cfg = TrainConfig()
+    preset = str(flat.get("preset", "") or "")
+    if preset:
+        data = _load_preset(preset)
+        cfg = _apply(cfg, _flatten(data.get("defaults") or {}))
+        env = str(flat.get("env", cfg.env))
+        cfg = _apply(cfg, _flatten((data.get("envs") or {}).get(env) or {}))
+    cfg = _apply(cfg, flat)
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: TrainConfig) -> None:
+    """Check every field's range and the cross-field rules; raise ConfigError naming the key."""
+    from apaa_jax.agents import ALGORITHMS  # local imports: the registries import this module
+    from apaa_jax.envs import ENV_NAMES
+
+    for key, f, _ in _leaf_fields(TrainConfig):
+        value = cfg
+        for part in key.split("."):
+            value = getattr(value, part)
+        _check_range(key, f, value)
+    if cfg.env not in ENV_NAMES:
+        raise ConfigError(f"env: unknown env {cfg.env!r}; allowed: {', '.join(ENV_NAMES)}")
+    if cfg.algo not in ALGORITHMS:
+        raise ConfigError(f"algo: unknown algorithm {cfg.algo!r}; allowed: {', '.join(ALGORITHMS)}")
+    if cfg.batch_size > cfg.buffer_size:
+        raise ConfigError(f"batch_size: must not exceed buffer_size ({cfg.buffer_size}); got {cfg.batch_size}")
+    if cfg.buffer_size < cfg.num_envs:
+        raise ConfigError(f"buffer_size: must hold at least one step of every env (num_envs={cfg.num_envs}); "
+                          f"got {cfg.buffer_size}")
+
+
+# --------------------------------------------------------------------------- serialisation
+
+
+def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
+    """A nested plain dict (tuples as lists) fit for YAML or JSON."""
+    def plain(v):
+        return list(v) if isinstance(v, tuple) else v
+    d = {f.name: plain(getattr(cfg, f.name)) for f in dataclasses.fields(cfg) if f.name != "agent"}
+    d["agent"] = {f.name: plain(getattr(cfg.agent, f.name)) for f in dataclasses.fields(cfg.agent)}
+    return d
+
+
+def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:
+    """Inverse of ``config_to_dict``: every key checked and coerced, no preset re-applied."""
+    cfg = _apply(TrainConfig(), _flatten(data))
+    validate(cfg)
+    return cfg
+
+
+def describe_fields() -> str:
+    """The ``--help`` table: every key with its type, default and doc."""
+    rows = []
+    default = TrainConfig()
+    for key, f, owner in _leaf_fields(TrainConfig):
+        value = default
+        for part in key.split("."):
+            value = getattr(value, part)
+        shown = ",".join(map(str, value)) if isinstance(value, tuple) else value
+        rows.append(f"  {key:<30} {_type_name(_field_type(owner, f)):<12} {shown!s:<12} {f.metadata['doc']}")
+    return "\n".join(rows)

@@ -1,0 +1,222 @@
+"""Environments: the five Brax/MJX locomotion tasks, a cheap pendulum for tests, and
+vectorised stepping with auto-reset that keeps each episode's real last observation.
+
+``VectorEnv.step`` works on states with any leading batch shape (e.g. [seeds, envs]): it
+steps every env, stores (s, a, r, s', terminal) with s' the true successor, tells a true
+termination (``terminal``, no bootstrap) from a time-limit truncation (``truncated``,
+bootstrapped), and resets the finished envs. The reset runs under ``lax.cond`` on "any env
+finished", so a step where no episode ends pays no reset. Every carried leaf keeps the
+dtype it had after ``reset`` (no weak types), so a scan over steps compiles once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from apaa_jax.types import Transition
+
+__all__ = ["ENV_NAMES", "EnvSpec", "EnvState", "StepInfo", "VectorEnv", "make_env", "Pendulum"]
+
+
+# --------------------------------------------------------------------------- a cheap env
+
+
+@struct.dataclass
+class _SimpleState:
+    """Matches the fields of ``brax.envs.base.State`` that the wrapper reads."""
+
+    pipeline_state: Any
+    obs: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    metrics: dict = struct.field(default_factory=dict)
+    info: dict = struct.field(default_factory=dict)
+
+
+class Pendulum:
+    """Swing-up pendulum with the dynamics and reward of Gym's Pendulum-v1, in pure JAX.
+
+    obs = (cos θ, sin θ, θ̇); action in [−1, 1] scaled to a torque of ±2; reward
+    −(θ² + 0.1·θ̇² + 0.001·u²); never terminates (only truncated by the time limit).
+    A random policy scores about −1,200 per 200-step episode; a swung-up one about −150.
+    Compiles in a second on CPU, which makes it the env of the learning tests.
+    """
+
+    observation_size = 3
+    action_size = 1
+    max_torque, max_speed, dt, g = 2.0, 8.0, 0.05, 10.0
+
+    def reset(self, key: jax.Array) -> _SimpleState:
+        k_th, k_vel = jax.random.split(key)
+        th = jax.random.uniform(k_th, (), minval=-jnp.pi, maxval=jnp.pi)
+        vel = jax.random.uniform(k_vel, (), minval=-1.0, maxval=1.0)
+        q = jnp.stack([th, vel])
+        return _SimpleState(q, self._obs(q), jnp.zeros(()), jnp.zeros(()))
+
+    def step(self, state: _SimpleState, action: jax.Array) -> _SimpleState:
+        th, vel = state.pipeline_state
+        u = self.max_torque * jnp.clip(action[0], -1.0, 1.0)
+        angle = (th + jnp.pi) % (2 * jnp.pi) - jnp.pi
+        reward = -(angle**2 + 0.1 * vel**2 + 0.001 * u**2)
+        vel = jnp.clip(vel + (3 * self.g / 2 * jnp.sin(th) + 3.0 * u) * self.dt, -self.max_speed, self.max_speed)
+        q = jnp.stack([th + vel * self.dt, vel])
+        return state.replace(pipeline_state=q, obs=self._obs(q), reward=reward, done=jnp.zeros(()))
+
+    @staticmethod
+    def _obs(q: jax.Array) -> jax.Array:
+        return jnp.stack([jnp.cos(q[0]), jnp.sin(q[0]), q[1]])
+
+
+# --------------------------------------------------------------------------- registry
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSpec:
+    """How to build a task and its time limit."""
+
+    name: str
+    factory: Callable[[], Any]
+    episode_length: int
+    description: str
+
+
+def _brax(name: str) -> Callable[[], Any]:
+    def factory():
+        from brax import envs as brax_envs  # imported lazily: brax is slow to import
+        return brax_envs.get_environment(name, backend="mjx")
+    return factory
+
+
+_SPECS = {
+    spec.name: spec
+    for spec in (
+        EnvSpec("ant", _brax("ant"), 1000, "Brax Ant (MJX)"),
+        EnvSpec("halfcheetah", _brax("halfcheetah"), 1000, "Brax HalfCheetah (MJX)"),
+        EnvSpec("hopper", _brax("hopper"), 1000, "Brax Hopper (MJX)"),
+        EnvSpec("walker2d", _brax("walker2d"), 1000, "Brax Walker2d (MJX)"),
+        EnvSpec("humanoid", _brax("humanoid"), 1000, "Brax Humanoid (MJX)"),
+        EnvSpec("pendulum", Pendulum, 200, "pure-JAX swing-up pendulum (Gym Pendulum-v1 dynamics), for tests"),
+    )
+}
+ENV_NAMES = tuple(_SPECS)
+
+
+# --------------------------------------------------------------------------- vectorised stepping
+
+
+@struct.dataclass
+class EnvState:
+    """One env's carried state: the simulator state, its time in the episode and a reset key."""
+
+    sim: Any
+    time: jax.Array
+    episode_return: jax.Array
+    key: jax.Array
+
+
+@struct.dataclass
+class StepInfo:
+    """Per-env flags of one step: which episodes ended and how (and their undiscounted return)."""
+
+    terminal: jax.Array
+    truncated: jax.Array
+    episode_return: jax.Array
+
+
+def _strong(tree):
+    """The same tree with every leaf strongly typed (weak types retrace jitted scans)."""
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), tree)
+
+
+def _cast_like(tree, reference):
+    return jax.tree.map(lambda x, ref: jnp.asarray(x, dtype=ref.dtype), tree, reference)
+
+
+def _vmap_n(fn: Callable, n: int) -> Callable:
+    for _ in range(n):
+        fn = jax.vmap(fn)
+    return fn
+
+
+def _select(mask: jax.Array, on_true, on_false):
+    """Leafwise ``where`` with a mask over the leading batch axes."""
+    def pick(a, b):
+        m = mask.reshape(mask.shape + (1,) * (a.ndim - mask.ndim))
+        return jnp.where(m, a, b)
+    return jax.tree.map(pick, on_true, on_false)
+
+
+class VectorEnv:
+    """A batch of independent copies of one task with auto-reset (see the module docstring)."""
+
+    def __init__(self, env: Any, episode_length: int, name: str = ""):
+        self.env = env
+        self.name = name
+        self.episode_length = int(episode_length)
+        self.obs_size = int(env.observation_size)
+        self.action_size = int(env.action_size)
+
+    def reset(self, keys: jax.Array) -> EnvState:
+        """Fresh episodes, one per key; ``keys`` has shape [*batch, 2]."""
+        batch_ndim = keys.ndim - 1
+
+        def one(key):
+            k_reset, k_carry = jax.random.split(key)
+            sim = _strong(self.env.reset(k_reset))
+            return EnvState(sim, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32), k_carry)
+
+        return _vmap_n(one, batch_ndim)(keys)
+
+    def step(self, state: EnvState, action: jax.Array, auto_reset: bool = True
+             ) -> tuple[EnvState, Transition, StepInfo]:
+        """Step every env; returns (next state, transition, info).
+
+        With ``auto_reset`` the finished envs start a new episode; without it they are left
+        as they ended (evaluation masks them out and so compiles no reset).
+        """
+        batch_ndim = action.ndim - 1
+        sim = _vmap_n(self.env.step, batch_ndim)(state.sim, action)
+        sim = _cast_like(sim, state.sim)
+        time = state.time + 1
+        terminal = sim.done > 0.5
+        truncated = jnp.logical_and(time >= self.episode_length, jnp.logical_not(terminal))
+        done = jnp.logical_or(terminal, truncated)
+        episode_return = state.episode_return + sim.reward.astype(jnp.float32)
+        transition = Transition(
+            obs=state.sim.obs,
+            action=action,
+            reward=sim.reward.astype(jnp.float32),
+            next_obs=sim.obs,  # the real successor, also when the episode ends here
+            terminal=terminal.astype(jnp.float32),
+        )
+        info = StepInfo(terminal=terminal, truncated=truncated, episode_return=episode_return)
+        stepped = EnvState(sim, time, episode_return, state.key)
+        if not auto_reset:
+            return stepped, transition, info
+        next_state = jax.lax.cond(
+            jnp.any(done),
+            lambda: _select(done, self.reset(state.key), stepped),
+            lambda: stepped,
+        )
+        return next_state, transition, info
+
+
+def make_env(name: str, episode_length: int = 0) -> VectorEnv:
+    """The task ``name`` as a ``VectorEnv``; ``episode_length`` 0 keeps the task's own limit."""
+    if name not in _SPECS:
+        raise ValueError(f"env: unknown env {name!r}; allowed: {', '.join(ENV_NAMES)}")
+    spec = _SPECS[name]
+    return VectorEnv(spec.factory(), episode_length or spec.episode_length, name)
+
+
+@functools.lru_cache(maxsize=None)
+def env_sizes(name: str) -> tuple[int, int]:
+    """(observation size, action size) of a task, without stepping it."""
+    env = make_env(name)
+    return env.obs_size, env.action_size

@@ -1,0 +1,83 @@
+"""Run-directory output: ``metrics.jsonl``, TensorBoard events and a console progress line."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Mapping
+
+__all__ = ["MetricsLogger", "ProgressLine"]
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN and Inf become null; numpy scalars and arrays become Python numbers and lists."""
+    if hasattr(value, "tolist"):
+        value = value.tolist()
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    return value
+
+
+class MetricsLogger:
+    """Appends one JSON object per evaluation to ``metrics.jsonl`` and mirrors scalars to TensorBoard."""
+
+    def __init__(self, run_dir: Path, tensorboard: bool = True):
+        self.path = Path(run_dir) / "metrics.jsonl"
+        self._writer = None
+        if tensorboard:
+            try:
+                from tensorboardX import SummaryWriter
+            except ImportError:  # pragma: no cover - tensorboardX ships with brax
+                print("warning: tensorboardX is not installed; no TensorBoard events", file=sys.stderr)
+            else:
+                self._writer = SummaryWriter(str(Path(run_dir) / "tensorboard"))
+
+    def write(self, row: Mapping[str, Any]) -> None:
+        row = _json_safe(dict(row))
+        with self.path.open("a") as fh:
+            fh.write(json.dumps(row) + "\n")
+        if self._writer is not None:
+            step = row["env_steps"]
+            for key, value in row.items():
+                if isinstance(value, (int, float)) and not isinstance(value, bool) and key != "env_steps":
+                    self._writer.add_scalar(key, value, step)
+            self._writer.flush()
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+
+
+class ProgressLine:
+    """``[#####.....] 40%  12,000/30,000 steps  1,234 steps/s  ETA 0:00:15  return -812.3`` on stderr."""
+
+    def __init__(self, total_steps: int, stream=sys.stderr, width: int = 24):
+        self.total = total_steps
+        self.stream = stream
+        self.width = width
+        self.start = time.perf_counter()
+        self.tty = getattr(stream, "isatty", lambda: False)()
+
+    def update(self, steps: int, steps_per_s: float, last_return: float | None) -> None:
+        frac = min(steps / self.total, 1.0)
+        filled = int(frac * self.width)
+        elapsed = time.perf_counter() - self.start
+        eta = (elapsed / frac - elapsed) if frac > 0 else float("nan")
+        eta_text = time.strftime("%H:%M:%S", time.gmtime(eta)) if math.isfinite(eta) else "?"
+        ret = "?" if last_return is None or not math.isfinite(last_return) else f"{last_return:,.1f}"
+        line = (f"[{'#' * filled}{'.' * (self.width - filled)}] {frac:4.0%}  {steps:,}/{self.total:,} steps  "
+                f"{steps_per_s:,.0f} steps/s  ETA {eta_text}  return {ret}")
+        self.stream.write(("\r" + line) if self.tty else (line + "\n"))
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()

@@ -1,0 +1,171 @@
+"""Pure loss functions of APAA and its baselines (rlax style: arrays in, arrays out).
+
+Every function takes arrays of shape [B] (scalars where named), reads no global state and
+works under ``jit``, ``vmap`` and ``grad``. Equation numbers refer to the APAA paper
+("Deep Reinforcement Learning on Adaptive Pairwise Critic and Asymptotic Actor"); the
+resolved reading of each equation is in the project's APAA specification.
+
+Names follow rlax: ``*_next`` is the successor state s', ``discount`` is γ·(1 − terminal)
+already multiplied, so a time-limit truncation keeps its bootstrap.
+"""
+
+from __future__ import annotations
+
+import math
+
+import chex
+import jax
+import jax.numpy as jnp
+
+Array = chex.Array
+
+__all__ = [
+    "pairwise_q",
+    "asymptotic_k",
+    "apaa_target",
+    "apaa_critic_loss",
+    "apaa_actor_loss",
+    "td_critic_loss",
+    "ddpg_target",
+    "td3_target",
+    "sac_target",
+    "deterministic_actor_loss",
+    "sac_actor_loss",
+    "sac_alpha_loss",
+    "gaussian_kl",
+    "gaussian_log_prob",
+]
+
+CRITIC_LOSS_MODES = ("joint", "independent")
+
+
+def pairwise_q(q1: Array, q2: Array, gate: Array) -> Array:
+    """Adaptive pairwise critic, Eq. 4 / Eq. 9: (1 − Γ(s))·Q1(s,a) + Γ(s)·Q2(s,a)."""
+    chex.assert_equal_shape([q1, q2, gate])
+    return (1.0 - gate) * q1 + gate * q2
+
+
+def asymptotic_k(step: Array, beta: Array) -> Array:
+    """Asymptotic variable k_t = 1 − β^t (Section 3.2): rises from 0 towards 1 with t.
+
+    Computed as −expm1(t·log β), which keeps float32 precision while k_t is small; a Python
+    float β has its log taken in double precision (float32 cannot hold 1 − 0.9995 exactly).
+    """
+    step = jnp.asarray(step, jnp.float32)
+    log_beta = math.log(beta) if isinstance(beta, (int, float)) else jnp.log(jnp.asarray(beta, jnp.float32))
+    return -jnp.expm1(step * log_beta)
+
+
+def apaa_target(
+    reward: Array,
+    discount: Array,
+    q1_next: Array,
+    q2_next: Array,
+    gate_next: Array,
+    lam_next: Array,
+    logp_next: Array,
+    k: Array,
+    alpha: Array,
+) -> Array:
+    """Soft pairwise target of Eq. 8.
+
+    y = r + discount·[(1 − Γ'(s'))·Q'1(s',a') + Γ'(s')·Q'2(s',a') − α(Λ'(s') + k_t)·log π'(a'|s')]
+    with a' ~ π'(·|s') and the target critics Q'1, Q'2 (the specification's choice).
+    ``k`` and ``alpha`` are scalars.
+    """
+    chex.assert_rank([reward, discount, q1_next, q2_next, gate_next, lam_next, logp_next], 1)
+    chex.assert_rank([k, alpha], 0)
+    soft_value = pairwise_q(q1_next, q2_next, gate_next) - alpha * (lam_next + k) * logp_next
+    return reward + discount * soft_value
+
+
+def td_critic_loss(q: Array, target: Array) -> Array:
+    """Mean squared TD error ½·(Q(s,a) − sg(y))², the regression of Eq. 7 / Eq. 10."""
+    chex.assert_equal_shape([q, target])
+    return jnp.mean(0.5 * jnp.square(q - jax.lax.stop_gradient(target)))
+
+
+def apaa_critic_loss(q1: Array, q2: Array, gate: Array, target: Array, mode: str = "joint") -> Array:
+    """Critic loss of Eq. 7 / Eq. 10.
+
+    ``"joint"`` regresses the pairwise Q of Eq. 9 on the target, so both critics are
+    updated through the mixture as Eq. 10 writes; Γ(s) is held constant (it belongs to the
+    actor). ``"independent"`` regresses Q1 and Q2 each on the target (the prose of §4.1).
+    Neither ``gate`` nor ``target`` receives a gradient.
+    """
+    chex.assert_equal_shape([q1, q2, gate, target])
+    if mode == "joint":
+        return td_critic_loss(pairwise_q(q1, q2, jax.lax.stop_gradient(gate)), target)
+    if mode == "independent":
+        return td_critic_loss(q1, target) + td_critic_loss(q2, target)
+    raise ValueError(f"critic_loss mode must be one of {CRITIC_LOSS_MODES}, got {mode!r}")
+
+
+def apaa_actor_loss(q1: Array, q2: Array, gate: Array, lam: Array, logp: Array, k: Array, alpha: Array) -> Array:
+    """Negated actor objective J of Eq. 11: −mean[Q_Γ(s,a) − α(Λ(s) + k_t)·log π(a|s)].
+
+    Its gradients give Eq. 12 (pathwise, through a and log π), Eq. 13
+    (∂J/∂Λ = −α·log π) and Eq. 14 (∂J/∂Γ = Q2 − Q1).
+    """
+    chex.assert_equal_shape([q1, q2, gate, lam, logp])
+    chex.assert_rank([k, alpha], 0)
+    return -jnp.mean(pairwise_q(q1, q2, gate) - alpha * (lam + k) * logp)
+
+
+def ddpg_target(reward: Array, discount: Array, q_next: Array) -> Array:
+    """DDPG target y = r + discount·Q'(s', π'(s'))."""
+    chex.assert_equal_shape([reward, discount, q_next])
+    return reward + discount * q_next
+
+
+def td3_target(reward: Array, discount: Array, q1_next: Array, q2_next: Array) -> Array:
+    """TD3 clipped double-Q target y = r + discount·min(Q'1, Q'2)(s', ã'), ã' the smoothed target action."""
+    return ddpg_target(reward, discount, jnp.minimum(q1_next, q2_next))
+
+
+def sac_target(reward: Array, discount: Array, q1_next: Array, q2_next: Array, logp_next: Array, alpha: Array) -> Array:
+    """SAC soft target y = r + discount·[min(Q'1, Q'2)(s',a') − α·log π(a'|s')], α a scalar."""
+    chex.assert_rank(alpha, 0)
+    return ddpg_target(reward, discount, jnp.minimum(q1_next, q2_next) - alpha * logp_next)
+
+
+def deterministic_actor_loss(q: Array) -> Array:
+    """DDPG / TD3 actor loss −mean Q(s, π(s))."""
+    chex.assert_rank(q, 1)
+    return -jnp.mean(q)
+
+
+def sac_actor_loss(q: Array, logp: Array, alpha: Array) -> Array:
+    """SAC actor loss mean[α·log π(a|s) − Q(s,a)], a reparameterised, Q = min(Q1, Q2)."""
+    chex.assert_equal_shape([q, logp])
+    chex.assert_rank(alpha, 0)
+    return jnp.mean(alpha * logp - q)
+
+
+def sac_alpha_loss(log_alpha: Array, logp: Array, target_entropy: Array) -> Array:
+    """SAC-t temperature loss −mean[log α·sg(log π + H̄)].
+
+    Gradient descent on log α raises α when the policy entropy −log π falls below the
+    target H̄ and lowers it when the entropy is above.
+    """
+    chex.assert_rank(logp, 1)
+    chex.assert_rank([log_alpha, target_entropy], 0)
+    return -jnp.mean(log_alpha * jax.lax.stop_gradient(logp + target_entropy))
+
+
+def gaussian_log_prob(x: Array, mean: Array, scale: Array) -> Array:
+    """Log-density of a diagonal Gaussian, summed over the last axis: [..., A] -> [...]."""
+    chex.assert_equal_shape([x, mean, scale])
+    z = (x - mean) / scale
+    return jnp.sum(-0.5 * jnp.square(z) - jnp.log(scale) - 0.5 * jnp.log(2.0 * jnp.pi), axis=-1)
+
+
+def gaussian_kl(mean_p: Array, scale_p: Array, mean_q: Array, scale_q: Array) -> Array:
+    """Closed-form KL(N(μp, σp) ‖ N(μq, σq)) of diagonal Gaussians, summed over the last axis.
+
+    KL = Σ [log σq/σp + (σp² + (μp − μq)²) / (2σq²) − ½]; used by BRAC's policy regulariser.
+    """
+    chex.assert_equal_shape([mean_p, scale_p, mean_q, scale_q])
+    var_ratio = jnp.square(scale_p / scale_q)
+    mean_term = jnp.square((mean_p - mean_q) / scale_q)
+    return jnp.sum(0.5 * (var_ratio + mean_term - 1.0) - jnp.log(scale_p / scale_q), axis=-1)

@@ -1,0 +1,20 @@
+description: >
+  The paper protocol (APAA paper, Table 1; SPEC §5): one env per seed, one gradient
+  iteration of batch 256 per env step, 1M-transition replay, 1M env steps, evaluation every
+  500 env steps with 10 rollouts, 10 seeds. The network and learner values are the
+  AgentConfig defaults, which already are Table 1's. Warm-up is this project's choice (the
+  paper names none): 10,000 uniform random steps.
+defaults:
+  num_seeds: 10
+  num_envs: 1
+  total_steps: 1000000
+  warmup_steps: 10000
+  updates_per_step: 1
+  batch_size: 256
+  buffer_size: 1000000
+  eval_every: 500
+  eval_episodes: 10
+envs:
+  pendulum:
+    total_steps: 20000
+    warmup_steps: 1000

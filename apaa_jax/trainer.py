@@ -1,0 +1,243 @@
+"""The collect-and-learn loop, on the device.
+
+One jitted ``run_epoch`` is a ``lax.scan`` over ``iterations_per_epoch`` vectorised env
+steps. Each iteration, for every seed at once (the seed axis is vmapped): act in all of the
+seed's envs (uniform random during warm-up), step them, store the transitions in the
+seed's ring buffer, then — once warm-up is over — run ``updates_per_step`` gradient
+iterations, each on a fresh uniform batch. ``evaluate`` is a second jitted function that
+rolls out the policy mean. The Python loop in ``apaa_jax.run`` only evaluates, logs and
+checkpoints between epochs; both functions compile once per run (the carried state is
+type-stable and donated, so the buffers are updated in place).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from apaa_jax import replay
+from apaa_jax.agents import AgentState, get_agent
+from apaa_jax.config import ConfigError, TrainConfig
+from apaa_jax.envs import EnvState, VectorEnv, make_env, _strong
+
+__all__ = ["TrainerState", "Trainer", "check_memory", "seed_keys"]
+
+
+@struct.dataclass
+class TrainerState:
+    """Everything the loop carries. Leading axes: [S] seeds; env states [S, E]."""
+
+    agent: AgentState
+    buffer: replay.ReplayBuffer
+    env: EnvState
+    key: jax.Array
+    env_steps: jax.Array  # per seed, shared by all seeds
+
+
+def seed_keys(seed: int, num_seeds: int) -> jax.Array:
+    """Seed index i uses PRNGKey(seed + i): a seed's run is the same alone or among others."""
+    return jax.vmap(jax.random.PRNGKey)(jnp.arange(seed, seed + num_seeds, dtype=jnp.uint32))
+
+
+def _device_memory_bytes() -> int | None:
+    stats = jax.devices()[0].memory_stats() or {}
+    if "bytes_limit" in stats:
+        return int(stats["bytes_limit"])
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError):
+        return None
+
+
+def check_memory(cfg: TrainConfig, obs_size: int, action_size: int, fraction: float = 0.8) -> int:
+    """Bytes the replay buffers need; raise ConfigError if they exceed ``fraction`` of the device."""
+    need = cfg.num_seeds * replay.buffer_bytes(cfg.buffer_size, obs_size, action_size)
+    have = _device_memory_bytes()
+    if have is not None and need > fraction * have:
+        raise ConfigError(
+            f"buffer_size: replay buffers need {need / 2**30:.1f} GiB "
+            f"({cfg.num_seeds} seeds x {cfg.buffer_size:,} transitions x "
+            f"{replay.transition_bytes(obs_size, action_size)} B) but the device has {have / 2**30:.1f} GiB; "
+            f"lower buffer_size or num_seeds (num_envs={cfg.num_envs} fills them faster)")
+    return need
+
+
+def _discount_horizon(discount: float, tolerance: float = 1e-2) -> int:
+    """Steps h after which γ^h < tolerance: the truncated tail of a return-to-go is negligible."""
+    if discount <= 0.0:
+        return 1
+    if discount >= 1.0:
+        return 2**30
+    return math.ceil(math.log(tolerance) / math.log(discount))
+
+
+class Trainer:
+    """The jitted pieces of one run: ``init``, ``run_epoch`` and ``evaluate``.
+
+    ``trace_counts`` records how often each was traced (a test checks it stays 1).
+    """
+
+    def __init__(self, cfg: TrainConfig, env: VectorEnv | None = None):
+        self.cfg = cfg
+        self.env = env or make_env(cfg.env, cfg.episode_length)
+        self.agent = get_agent(cfg.algo)
+        self.trace_counts = {"run_epoch": 0, "evaluate": 0}
+        self.run_epoch = jax.jit(self._run_epoch, donate_argnums=0)
+        self.evaluate = jax.jit(self._evaluate)
+
+    # ------------------------------------------------------------------ init
+
+    def init(self) -> TrainerState:
+        """Agents, empty buffers and fresh episodes for every seed."""
+        cfg, env = self.cfg, self.env
+        keys = seed_keys(cfg.seed, cfg.num_seeds)
+        split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
+        k_agent, k_env, k_loop = split[:, 0], split[:, 1], split[:, 2]
+
+        @jax.jit
+        def _init(k_agent, k_env, k_loop):
+            agent = jax.vmap(lambda k: self.agent.init(k, env.obs_size, env.action_size, cfg.agent))(k_agent)
+            buffer = jax.vmap(lambda _: replay.init_buffer(cfg.buffer_size, env.obs_size, env.action_size))(k_agent)
+            env_keys = jax.vmap(lambda k: jax.random.split(k, cfg.num_envs))(k_env)
+            state = TrainerState(agent=agent, buffer=buffer, env=env.reset(env_keys), key=k_loop,
+                                 env_steps=jnp.zeros((), jnp.int32))
+            return _strong(state)
+
+        return _init(k_agent, k_env, k_loop)
+
+    # ------------------------------------------------------------------ one epoch
+
+    def _metrics_template(self, state: TrainerState) -> dict[str, Any]:
+        batch = jax.eval_shape(lambda b: jax.vmap(lambda x: replay.sample(x, jax.random.PRNGKey(0), self.cfg.batch_size))(b),
+                               state.buffer)
+        _, metrics = jax.eval_shape(jax.vmap(self.agent.update), state.agent, batch, state.key)
+        return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metrics)
+
+    def _learn(self, agent: AgentState, buffer: replay.ReplayBuffer, key: jax.Array):
+        """``updates_per_step`` gradient iterations for every seed; returns (agent, mean metrics)."""
+        cfg = self.cfg
+        keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, cfg.updates_per_step))(key), 0, 1)
+
+        def one_update(agent, keys):
+            k_sample = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
+            batch = jax.vmap(lambda b, k: replay.sample(b, k, cfg.batch_size))(buffer, k_sample)
+            return jax.vmap(self.agent.update)(agent, batch, keys)
+
+        agent, metrics = jax.lax.scan(one_update, agent, keys)
+        return agent, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
+
+    def _iteration(self, state: TrainerState, _):
+        cfg, env = self.cfg, self.env
+        keys = jax.vmap(lambda k: jax.random.split(k, 4))(state.key)
+        k_next, k_act, k_random, k_update = (keys[:, i] for i in range(4))
+
+        obs = state.env.sim.obs
+        policy_action = jax.vmap(lambda a, o, k: self.agent.act(a, o, k, False))(state.agent, obs, k_act)
+        random_action = jax.vmap(lambda k: jax.random.uniform(k, obs.shape[1:2] + (env.action_size,),
+                                                               minval=-1.0, maxval=1.0))(k_random)
+        warm = state.env_steps < cfg.warmup_steps
+        action = jnp.where(warm, random_action, policy_action)
+
+        env_state, transition, info = env.step(state.env, action)
+        buffer = jax.vmap(replay.add)(state.buffer, transition)
+        env_steps = state.env_steps + cfg.num_envs
+
+        learning = env_steps >= cfg.warmup_steps
+        template = self._metrics_template(state)
+        agent, metrics = jax.lax.cond(
+            learning,
+            lambda: self._learn(state.agent, buffer, k_update),
+            lambda: (state.agent, template),
+        )
+        finished = jnp.logical_or(info.terminal, info.truncated)
+        out = dict(
+            metrics=metrics,
+            learning=learning,
+            episodes=jnp.sum(finished, axis=1),
+            episode_return_sum=jnp.sum(jnp.where(finished, info.episode_return, 0.0), axis=1),
+        )
+        new_state = TrainerState(agent=agent, buffer=buffer, env=env_state, key=k_next, env_steps=env_steps)
+        return new_state, out
+
+    def _run_epoch(self, state: TrainerState) -> tuple[TrainerState, dict[str, jax.Array]]:
+        """``iterations_per_epoch`` iterations; returns the state and per-seed epoch summaries."""
+        self.trace_counts["run_epoch"] += 1
+        state, out = jax.lax.scan(self._iteration, state, None, length=self.cfg.iterations_per_epoch)
+        weight = out["learning"].astype(jnp.float32)
+        n_learn = jnp.maximum(jnp.sum(weight), 1.0)
+        summary = {name: jnp.einsum("t,t...->...", weight, m) / n_learn for name, m in out["metrics"].items()}
+        episodes = jnp.sum(out["episodes"], axis=0)
+        summary["train_episodes"] = episodes
+        summary["train_return"] = jnp.sum(out["episode_return_sum"], axis=0) / jnp.maximum(episodes, 1)
+        summary["learning_iterations"] = jnp.sum(out["learning"].astype(jnp.int32))
+        summary["params_finite"] = jax.vmap(
+            lambda a: jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(
+                (a.actor_params, a.critic_params, a.extra_params))])))(state.agent)
+        return state, summary
+
+    # ------------------------------------------------------------------ evaluation
+
+    def _evaluate(self, agent: AgentState, key: jax.Array) -> dict[str, jax.Array]:
+        """``eval_episodes`` rollouts per seed with the policy mean, all in parallel.
+
+        Returns per-seed mean undiscounted returns [S], every episode's return [S, N], and the
+        value bias of SPEC §7: mean and spread of Q(s_t, a_t) − G_t over the steps whose
+        discounted return-to-go G_t is exact up to γ^h < 1e-2 (the episode terminated, or at
+        least h steps remained before the time limit); NaN where no step qualifies.
+        """
+        self.trace_counts["evaluate"] += 1
+        cfg, env = self.cfg, self.env
+        n = cfg.eval_episodes
+        env_keys = jax.vmap(lambda k: jax.random.split(k, n))(key)
+        env_state = env.reset(env_keys)
+        length = env.episode_length
+
+        def step(carry, _):
+            env_state, alive = carry
+            obs = env_state.sim.obs
+            action = jax.vmap(lambda a, o: self.agent.act(a, o, jax.random.PRNGKey(0), True))(agent, obs)
+            q = jax.vmap(self.agent.q_value)(agent, obs, action)
+            env_state, transition, info = env.step(env_state, action, auto_reset=False)
+            record = dict(reward=transition.reward * alive, q=q, alive=alive, terminal=info.terminal & alive)
+            alive = alive & ~(info.terminal | info.truncated)
+            return (env_state, alive), record
+
+        alive0 = jnp.ones(env_keys.shape[:2], bool)
+        _, rec = jax.lax.scan(step, (env_state, alive0), None, length=length)
+        returns = jnp.sum(rec["reward"], axis=0)  # [S, N]
+
+        gamma = cfg.agent.discount
+
+        def return_to_go(g_next, r):
+            reward, terminal, alive = r
+            g = alive * (reward + gamma * (1.0 - terminal) * g_next)
+            return g, g
+
+        _, g = jax.lax.scan(return_to_go, jnp.zeros_like(returns),
+                            (rec["reward"], rec["terminal"].astype(jnp.float32), rec["alive"].astype(jnp.float32)),
+                            reverse=True)
+        terminated = jnp.any(rec["terminal"], axis=0)  # [S, N]
+        steps_left = length - jnp.arange(length)[:, None, None]
+        valid = rec["alive"] & (terminated[None] | (steps_left >= _discount_horizon(gamma)))
+        count = jnp.sum(valid, axis=(0, 2))
+        err = jnp.where(valid, rec["q"] - g, 0.0)
+        bias = jnp.sum(err, axis=(0, 2)) / count
+        spread = jnp.sqrt(jnp.maximum(jnp.sum(jnp.where(valid, (rec["q"] - g - bias[None, :, None]) ** 2, 0.0),
+                                              axis=(0, 2)) / count, 0.0))
+        nan = jnp.full_like(bias, jnp.nan)
+        return dict(
+            eval_return=jnp.mean(returns, axis=1),
+            episode_returns=returns,
+            value_bias=jnp.where(count > 0, bias, nan),
+            value_bias_std=jnp.where(count > 0, spread, nan),
+        )
+
+    def eval_keys(self, epoch: int) -> jax.Array:
+        """Evaluation keys per seed for the evaluation after ``epoch``: independent of the loop's keys."""
+        base = seed_keys(self.cfg.seed, self.cfg.num_seeds)
+        return jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, 0x5EED), epoch))(base)

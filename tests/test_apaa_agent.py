@@ -1,0 +1,135 @@
+"""One APAA update on random data: what changes, what is exact, and seeds under vmap."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from apaa_jax.agents import apaa
+from apaa_jax.config import AgentConfig
+from apaa_jax.types import Transition
+
+OBS, ACT, B = 5, 2, 32
+CFG = AgentConfig(hidden_sizes=(32, 32))
+
+
+def random_batch(key, batch=B):
+    k = jax.random.split(key, 5)
+    return Transition(
+        obs=jax.random.normal(k[0], (batch, OBS)),
+        action=jax.random.uniform(k[1], (batch, ACT), minval=-1, maxval=1),
+        reward=jax.random.normal(k[2], (batch,)),
+        next_obs=jax.random.normal(k[3], (batch, OBS)),
+        terminal=(jax.random.uniform(k[4], (batch,)) < 0.1).astype(jnp.float32),
+    )
+
+
+def leaves_close(a, b, **kw):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_allclose(x, y, **kw)
+
+
+def any_differs(a, b):
+    return any(not np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+@pytest.fixture(scope="module")
+def one_update():
+    state = apaa.init(jax.random.PRNGKey(0), OBS, ACT, CFG)
+    new, metrics = jax.jit(apaa.update)(state, random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
+    return state, new, metrics
+
+
+def test_update_changes_critics_and_every_actor_head(one_update):
+    old, new, _ = one_update
+    assert any_differs(old.critic_params["params"]["q1"], new.critic_params["params"]["q1"])
+    assert any_differs(old.critic_params["params"]["q2"], new.critic_params["params"]["q2"])
+    for head in ("policy", "lam", "gate"):
+        assert any_differs(old.actor_params[head], new.actor_params[head]), head
+    assert int(new.steps) == 1
+
+
+def test_every_leaf_and_metric_is_finite(one_update):
+    _, new, metrics = one_update
+    for leaf in jax.tree.leaves(new):
+        assert np.all(np.isfinite(leaf))
+    assert set(metrics) == {"critic_loss", "actor_loss", "q", "gate", "lam", "k", "logp", "policy_scale"}
+    for name, value in metrics.items():
+        assert np.isfinite(value), name
+    assert float(metrics["k"]) == 0.0  # t = 0 at the first update: k_0 = 1 - β^0
+
+
+def test_critic_targets_move_by_exactly_tau(one_update):
+    old, new, _ = one_update
+    tau = CFG.tau_critic
+    expected = jax.tree.map(lambda online, target: tau * online + (1 - tau) * target,
+                            new.critic_params, old.target_critic_params)
+    leaves_close(new.target_critic_params, expected, rtol=1e-6, atol=1e-7)
+    assert any_differs(new.target_critic_params, new.critic_params)
+
+
+def test_target_actor_is_the_actor_when_tau_actor_is_one(one_update):
+    _, new, _ = one_update
+    for x, y in zip(jax.tree.leaves(new.target_actor_params), jax.tree.leaves(new.actor_params)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_tau_actor_below_one_keeps_a_separate_target():
+    cfg = dataclasses.replace(CFG, tau_actor=0.5)
+    state = apaa.init(jax.random.PRNGKey(0), OBS, ACT, cfg)
+    new, _ = apaa.update(state, random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
+    expected = jax.tree.map(lambda a, t: 0.5 * a + 0.5 * t, new.actor_params, state.target_actor_params)
+    leaves_close(new.target_actor_params, expected, rtol=1e-6, atol=1e-7)
+
+
+def test_k_rises_with_the_update_count():
+    state = apaa.init(jax.random.PRNGKey(0), OBS, ACT, CFG)
+    update = jax.jit(apaa.update)
+    batch = random_batch(jax.random.PRNGKey(1))
+    ks = []
+    for i in range(3):
+        state, metrics = update(state, batch, jax.random.PRNGKey(i))
+        ks.append(float(metrics["k"]))
+    np.testing.assert_allclose(ks, [0.0, 1 - CFG.beta, 1 - CFG.beta**2], rtol=1e-5)
+
+
+def test_vmap_over_ten_seeds_equals_ten_separate_updates():
+    seeds = 10
+    keys = jax.random.split(jax.random.PRNGKey(7), seeds)
+    states = jax.vmap(lambda k: apaa.init(k, OBS, ACT, CFG))(keys)
+    batches = jax.vmap(random_batch)(jax.random.split(jax.random.PRNGKey(8), seeds))
+    upd_keys = jax.random.split(jax.random.PRNGKey(9), seeds)
+    new, metrics = jax.jit(jax.vmap(apaa.update))(states, batches, upd_keys)
+    single = jax.jit(apaa.update)
+    for i in range(seeds):
+        take = lambda tree: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
+        ref, ref_metrics = single(apaa.init(keys[i], OBS, ACT, CFG), take(batches), upd_keys[i])
+        leaves_close(take(new), ref, rtol=2e-5, atol=2e-6)
+        leaves_close(take(metrics), ref_metrics, rtol=2e-5, atol=2e-6)
+    # different seed keys give different parameters: no seed shares another's key
+    for i in range(1, seeds):
+        assert any_differs(jax.tree.map(lambda x: x[0], new.actor_params), jax.tree.map(lambda x: x[i], new.actor_params))
+
+
+def test_act_respects_bounds_and_determinism():
+    state = apaa.init(jax.random.PRNGKey(0), OBS, ACT, CFG)
+    obs = jax.random.normal(jax.random.PRNGKey(3), (64, OBS)) * 10
+    a1 = apaa.act(state, obs, jax.random.PRNGKey(4), False)
+    a2 = apaa.act(state, obs, jax.random.PRNGKey(5), False)
+    assert a1.shape == (64, ACT) and np.all(np.abs(a1) <= 1.0)
+    assert any_differs(a1, a2)
+    d1 = apaa.act(state, obs, jax.random.PRNGKey(4), True)
+    d2 = apaa.act(state, obs, jax.random.PRNGKey(5), True)
+    np.testing.assert_array_equal(d1, d2)
+
+
+@pytest.mark.parametrize("overrides", [dict(squash=True), dict(critic_loss="independent"),
+                                       dict(critic_layer_norm=True)])
+def test_options_give_finite_updates(overrides):
+    cfg = dataclasses.replace(CFG, **overrides)
+    state = apaa.init(jax.random.PRNGKey(0), OBS, ACT, cfg)
+    new, metrics = apaa.update(state, random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
+    assert all(np.isfinite(v) for v in metrics.values())
+    assert any_differs(state.critic_params, new.critic_params)
