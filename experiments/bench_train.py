@@ -1,0 +1,134 @@
+"""Training-loop throughput on one device: the collect-and-learn epoch against the bare update.
+
+Parts (run all by default, in one process, same card):
+  paper    10 seeds x 1 env, UTD 1, batch 256 (the paper protocol): env steps/s per seed, and
+           its ratio to the bare update (experiments/bench_update.py) measured here too.
+  collect  the paper protocol's collection alone (act, env step, store; no update).
+  fast     1 seed, 128 envs, 32 updates per vectorised step, batch 512 (Brax SAC's humanoid
+           settings, see experiments/peer_brax_sac.py): steady env steps/s.
+  startup  a fresh subprocess: seconds from its launch to the end of the first gradient
+           update, fast settings with 8,192 warm-up steps (Brax SAC's min replay).
+
+    python experiments/bench_train.py --env humanoid --out train.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+import jax
+
+from apaa_jax.config import build_config
+from apaa_jax.trainer import Trainer
+
+sys.path.insert(0, os.path.dirname(__file__))
+from bench_update import bench_update  # noqa: E402
+
+
+def time_epochs(cfg, epochs: int = 2, require_learning: bool = True) -> dict:
+    """First epoch (compile + warm-up) then ``epochs`` timed steady epochs; env steps/s per seed."""
+    trainer = Trainer(cfg)
+    state = trainer.init()
+    t0 = time.perf_counter()
+    state, summary = trainer.run_epoch(state)
+    jax.block_until_ready(summary)
+    first = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(epochs):
+        t0 = time.perf_counter()
+        state, summary = trainer.run_epoch(state)
+        jax.block_until_ready(summary)
+        best = min(best, time.perf_counter() - t0)
+    assert trainer.trace_counts["run_epoch"] == 1, trainer.trace_counts
+    if require_learning:
+        assert int(summary["learning_iterations"]) == cfg.iterations_per_epoch, "timed epochs must all learn"
+    steps = cfg.steps_per_epoch
+    return dict(first_epoch_s=round(first, 2), epoch_s=best, env_steps_per_s=steps / best,
+                total_env_steps_per_s=steps * cfg.num_seeds / best,
+                updates_per_s=cfg.iterations_per_epoch * cfg.updates_per_step / best,
+                learning_iterations=int(summary["learning_iterations"]))
+
+
+def part_paper(env: str, iterations: int) -> dict:
+    cfg = build_config(dict(env=env, algo="apaa", num_seeds=10, num_envs=1, updates_per_step=1, batch_size=256,
+                            buffer_size=1_000_000, warmup_steps=256, eval_every=iterations))
+    train = time_epochs(cfg)
+    env_ = Trainer(cfg).env
+    bare = bench_update(10, iterations, obs_size=env_.obs_size, action_size=env_.action_size)
+    return dict(part="paper", env=env, **train, bare_updates_per_s=bare["updates_per_s"],
+                ratio_to_bare=train["env_steps_per_s"] / bare["updates_per_s"])
+
+
+def part_collect(env: str, iterations: int) -> dict:
+    """The paper protocol's collection alone (all iterations in warm-up: act, step, store; no update)."""
+    cfg = build_config(dict(env=env, algo="apaa", num_seeds=10, num_envs=1, batch_size=256, buffer_size=1_000_000,
+                            warmup_steps=10**9, eval_every=iterations))
+    return dict(part="collect", env=env, **time_epochs(cfg, require_learning=False))
+
+
+def fast_config(env: str, iterations: int, warmup: int = 8192):
+    return build_config(dict(env=env, algo="apaa", num_seeds=1, num_envs=128, updates_per_step=32, batch_size=512,
+                             buffer_size=1_000_000, warmup_steps=warmup, eval_every=128 * iterations))
+
+
+def part_fast(env: str, iterations: int) -> dict:
+    return dict(part="fast", env=env, **time_epochs(fast_config(env, iterations, warmup=128)))
+
+
+def startup_child(env: str, launched: float) -> None:
+    """Launch -> first update: one epoch of exactly the warm-up iterations, the last of which learns."""
+    cfg = fast_config(env, iterations=8192 // 128)  # the 64th iteration reaches 8,192 and learns
+    trainer = Trainer(cfg)
+    state = trainer.init()
+    state, summary = trainer.run_epoch(state)
+    jax.block_until_ready(summary)
+    assert int(summary["learning_iterations"]) == 1
+    print(json.dumps(dict(part="startup", env=env, launch_to_first_update_s=time.time() - launched)))
+
+
+def part_startup(env: str) -> dict:
+    out = subprocess.run([sys.executable, __file__, "--startup-child", str(time.time()), "--env", env],
+                         capture_output=True,
+                         text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="humanoid")
+    parser.add_argument("--parts", nargs="+", default=["startup", "paper", "collect", "fast"])
+    parser.add_argument("--paper-iterations", type=int, default=2000)
+    parser.add_argument("--fast-iterations", type=int, default=100)
+    parser.add_argument("--startup-child", type=float, default=0.0, help=argparse.SUPPRESS)
+    parser.add_argument("--out", default="")
+    args = parser.parse_args()
+    if args.startup_child:
+        startup_child(args.env, args.startup_child)
+        return
+    print(f"device: {jax.devices()[0].device_kind}  jax {jax.__version__}", flush=True)
+    rows = []
+    for part in args.parts:
+        if part == "paper":
+            row = part_paper(args.env, args.paper_iterations)
+        elif part == "fast":
+            row = part_fast(args.env, args.fast_iterations)
+        elif part == "collect":
+            row = part_collect(args.env, args.paper_iterations)
+        elif part == "startup":
+            row = part_startup(args.env)
+        else:
+            raise SystemExit(f"--parts: unknown part {part!r}; allowed: startup, paper, collect, fast")
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump(dict(device=jax.devices()[0].device_kind, jax=jax.__version__, rows=rows), fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,86 @@
+"""Bare update throughput: a scan of N jitted updates, vmapped over S seeds, no env, no sampling.
+
+Humanoid sizes by default (obs 244, act 17, batch 256), to compare with the update floor in
+the project's anchors. Prints one row per seed count and writes JSON if --out is given.
+
+    python experiments/bench_update.py --seeds 1 10 60 --updates 2000 --out update.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+
+from apaa_jax.agents import get_agent
+from apaa_jax.config import AgentConfig
+from apaa_jax.types import Transition
+
+
+def random_batch(key, batch, obs_size, action_size):
+    k = jax.random.split(key, 4)
+    return Transition(
+        obs=jax.random.normal(k[0], (batch, obs_size)),
+        action=jax.random.uniform(k[1], (batch, action_size), minval=-1, maxval=1),
+        reward=jax.random.normal(k[2], (batch,)),
+        next_obs=jax.random.normal(k[3], (batch, obs_size)),
+        terminal=jnp.zeros((batch,)),
+    )
+
+
+def bench_update(seeds: int, updates: int, obs_size: int = 244, action_size: int = 17, batch: int = 256,
+                 algo: str = "apaa", config: AgentConfig | None = None, repeats: int = 3) -> dict:
+    """Sequential updates/s and seed-updates/s of ``updates`` scanned updates over ``seeds`` seeds."""
+    agent = get_agent(algo)
+    config = config or AgentConfig()
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    state = jax.vmap(lambda k: agent.init(k, obs_size, action_size, config))(keys)
+    batches = jax.vmap(lambda k: random_batch(k, batch, obs_size, action_size))(keys)
+
+    @jax.jit
+    def run(state, key):
+        def body(state, k):
+            state, metrics = jax.vmap(agent.update)(state, batches, jax.random.split(k, seeds))
+            return state, metrics["critic_loss"]
+        return jax.lax.scan(body, state, jax.random.split(key, updates))
+
+    t0 = time.perf_counter()
+    state, _ = jax.block_until_ready(run(state, jax.random.PRNGKey(1)))
+    compile_s = time.perf_counter() - t0
+    state, _ = jax.block_until_ready(run(state, jax.random.PRNGKey(2)))  # second call: no retrace
+    best = float("inf")
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        state, _ = jax.block_until_ready(run(state, jax.random.PRNGKey(3 + r)))
+        best = min(best, time.perf_counter() - t0)
+    return dict(algo=algo, seeds=seeds, updates=updates, batch=batch, obs_size=obs_size, action_size=action_size,
+                first_call_s=round(compile_s, 2), updates_per_s=updates / best,
+                seed_updates_per_s=seeds * updates / best)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 10, 60])
+    parser.add_argument("--updates", type=int, default=2000)
+    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--algo", default="apaa")
+    parser.add_argument("--out", default="")
+    args = parser.parse_args()
+    rows = []
+    print(f"device: {jax.devices()[0].device_kind}  jax {jax.__version__}")
+    print(f"{'algo':<6} {'seeds':>5} {'updates/s':>12} {'seed-updates/s':>15} {'first call s':>13}")
+    for s in args.seeds:
+        row = bench_update(s, args.updates, batch=args.batch, algo=args.algo)
+        rows.append(row)
+        print(f"{row['algo']:<6} {s:>5} {row['updates_per_s']:>12,.0f} {row['seed_updates_per_s']:>15,.0f} "
+              f"{row['first_call_s']:>13.1f}", flush=True)
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump(dict(device=jax.devices()[0].device_kind, jax=jax.__version__, rows=rows), fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
