@@ -11,7 +11,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-__all__ = ["MLP", "Critic", "TwinCritic", "GaussianPolicy", "DeterministicPolicy", "StateGate"]
+__all__ = ["MLP", "EnsembleTrunk", "Critic", "TwinCritic", "GaussianPolicy", "APAAActor", "DeterministicPolicy",
+           "StateGate"]
 
 
 class MLP(nn.Module):
@@ -31,6 +32,38 @@ class MLP(nn.Module):
         return nn.Dense(self.out_size)(x)
 
 
+class EnsembleTrunk(nn.Module):
+    """``num_members`` independent ReLU MLPs (no output layer) on one input, run as one batched
+    computation: each layer is a single batched matmul instead of ``num_members`` small ones,
+    which is what makes a batch-256 update fast on a GPU. Returns [num_members, ..., hidden].
+    """
+
+    hidden_sizes: Sequence[int]
+    num_members: int
+    layer_norm: bool = False
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for i, size in enumerate(self.hidden_sizes):
+            if i == 0:
+                kernel = self.param("kernel_0", nn.initializers.lecun_normal(batch_axis=(0,)),
+                                    (self.num_members, x.shape[-1], size))
+                x = jnp.einsum("...i,mio->m...o", x, kernel)
+            else:
+                kernel = self.param(f"kernel_{i}", nn.initializers.lecun_normal(batch_axis=(0,)),
+                                    (self.num_members, x.shape[-1], size))
+                x = jnp.einsum("m...i,mio->m...o", x, kernel)
+            bias = self.param(f"bias_{i}", nn.initializers.zeros, (self.num_members, size))
+            x = x + bias.reshape((self.num_members,) + (1,) * (x.ndim - 2) + (size,))
+            if self.layer_norm:  # per-member scale and offset, as separate LayerNorms would have
+                x = nn.LayerNorm(use_bias=False, use_scale=False)(x)
+                shape = (self.num_members,) + (1,) * (x.ndim - 2) + (size,)
+                x = x * self.param(f"ln_scale_{i}", nn.initializers.ones, (self.num_members, size)).reshape(shape)
+                x = x + self.param(f"ln_bias_{i}", nn.initializers.zeros, (self.num_members, size)).reshape(shape)
+            x = nn.relu(x)
+        return x
+
+
 class Critic(nn.Module):
     """Q(s, a): an MLP on concat(s, a) with a linear scalar head; returns [...]."""
 
@@ -44,20 +77,34 @@ class Critic(nn.Module):
 
 
 class TwinCritic(nn.Module):
-    """Two independent critics Q1 (ω¹) and Q2 (ω²); returns (q1, q2), each [...]."""
+    """Two independent critics Q1 (ω¹) and Q2 (ω²) on concat(s, a), computed as one ensemble.
+
+    Returns (q1, q2), each [...]. Member m's parameters are slice m of every leaf.
+    """
 
     hidden_sizes: Sequence[int]
     layer_norm: bool = False
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
-        q1 = Critic(self.hidden_sizes, self.layer_norm, name="q1")(obs, action)
-        q2 = Critic(self.hidden_sizes, self.layer_norm, name="q2")(obs, action)
-        return q1, q2
+        x = jnp.concatenate([obs, action], axis=-1)
+        h = EnsembleTrunk(self.hidden_sizes, 2, self.layer_norm)(x)
+        kernel = self.param("head_kernel", nn.initializers.lecun_normal(batch_axis=(0,)), (2, h.shape[-1], 1))
+        bias = self.param("head_bias", nn.initializers.zeros, (2, 1))
+        q = jnp.einsum("m...i,mio->m...o", h, kernel)[..., 0] + bias.reshape((2,) + (1,) * (h.ndim - 2))
+        return q[0], q[1]
+
+
+def _gaussian_heads(h_mean, h_scale, action_size, min_scale, squash):
+    mean = nn.Dense(action_size, name="mean_head")(h_mean)
+    if not squash:
+        mean = jnp.tanh(mean)
+    scale = nn.softplus(nn.Dense(action_size, name="scale_head")(h_scale)) + min_scale
+    return mean, scale
 
 
 class GaussianPolicy(nn.Module):
-    """π_θ(·|s) = Normal(μ_θ(s), σ_θ(s)) with separate mean and scale MLPs.
+    """π_θ(·|s) = Normal(μ_θ(s), σ_θ(s)) with separate mean and scale MLPs (one 2-member ensemble).
 
     The mean head is tanh (SPEC §1) unless ``squash`` is set, in which case it is linear and
     the caller squashes the sample with tanh (the standard SAC head). The scale head is
@@ -71,11 +118,30 @@ class GaussianPolicy(nn.Module):
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-        mean = MLP(self.hidden_sizes, self.action_size, name="mean")(obs)
-        if not self.squash:
-            mean = jnp.tanh(mean)
-        scale = nn.softplus(MLP(self.hidden_sizes, self.action_size, name="scale")(obs)) + self.min_scale
-        return mean, scale
+        h = EnsembleTrunk(self.hidden_sizes, 2)(obs)
+        return _gaussian_heads(h[0], h[1], self.action_size, self.min_scale, self.squash)
+
+
+class APAAActor(nn.Module):
+    """The APAA actor (θ, λ, μ): policy mean and scale MLPs, the ARV Λ_λ(s) and the ARW Γ_μ(s).
+
+    Four independent MLPs on s (SPEC §1) computed as one 4-member ensemble; heads: tanh mean
+    (linear if ``squash``), softplus scale + ``min_scale``, sigmoid Λ, sigmoid Γ.
+    Returns (mean [..., A], scale [..., A], lam [...], gate [...]).
+    """
+
+    hidden_sizes: Sequence[int]
+    action_size: int
+    min_scale: float = 1e-4
+    squash: bool = False
+
+    @nn.compact
+    def __call__(self, obs: jax.Array):
+        h = EnsembleTrunk(self.hidden_sizes, 4)(obs)
+        mean, scale = _gaussian_heads(h[0], h[1], self.action_size, self.min_scale, self.squash)
+        lam = nn.sigmoid(nn.Dense(1, name="lam_head")(h[2])[..., 0])
+        gate = nn.sigmoid(nn.Dense(1, name="gate_head")(h[3])[..., 0])
+        return mean, scale, lam, gate
 
 
 class DeterministicPolicy(nn.Module):

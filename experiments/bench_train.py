@@ -82,13 +82,23 @@ def part_fast(env: str, iterations: int) -> dict:
 
 def startup_child(env: str, launched: float) -> None:
     """Launch -> first update: one epoch of exactly the warm-up iterations, the last of which learns."""
+    phases = dict(imports_s=time.time() - launched)
+    t = time.time()
     cfg = fast_config(env, iterations=8192 // 128)  # the 64th iteration reaches 8,192 and learns
     trainer = Trainer(cfg)
-    state = trainer.init()
-    state, summary = trainer.run_epoch(state)
+    phases["build_env_s"] = time.time() - t
+    t = time.time()
+    state = jax.block_until_ready(trainer.init())
+    phases["init_s"] = time.time() - t
+    t = time.time()
+    compiled = trainer.run_epoch.lower(state).compile()
+    phases["compile_epoch_s"] = time.time() - t
+    t = time.time()
+    state, summary = compiled(state)
     jax.block_until_ready(summary)
+    phases["warmup_and_first_update_s"] = time.time() - t
     assert int(summary["learning_iterations"]) == 1
-    print(json.dumps(dict(part="startup", env=env, launch_to_first_update_s=time.time() - launched)))
+    print(json.dumps(dict(part="startup", env=env, launch_to_first_update_s=time.time() - launched, **phases)))
 
 
 def part_startup(env: str) -> dict:
@@ -110,17 +120,18 @@ def main():
     if args.startup_child:
         startup_child(args.env, args.startup_child)
         return
-    print(f"device: {jax.devices()[0].device_kind}  jax {jax.__version__}", flush=True)
     rows = []
-    for part in args.parts:
+    if "startup" in args.parts:  # first, before this process takes the GPU
+        rows.append(part_startup(args.env))
+        print(json.dumps(rows[-1]), flush=True)
+    print(f"device: {jax.devices()[0].device_kind}  jax {jax.__version__}", flush=True)
+    for part in [p for p in args.parts if p != "startup"]:
         if part == "paper":
             row = part_paper(args.env, args.paper_iterations)
         elif part == "fast":
             row = part_fast(args.env, args.fast_iterations)
         elif part == "collect":
             row = part_collect(args.env, args.paper_iterations)
-        elif part == "startup":
-            row = part_startup(args.env)
         else:
             raise SystemExit(f"--parts: unknown part {part!r}; allowed: startup, paper, collect, fast")
         rows.append(row)

@@ -44,10 +44,13 @@ def one_update():
 
 def test_update_changes_critics_and_every_actor_head(one_update):
     old, new, _ = one_update
-    assert any_differs(old.critic_params["params"]["q1"], new.critic_params["params"]["q1"])
-    assert any_differs(old.critic_params["params"]["q2"], new.critic_params["params"]["q2"])
-    for head in ("policy", "lam", "gate"):
-        assert any_differs(old.actor_params[head], new.actor_params[head]), head
+    member = lambda params, m: jax.tree.map(lambda x: x[m], params["params"]["EnsembleTrunk_0"])  # noqa: E731
+    for m in (0, 1):  # Q1 and Q2
+        assert any_differs(member(old.critic_params, m), member(new.critic_params, m)), m
+    for m in range(4):  # policy mean, policy scale, Λ, Γ
+        assert any_differs(member(old.actor_params, m), member(new.actor_params, m)), m
+    for head in ("mean_head", "scale_head", "lam_head", "gate_head"):
+        assert any_differs(old.actor_params["params"][head], new.actor_params["params"][head]), head
     assert int(new.steps) == 1
 
 
@@ -133,3 +136,25 @@ def test_options_give_finite_updates(overrides):
     new, metrics = apaa.update(state, random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
     assert all(np.isfinite(v) for v in metrics.values())
     assert any_differs(state.critic_params, new.critic_params)
+
+
+def test_actor_gradient_equals_autodiff_of_the_composed_objective():
+    """The vjp-shared actor step must give exactly the gradient of −J (Eq. 11) in the parameters."""
+    from apaa_jax import losses
+    from apaa_jax.agents.common import sample_gaussian
+
+    state = apaa.init(jax.random.PRNGKey(0), OBS, ACT, CFG)
+    batch, key = random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2)
+    new, _ = apaa.update(state, batch, key)
+    actor, critic = apaa._nets(CFG, ACT)
+    _, key_actor = jax.random.split(key)
+
+    def objective(params):
+        mean, scale, lam, gate = actor.apply(params, batch.obs)
+        action, logp = sample_gaussian(mean, scale, key_actor, CFG.squash)
+        q1, q2 = critic.apply(new.critic_params, batch.obs, action)
+        return losses.apaa_actor_loss(q1, q2, gate, lam, logp, jnp.float32(0.0), jnp.float32(CFG.alpha))
+
+    grads = jax.grad(objective)(state.actor_params)
+    first_moment = new.actor_opt_state[0].mu  # Adam: mu_1 = (1 - b1) * g
+    leaves_close(first_moment, jax.tree.map(lambda g: 0.1 * g, grads), rtol=1e-4, atol=1e-8)
