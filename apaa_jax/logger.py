@@ -58,9 +58,9 @@ class MetricsLogger:
 class ProgressLine:
     """``[#####.....] 40%  12,000/30,000 steps  1,234 steps/s  ETA 0:00:15  return -812.3`` on stderr."""
 
-    def __init__(self, total_steps: int, stream=sys.stderr, width: int = 24):
+    def __init__(self, total_steps: int, stream=None, width: int = 24):
         self.total = total_steps
-        self.stream = stream
+        self.stream = stream or sys.stderr
         self.width = width
         self.start = time.perf_counter()
         self.tty = getattr(stream, "isatty", lambda: False)()

@@ -1,0 +1,91 @@
+"""The command line: every bad input exits 2 with one line naming the key, before writing anything."""
+
+import subprocess
+import sys
+
+import pytest
+
+from apaa_jax.config import TrainConfig, _leaf_fields, build_config
+from apaa_jax.train import main
+
+BAD = [
+    (["nonsense=1"], "nonsense: unknown config key"),
+    (["alpha=0.2"], "alpha: unknown config key; did you mean agent.alpha?"),
+    (["env=cartpole"], "env: unknown env 'cartpole'; allowed: ant, halfcheetah, hopper, walker2d, humanoid"),
+    (["algo=ppo"], "algo: unknown algorithm 'ppo'"),
+    (["num_seeds=ten"], "num_seeds: expected an integer, got 'ten'"),
+    (["num_seeds=2.5"], "num_seeds: expected an integer"),
+    (["tensorboard=maybe"], "tensorboard: expected true or false"),
+    (["agent.beta=1.0"], "agent.beta: must be in (0, 1)"),
+    (["agent.beta=0"], "agent.beta: must be in (0, 1)"),
+    (["agent.actor_lr=-3e-4"], "agent.actor_lr: must be in (0, inf)"),
+    (["agent.critic_lr=0"], "agent.critic_lr: must be in (0, inf)"),
+    (["agent.discount=1.5"], "agent.discount: must be in [0, 1]"),
+    (["num_envs=0"], "num_envs: must be in [1, inf)"),
+    (["batch_size=512", "buffer_size=256"], "batch_size: must not exceed buffer_size (256)"),
+    (["agent.critic_loss=mean"], "agent.critic_loss: must be one of joint, independent"),
+    (["agent.hidden_sizes=0,3"], "agent.hidden_sizes: expected a comma-separated list of positive integers"),
+    (["preset=nope"], "preset: unknown preset 'nope'"),
+    (["total_steps"], "'total_steps': overrides are key=value"),
+]
+
+
+@pytest.mark.parametrize("args,message", BAD, ids=[" ".join(a) for a, _ in BAD])
+def test_bad_input_exits_2_with_one_line_naming_the_key(args, message, tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    assert main(args + [f"run_dir={run_dir}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "\n" not in err
+    assert message in err, err
+    assert not run_dir.exists()
+
+
+def test_buffers_too_large_for_the_device_exit_2_before_writing(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    assert main(["env=pendulum", "buffer_size=1000000000", "num_seeds=100", f"run_dir={run_dir}"]) == 2
+    err = capsys.readouterr().err
+    assert "buffer_size: replay buffers need" in err and "num_seeds" in err
+    assert not run_dir.exists()
+
+
+def test_an_existing_run_dir_is_refused_and_left_untouched(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "metrics.jsonl").write_text("keep me\n")
+    assert main(["env=pendulum", f"run_dir={run_dir}"]) == 2
+    assert "overwrite=true" in capsys.readouterr().err
+    assert (run_dir / "metrics.jsonl").read_text() == "keep me\n"
+    assert sorted(p.name for p in run_dir.iterdir()) == ["metrics.jsonl"]
+
+
+def test_the_process_exit_code_is_2():
+    proc = subprocess.run([sys.executable, "-m", "apaa_jax.train", "agent.beta=2"], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith("error: agent.beta")
+
+
+def test_help_lists_every_key_with_its_default(capsys):
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    for key, _, _ in _leaf_fields(TrainConfig):
+        assert key in out, key
+    assert "paper" in out and "fast" in out
+
+
+def test_overrides_presets_and_nested_keys_resolve_in_order():
+    cfg = build_config(["preset=paper", "env=humanoid", "agent.alpha=0.2", "total_steps=1e6", "num_seeds=3"])
+    assert (cfg.num_seeds, cfg.eval_every, cfg.total_steps, cfg.agent.alpha) == (3, 500, 1_000_000, 0.2)
+    assert cfg.agent.hidden_sizes == (256, 256) and cfg.agent.beta == 0.9995  # Table 1
+    assert build_config(["preset=paper", "env=pendulum"]).total_steps == 20000  # the preset's env section
+    assert build_config(["agent.hidden_sizes=64,64"]).agent.hidden_sizes == (64, 64)
+
+
+def test_a_successful_run_writes_the_documented_layout(tmp_path):
+    run_dir = tmp_path / "run"
+    args = ["env=pendulum", "total_steps=200", "warmup_steps=100", "eval_every=100", "eval_episodes=2",
+            "agent.hidden_sizes=16,16", "batch_size=32", "buffer_size=1000", f"run_dir={run_dir}"]
+    assert main(args) == 0
+    names = sorted(p.name for p in run_dir.iterdir())
+    assert {"config.yaml", "metrics.jsonl", "tensorboard"} <= set(names)
+    assert len((run_dir / "metrics.jsonl").read_text().splitlines()) == 2
+    assert any((run_dir / "tensorboard").iterdir())

@@ -1,0 +1,91 @@
+"""Vectorised stepping: the real last observation is kept, termination is told from truncation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from apaa_jax.envs import Pendulum, VectorEnv, _SimpleState
+
+
+class FallsOver:
+    """A toy env that terminates when its counter reaches ``fall_at``; obs = [counter]."""
+
+    observation_size, action_size = 1, 1
+
+    def __init__(self, fall_at):
+        self.fall_at = fall_at
+
+    def reset(self, key):
+        return _SimpleState(jnp.zeros(()), jnp.zeros((1,)), jnp.zeros(()), jnp.zeros(()))
+
+    def step(self, state, action):
+        count = state.pipeline_state + 1.0
+        return state.replace(pipeline_state=count, obs=count[None], reward=jnp.ones(()),
+                             done=(count >= self.fall_at).astype(jnp.float32))
+
+
+def keys(n):
+    return jax.random.split(jax.random.PRNGKey(0), n)
+
+
+def test_truncation_keeps_the_real_last_observation_and_bootstraps():
+    env = VectorEnv(Pendulum(), episode_length=5)
+    state = env.reset(keys(3))
+    action = jnp.full((3, 1), 0.3)
+    step = jax.jit(env.step)
+    for t in range(5):
+        before = state
+        state, tr, info = step(state, action)
+    # the stored successor is what the dynamics produced from the pre-step state, not a reset
+    raw_next = jax.vmap(env.env.step)(before.sim, action)
+    np.testing.assert_allclose(tr.next_obs, raw_next.obs, rtol=1e-6)
+    np.testing.assert_array_equal(info.truncated, True)
+    np.testing.assert_array_equal(info.terminal, False)
+    np.testing.assert_array_equal(tr.terminal, 0.0)  # a time limit bootstraps
+    # the envs were reset: fresh time, fresh observation
+    np.testing.assert_array_equal(state.time, 0)
+    assert not np.allclose(state.sim.obs, tr.next_obs)
+    np.testing.assert_array_equal(state.episode_return, 0.0)
+
+
+def test_termination_is_terminal_and_not_truncated():
+    env = VectorEnv(FallsOver(fall_at=3), episode_length=10)
+    state = env.reset(keys(2))
+    flags = []
+    for _ in range(4):
+        state, tr, info = env.step(state, jnp.zeros((2, 1)))
+        flags.append((bool(info.terminal[0]), bool(info.truncated[0]), float(tr.terminal[0]),
+                      float(tr.next_obs[0, 0]), float(info.episode_return[0])))
+    assert flags[2] == (True, False, 1.0, 3.0, 3.0)  # the third step falls: terminal, real obs 3 kept
+    assert flags[3][:4] == (False, False, 0.0, 1.0)  # then a new episode runs from the reset state
+    assert not any(f[1] for f in flags)
+
+
+def test_termination_on_the_time_limit_step_counts_as_terminal():
+    env = VectorEnv(FallsOver(fall_at=3), episode_length=3)
+    state = env.reset(keys(1))
+    for _ in range(3):
+        state, tr, info = env.step(state, jnp.zeros((1, 1)))
+    assert bool(info.terminal[0]) and not bool(info.truncated[0]) and float(tr.terminal[0]) == 1.0
+
+
+def test_envs_reset_independently_over_two_batch_axes():
+    env = VectorEnv(FallsOver(fall_at=2), episode_length=100)
+    state = env.reset(keys(6).reshape(2, 3, 2))
+    state, _, _ = env.step(state, jnp.zeros((2, 3, 1)))
+    # put one env one step behind: only it must not reset on the next step
+    state = state.replace(sim=state.sim.replace(pipeline_state=state.sim.pipeline_state.at[1, 2].set(0.0)))
+    state, _, info = env.step(state, jnp.zeros((2, 3, 1)))
+    expected = np.ones((2, 3), bool)
+    expected[1, 2] = False
+    np.testing.assert_array_equal(info.terminal, expected)
+    np.testing.assert_array_equal(state.time, np.where(expected, 0, 2))
+
+
+def test_carried_state_keeps_its_dtypes_and_has_no_weak_types():
+    env = VectorEnv(Pendulum(), episode_length=200)
+    state = env.reset(keys(2))
+    stepped, _, _ = jax.jit(env.step)(state, jnp.zeros((2, 1)))
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(stepped)):
+        assert a.dtype == b.dtype and a.shape == b.shape
+        assert not getattr(a, "weak_type", False) and not getattr(b, "weak_type", False)

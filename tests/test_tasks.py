@@ -1,0 +1,22 @@
+"""Each of the five Brax/MJX tasks runs a few hundred steps end to end on CPU (one compile each)."""
+
+import numpy as np
+import pytest
+
+from apaa_jax.config import build_config
+from apaa_jax.loop import train
+
+TASKS = ["ant", "halfcheetah", "hopper", "walker2d", "humanoid"]
+
+
+@pytest.mark.parametrize("env", TASKS)
+def test_task_trains_end_to_end(env):
+    cfg = build_config({"env": env, "num_envs": 2, "total_steps": 200, "warmup_steps": 100, "eval_every": 100,
+                        "eval_episodes": 2, "episode_length": 50, "batch_size": 32, "buffer_size": 1000,
+                        "tensorboard": False, "agent.hidden_sizes": "32,32"})
+    result = train(cfg, write=False, progress=False)
+    assert [r["env_steps"] for r in result.rows] == [100, 200]
+    last = result.rows[-1]
+    assert last["learning_iterations"] == 50
+    assert np.isfinite(last["critic_loss"]) and np.isfinite(last["eval_return_mean"])
+    assert result.trainer.trace_counts == {"run_epoch": 1, "evaluate": 1}

@@ -1,0 +1,125 @@
+"""The on-device loop: one compile, learning, seeds, the non-finite guard, the memory check."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import LEARN, LEARNED_RETURN, TINY
+
+from apaa_jax import envs as envs_module
+from apaa_jax.config import ConfigError, build_config
+from apaa_jax.envs import Pendulum, VectorEnv
+from apaa_jax.loop import NonFiniteError, train
+from apaa_jax.trainer import Trainer, check_memory
+
+
+@pytest.fixture(scope="module")
+def learned():
+    return train(build_config(dict(LEARN, algo="apaa")), write=False, progress=False)
+
+
+def random_policy_returns(episodes=64, seed=0):
+    env = VectorEnv(Pendulum(), episode_length=200)
+
+    @jax.jit
+    def rollout(key):
+        k_reset, k_act = jax.random.split(key)
+        state = env.reset(jax.random.split(k_reset, episodes))
+
+        def step(state, k):
+            action = jax.random.uniform(k, (episodes, 1), minval=-1.0, maxval=1.0)
+            state, tr, _ = env.step(state, action, auto_reset=False)
+            return state, tr.reward
+        _, rewards = jax.lax.scan(step, state, jax.random.split(k_act, 200))
+        return rewards.sum(0)
+
+    return np.asarray(rollout(jax.random.PRNGKey(seed)))
+
+
+def test_apaa_learns_pendulum_beyond_any_random_policy(learned):
+    random_returns = random_policy_returns()
+    assert random_returns.max() < LEARNED_RETURN, random_returns.max()  # the bar means something
+    final = learned.rows[-1]["eval_return_mean"]
+    assert final > LEARNED_RETURN, [r["eval_return_mean"] for r in learned.rows]
+
+
+def test_each_jitted_function_is_traced_once_over_a_multi_epoch_run(learned):
+    assert len(learned.rows) == 4
+    assert learned.trainer.trace_counts == {"run_epoch": 1, "evaluate": 1}
+
+
+def test_rows_carry_the_documented_metrics(learned):
+    row = learned.rows[-1]
+    for key in ("env_steps", "wall_s", "eval_return", "eval_return_mean", "critic_loss", "actor_loss", "gate",
+                "lam", "k", "value_bias", "env_steps_per_s"):
+        assert key in row, key
+    assert row["env_steps"] == 8000 and len(row["eval_return"]) == 1
+    assert 0.0 < row["k"] < 1.0 and 0.0 < row["gate"] < 1.0 and 0.0 < row["lam"] < 1.0
+    # pendulum episodes (200 steps) are shorter than the horizon γ^h < 1e-2 (h = 459): no exact G_t
+    assert row["value_bias"] == [None] or np.isnan(row["value_bias"][0])
+
+
+def test_warmup_steps_do_no_update():
+    cfg = build_config(dict(TINY, total_steps=300, warmup_steps=200, eval_every=100))
+    rows = train(cfg, write=False, progress=False).rows
+    assert [r["learning_iterations"] for r in rows] == [0, 1, 100]  # learning starts at env step 200
+
+
+def test_seed_i_of_a_multi_seed_run_equals_a_run_with_seed_plus_i():
+    base = dict(TINY, total_steps=150, warmup_steps=50, eval_every=150)
+    together = train(build_config(dict(base, seed=0, num_seeds=2)), write=False, progress=False).state.agent
+    alone = train(build_config(dict(base, seed=1, num_seeds=1)), write=False, progress=False).state.agent
+    for a, b in zip(jax.tree.leaves(together.actor_params), jax.tree.leaves(alone.actor_params)):
+        np.testing.assert_allclose(a[1], b[0], rtol=1e-4, atol=1e-5)
+    differs = [not np.allclose(a[0], a[1]) for a in jax.tree.leaves(together.actor_params)]
+    assert all(differs)  # the two seeds do not share a key
+
+
+def test_num_envs_fills_the_buffer_per_env():
+    cfg = build_config(dict(TINY, num_envs=4, total_steps=80, warmup_steps=40, eval_every=40))
+    result = train(cfg, write=False, progress=False)
+    assert int(result.state.buffer.size[0]) == 80 and int(result.state.env_steps) == 80
+
+
+class NanPendulum(Pendulum):
+    def step(self, state, action):
+        return super().step(state, action).replace(reward=jnp.full((), jnp.nan))
+
+
+@pytest.fixture
+def nan_env(monkeypatch):
+    spec = envs_module.EnvSpec("nan_pendulum", NanPendulum, 200, "pendulum with NaN rewards")
+    monkeypatch.setitem(envs_module._SPECS, "nan_pendulum", spec)
+    monkeypatch.setattr(envs_module, "ENV_NAMES", envs_module.ENV_NAMES + ("nan_pendulum",))
+
+
+def test_non_finite_loss_stops_with_the_step_and_keeps_the_log(nan_env, tmp_path):
+    from apaa_jax.train import main
+
+    run_dir = tmp_path / "run"
+    args = [f"{k}={v}" for k, v in TINY.items()] + ["env=nan_pendulum", "total_steps=600", "warmup_steps=300",
+                                                    "eval_every=200", f"run_dir={run_dir}"]
+    assert main(args) == 3
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["env_steps"] for r in rows] == [200]  # the warm-up epoch was logged, then the guard fired
+    assert rows[0]["learning_iterations"] == 0
+    cfg = build_config(args)
+    with pytest.raises(NonFiniteError, match="critic_loss.*400"):
+        train(cfg, write=False, progress=False)
+
+
+def test_buffers_that_cannot_fit_are_refused_naming_the_knobs():
+    cfg = build_config(dict(TINY, buffer_size=10**9, num_seeds=64))
+    with pytest.raises(ConfigError, match="buffer_size.*num_seeds"):
+        check_memory(cfg, 244, 17)
+    assert check_memory(build_config(TINY), 3, 1) == 5000 * (3 * 2 + 1 + 2) * 4
+
+
+def test_trainer_init_is_type_stable():
+    trainer = Trainer(build_config(dict(TINY, eval_every=10)))
+    state = trainer.init()
+    shapes = jax.tree.map(lambda x: (x.shape, x.dtype, getattr(x, "weak_type", False)), state)
+    state2, _ = trainer.run_epoch(state)
+    assert jax.tree.map(lambda x: (x.shape, x.dtype, getattr(x, "weak_type", False)), state2) == shapes
