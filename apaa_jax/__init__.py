@@ -20,6 +20,7 @@ __all__ = [
     "make_env",
     "Transition",
     "train",
+    "load_policy",
 ]
 
 
@@ -28,3 +29,10 @@ def train(cfg, **kwargs):
     from apaa_jax.loop import train as _train
 
     return _train(cfg, **kwargs)
+
+
+def load_policy(path, seed: int = 0):
+    """A jitted ``act(obs) -> action`` of a saved run's policy mean (see ``apaa_jax.evaluate.load_policy``)."""
+    from apaa_jax.evaluate import load_policy as _load_policy
+
+    return _load_policy(path, seed)

@@ -100,6 +100,14 @@ class TrainConfig:
     run_dir: str = _field("", "where the run writes; '' = runs/<env>-<algo>-<time>")
     overwrite: bool = _field(False, "allow writing into an existing non-empty run_dir")
     tensorboard: bool = _field(True, "write TensorBoard event files beside metrics.jsonl")
+    checkpoint_every: int = _field(100_000, "environment steps per seed between checkpoints in run_dir/checkpoints "
+                                            "(rounded up to whole evaluation periods); 0 = only at the end", low=0)
+    keep_checkpoints: int = _field(2, "newest checkpoints kept; an older one is deleted only once a newer one "
+                                      "is complete", low=1)
+    checkpoint_buffer: bool = _field(True, "save the replay buffers in checkpoints; false makes them much smaller "
+                                           "but resuming inexact (the buffers restart empty)")
+    resume: str = _field("", "run directory to continue from its newest valid checkpoint ('' = a new run); "
+                             "only total_steps and output keys may change")
     agent: AgentConfig = dataclasses.field(default_factory=AgentConfig, metadata=dict(doc="learner hyperparameters"))
 
     @property

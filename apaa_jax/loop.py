@@ -1,12 +1,18 @@
-"""The thin Python loop over jitted epochs: evaluate, log, stop on non-finite values.
+"""The thin Python loop over jitted epochs: evaluate, log, checkpoint, stop on non-finite values.
 
-``train(cfg)`` is what the CLI and the notebooks call.
+``train(cfg)`` is what the CLI and the notebooks call. With ``cfg.resume`` set it continues
+that run directory from its newest valid checkpoint (see ``apaa_jax.checkpoint``): the
+metrics file is cut back to the rows the checkpoint had seen, and the run then goes on
+exactly as the uninterrupted one would have.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import shutil
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -15,6 +21,7 @@ import jax
 import numpy as np
 import yaml
 
+from apaa_jax import checkpoint
 from apaa_jax.config import ConfigError, TrainConfig, config_to_dict
 from apaa_jax.logger import MetricsLogger, ProgressLine
 from apaa_jax.trainer import Trainer, TrainerState, check_memory
@@ -57,10 +64,31 @@ def prepare_run_dir(cfg: TrainConfig) -> Path:
             raise ConfigError(f"run_dir: {run_dir} already holds a run; pick another run_dir or pass overwrite=true")
         for name in ("metrics.jsonl",):
             (run_dir / name).unlink(missing_ok=True)
+        for name in (checkpoint.CHECKPOINT_DIR, checkpoint.SET_ASIDE_DIR):
+            shutil.rmtree(run_dir / name, ignore_errors=True)
     run_dir.mkdir(parents=True, exist_ok=True)
-    with (run_dir / "config.yaml").open("w") as fh:
-        yaml.safe_dump(config_to_dict(dataclasses.replace(cfg, run_dir=str(run_dir))), fh, sort_keys=False)
+    _write_config(run_dir, cfg)
     return run_dir
+
+
+def _write_config(run_dir: Path, cfg: TrainConfig) -> None:
+    with (run_dir / "config.yaml").open("w") as fh:
+        yaml.safe_dump(config_to_dict(dataclasses.replace(cfg, run_dir=str(run_dir), resume="")), fh,
+                       sort_keys=False)
+
+
+def _truncate_metrics(run_dir: Path, rows: int) -> None:
+    """Keep the first ``rows`` lines of metrics.jsonl, byte for byte (replaced atomically)."""
+    path = run_dir / "metrics.jsonl"
+    lines = path.read_bytes().split(b"\n")[:rows] if path.is_file() else []
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(b"".join(line + b"\n" for line in lines))
+    os.replace(tmp, path)
+
+
+def _checkpoint_period(cfg: TrainConfig) -> int:
+    """Epochs between checkpoints: ``checkpoint_every`` rounded up to whole epochs; 0 = only the last."""
+    return math.ceil(cfg.checkpoint_every / cfg.steps_per_epoch) if cfg.checkpoint_every else cfg.num_epochs
 
 
 def _seed_list(mask: np.ndarray) -> list[int]:
@@ -100,23 +128,45 @@ def _row(cfg: TrainConfig, epoch: int, env_steps: int, wall: float, train_s: flo
 
 def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = True, progress: bool = True,
           on_epoch: Callable[[dict[str, Any]], None] | None = None) -> TrainResult:
-    """Train ``cfg`` end to end; write ``config.yaml`` and ``metrics.jsonl`` unless ``write`` is false.
+    """Train ``cfg`` end to end; write ``config.yaml``, ``metrics.jsonl`` and checkpoints unless ``write`` is false.
 
-    Raises ``ConfigError`` before any compile or write if the buffers cannot fit the device,
-    and ``NonFiniteError`` (after logging the rows so far) if a loss or parameter is NaN/Inf.
+    With ``cfg.resume`` it continues that run directory instead (``run_dir`` must then be unset
+    or the same; ``wall_s`` goes on from the checkpoint's last row). Raises ``ConfigError``
+    before any write or epoch compile if the buffers cannot fit the device or the run cannot
+    be resumed, and ``NonFiniteError`` (after logging the rows so far) if a loss or parameter
+    is NaN/Inf.
     """
     start = time.perf_counter()
     trainer = Trainer(cfg)
     check_memory(cfg, trainer.env.obs_size, trainer.env.action_size)
-    path = None
-    if write:
-        path = prepare_run_dir(dataclasses.replace(cfg, run_dir=str(run_dir)) if run_dir else cfg)
+    if run_dir:
+        cfg = dataclasses.replace(cfg, run_dir=str(run_dir))
+    path, rows, first_epoch, state = None, [], 0, None
+    if cfg.resume:
+        resumed = checkpoint.resume(cfg, trainer)  # refuses before anything is written
+        rows, first_epoch, state = resumed.rows, resumed.meta["epoch"] + 1, resumed.state
+        start -= (rows[-1].get("wall_s") or 0.0) if rows else 0.0
+        if write:
+            path = resumed.run_dir
+            _truncate_metrics(path, len(rows))
+            _write_config(path, cfg)
+            checkpoint.set_aside_after(path, resumed.step)
+    elif write:
+        path = prepare_run_dir(cfg)
+    if state is None or state.buffer is None:
+        # Committed to the device as restored arrays are, so that a resumed run compiles the
+        # very same executable (committed and uncommitted inputs lower to different HLO).
+        fresh = jax.device_put(trainer.init(), jax.devices()[0])
+        if state is not None and first_epoch < cfg.num_epochs:
+            print("warning: the checkpoint holds no replay buffers (checkpoint_buffer=false); they restart "
+                  "empty, so this resume is not exact", file=sys.stderr)
+        state = fresh if state is None else state.replace(buffer=fresh.buffer)
     logger = MetricsLogger(path, cfg.tensorboard) if path else None
+    saver = checkpoint.Checkpoints(path, cfg.keep_checkpoints) if path else None
+    period = _checkpoint_period(cfg)
     bar = ProgressLine(cfg.num_epochs * cfg.steps_per_epoch) if progress else None
-    rows: list[dict[str, Any]] = []
-    state = trainer.init()
     try:
-        for epoch in range(cfg.num_epochs):
+        for epoch in range(first_epoch, cfg.num_epochs):
             t0 = time.perf_counter()
             state, summary = trainer.run_epoch(state)
             summary = jax.device_get(summary)
@@ -128,6 +178,9 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
             rows.append(row)
             if logger:
                 logger.write(row)
+            # After the row: a checkpoint's rows are all on disk. Saved synchronously (run_epoch donates the state).
+            if saver and ((epoch + 1) % period == 0 or epoch + 1 == cfg.num_epochs):
+                saver.save(trainer, state, epoch=epoch, rows=len(rows))
             if bar:
                 bar.update(env_steps, row["env_steps_per_s"], row["eval_return_mean"])
             if on_epoch:
@@ -137,6 +190,8 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
             bar.close()
         if logger:
             logger.close()
+        if saver:
+            saver.close()
     return TrainResult(state=state, rows=rows, run_dir=path, trainer=trainer)
 
 

@@ -2,6 +2,8 @@
 
 Every key of ``apaa_jax.config.TrainConfig`` can be set as ``key=value`` (nested keys as
 ``agent.alpha=0.2``); ``preset=paper`` or ``preset=fast`` applies a preset underneath.
+``resume=RUN_DIR`` continues a run from its newest checkpoint: its config.yaml is the base
+and the other keys given override it (only ``total_steps`` and output keys may change).
 Exit codes: 0 done, 2 bad configuration (nothing written), 3 a non-finite loss or parameter.
 """
 
@@ -10,7 +12,7 @@ from __future__ import annotations
 import sys
 from typing import Sequence
 
-from apaa_jax.config import ConfigError, available_presets, build_config, describe_fields
+from apaa_jax.config import ConfigError, available_presets, build_config, describe_fields, parse_overrides
 
 USAGE = """usage: python -m apaa_jax.train [key=value ...]
 
@@ -19,6 +21,7 @@ Examples:
   python -m apaa_jax.train                                   # hopper, small CPU budget
   python -m apaa_jax.train env=humanoid preset=paper num_seeds=10
   python -m apaa_jax.train env=ant agent.alpha=0.2 run_dir=runs/ant-alpha02
+  python -m apaa_jax.train resume=runs/ant-alpha02            # continue it after a crash
 
 Presets: {presets}
 Keys (type, default, meaning):
@@ -32,7 +35,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(USAGE.format(presets=", ".join(available_presets()), fields=describe_fields()))
         return 0
     try:
-        cfg = build_config(argv)
+        overrides = parse_overrides(argv)
+        if overrides.get("resume"):
+            from apaa_jax.checkpoint import resume_config  # the run's config.yaml under the overrides
+
+            cfg = resume_config(overrides)
+        else:
+            cfg = build_config(overrides)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -48,8 +57,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 3
     last = result.rows[-1] if result.rows else {}
+    final = last.get("eval_return_mean")  # None in a row read back from a resumed run's metrics.jsonl if NaN
     print(f"done: {last.get('env_steps', 0):,} env steps per seed, final eval return "
-          f"{last.get('eval_return_mean', float('nan')):.1f}; run directory {result.run_dir}")
+          f"{float('nan') if final is None else final:.1f}; run directory {result.run_dir}")
     return 0
 
 

@@ -1,5 +1,19 @@
 """Shared test settings: small networks and budgets on the cheap pendulum env."""
 
+import os
+import tempfile
+
+# One persistent XLA cache per test session, inherited by the subprocesses the tests start:
+# a program compiled by one test (or process) is not compiled again by the next.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="apaa-jax-xla-cache-"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+
+import jax  # noqa: E402  (after the environment, which jax reads at import)
+
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+
 TINY = {
     "env": "pendulum",
     "agent.hidden_sizes": "32,32",

@@ -1,0 +1,94 @@
+"""Use a saved run: ``load_policy(run_dir)`` and ``python -m apaa_jax.evaluate run_dir=DIR episodes=10``.
+
+Both read ``RUN_DIR/config.yaml`` and the newest valid checkpoint (without its replay
+buffers). The command prints each seed's mean return over ``episodes`` rollouts of the
+policy mean, run by the trainer's own evaluation with the keys of the checkpoint's last
+evaluation: with ``episodes`` equal to the run's ``eval_episodes`` it reproduces the
+``eval_return`` of the checkpoint's last metrics row. Exit codes: 0 done, 2 bad arguments
+or no usable checkpoint.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from apaa_jax.agents import AgentState
+from apaa_jax.checkpoint import Checkpoints, load_run_config
+from apaa_jax.config import ConfigError, config_from_dict, parse_overrides
+from apaa_jax.trainer import Trainer
+
+__all__ = ["load_run", "load_policy", "main"]
+
+USAGE = """usage: python -m apaa_jax.evaluate run_dir=DIR [episodes=10]
+
+Roll out the policy mean of every seed of a run's newest checkpoint and print the returns."""
+
+
+def load_run(run_dir: Path | str, **changes: Any) -> tuple[Trainer, AgentState, dict[str, Any]]:
+    """(trainer, agent states [S], checkpoint meta) of a run; ``changes`` override config keys."""
+    cfg = config_from_dict({**load_run_config(run_dir), "resume": "", **changes})
+    trainer = Trainer(cfg)
+    reader = Checkpoints(run_dir, write=False)
+    try:
+        state, meta = reader.restore_newest(trainer, buffer=False)
+    finally:
+        reader.close()
+    return trainer, state.agent, meta
+
+
+def load_policy(path: Path | str, seed: int = 0) -> Callable[[jax.Array], jax.Array]:
+    """A jitted ``act(obs) -> action``: the deterministic policy (its mean) of seed index ``seed``.
+
+    ``seed`` indexes the run's seeds (index i trained with seed ``cfg.seed + i``); the newest
+    valid checkpoint of run directory ``path`` is used. ``obs`` is one observation [obs_size]
+    or a batch [N, obs_size]; the action is in [-1, 1].
+    """
+    trainer, agents, _ = load_run(path)
+    if not 0 <= seed < trainer.cfg.num_seeds:
+        raise ValueError(f"seed: the run has seed indices 0..{trainer.cfg.num_seeds - 1}; got {seed}")
+    agent = jax.tree.map(lambda x: x[seed], agents)
+    policy = trainer.agent
+
+    @jax.jit
+    def act(agent: AgentState, obs: jax.Array) -> jax.Array:
+        obs = jnp.asarray(obs, jnp.float32)
+        batch = obs if obs.ndim > 1 else obs[None]
+        action = policy.act(agent, batch, jax.random.PRNGKey(0), True)
+        return action if obs.ndim > 1 else action[0]
+
+    return lambda obs: act(agent, obs)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if any(a in ("-h", "--help", "help") for a in argv):
+        print(USAGE)
+        return 0
+    try:
+        args = parse_overrides(argv)
+        unknown = set(args) - {"run_dir", "episodes"}
+        if unknown or not args.get("run_dir"):
+            raise ConfigError(f"{', '.join(sorted(unknown)) or 'run_dir'}: expected run_dir=DIR [episodes=N]")
+        changes = {"eval_episodes": args["episodes"]} if "episodes" in args else {"eval_episodes": 10}
+        trainer, agents, meta = load_run(args["run_dir"], **changes)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    cfg = trainer.cfg
+    out = jax.device_get(trainer.evaluate(agents, trainer.eval_keys(meta["epoch"])))
+    print(f"{args['run_dir']}: checkpoint at {meta['env_steps']:,} env steps per seed, "
+          f"{cfg.eval_episodes} episodes per seed")
+    for i, (mean, episodes) in enumerate(zip(out["eval_return"], out["episode_returns"])):
+        print(f"seed {cfg.seed + i}: return {mean:.3f} (std {np.std(episodes):.3f})")
+    print(f"mean over {cfg.num_seeds} seed(s): {float(np.mean(out['eval_return'])):.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,259 @@
+"""Checkpoints and exact resume: kill and resume, damaged checkpoints, refusals, saved policies.
+
+Every run is the same small pendulum config (10 epochs of 200 steps, a checkpoint every
+2 epochs, 3 kept). Training runs go through the CLI in subprocesses that share a
+persistent XLA compilation cache, so only the first one pays the full compile (a resumed
+run must hit it too: it runs the very same executable as the uninterrupted one).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+import yaml
+
+from apaa_jax import checkpoint
+from apaa_jax.checkpoint import Checkpoints
+from apaa_jax.config import ConfigError, build_config
+from apaa_jax.trainer import Trainer
+from apaa_jax.train import main as train_main
+
+ARGS = ["env=pendulum", "agent.hidden_sizes=32,32", "batch_size=64", "buffer_size=5000", "total_steps=2000",
+        "eval_every=200", "eval_episodes=2", "warmup_steps=300", "checkpoint_every=400", "keep_checkpoints=3",
+        "tensorboard=false"]
+FINAL = 2000
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    """Subprocess environment: CPU and a persistent compilation cache (conftest's session one if set)."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    env.setdefault("JAX_COMPILATION_CACHE_DIR", str(tmp_path_factory.mktemp("xla-cache")))
+    env.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    return env
+
+
+def cli(env, *args, module="apaa_jax.train", timeout=300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", module, *args], env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def reference(env, tmp_path_factory) -> Path:
+    """One uninterrupted run, shared by every test (none of them may change it)."""
+    run_dir = tmp_path_factory.mktemp("reference") / "run"
+    proc = cli(env, *ARGS, f"run_dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr
+    return run_dir
+
+
+def copy_run(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def rows(run_dir: Path) -> list[dict]:
+    """metrics.jsonl without the wall-clock and throughput fields."""
+    with (run_dir / "metrics.jsonl").open() as fh:
+        return [{k: v for k, v in json.loads(line).items() if k != "wall_s" and not k.endswith("_per_s")}
+                for line in fh]
+
+
+def restore(run_dir: Path, step: int = FINAL):
+    cfg = build_config(ARGS)
+    reader = Checkpoints(run_dir, write=False)
+    try:
+        return reader.restore(step, Trainer(cfg))
+    finally:
+        reader.close()
+
+
+def assert_same_final_state(run_dir: Path, reference: Path) -> None:
+    (state, meta), (want, want_meta) = restore(run_dir), restore(reference)
+    assert (meta["epoch"], meta["rows"]) == (want_meta["epoch"], want_meta["rows"]) == (9, 10)
+    assert jax.tree.structure(state) == jax.tree.structure(want)
+    for (path, x), (_, y) in zip(jax.tree_util.tree_flatten_with_path(state)[0],
+                                 jax.tree_util.tree_flatten_with_path(want)[0]):
+        assert x.dtype == y.dtype and np.array_equal(np.asarray(x), np.asarray(y)), jax.tree_util.keystr(path)
+
+
+def snapshot(root: Path) -> dict[str, str]:
+    """Every path under ``root`` with the sha256 of each file: compares a directory byte for byte."""
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "dir"
+            for p in sorted(root.rglob("*"))}
+
+
+def steps(run_dir: Path) -> list[str]:
+    return sorted(p.name for p in (run_dir / "checkpoints").iterdir())
+
+
+# --------------------------------------------------------------------------- (1) kill and resume
+
+
+@pytest.mark.parametrize("kill_at, after_rows", [(400, 3), (1200, 0)],
+                         ids=["after-the-row-past-checkpoint-400", "as-soon-as-checkpoint-1200-exists"])
+def test_killed_run_resumes_bit_identically(env, reference, tmp_path, kill_at, after_rows):
+    run_dir = tmp_path / "run"
+    with (tmp_path / "stderr.txt").open("w") as err:
+        proc = subprocess.Popen([sys.executable, "-m", "apaa_jax.train", *ARGS, f"run_dir={run_dir}"],
+                                env=env, stdout=subprocess.DEVNULL, stderr=err)
+        metrics, deadline = run_dir / "metrics.jsonl", time.monotonic() + 300
+        while proc.poll() is None and time.monotonic() < deadline:
+            seen = metrics.read_bytes().count(b"\n") if metrics.is_file() else 0
+            if (run_dir / "checkpoints" / str(kill_at)).is_dir() and seen >= after_rows:
+                proc.send_signal(signal.SIGKILL)
+                break
+            time.sleep(0.005)
+        assert proc.wait(timeout=60) == -signal.SIGKILL, "the run ended before it could be killed"
+    assert not (run_dir / "checkpoints" / str(FINAL)).exists()
+
+    resumed = cli(env, f"resume={run_dir}")
+    assert resumed.returncode == 0, resumed.stderr
+    assert rows(run_dir) == rows(reference)
+    assert_same_final_state(run_dir, reference)
+    assert steps(run_dir) == steps(reference) == ["1200", "1600", "2000"]  # no half-written save left
+
+
+# --------------------------------------------------------------------------- (2) damaged checkpoints
+
+
+def truncate_files(directory: Path) -> None:
+    for path in directory.rglob("*"):
+        if path.is_file():
+            path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+def flip_a_bit(directory: Path) -> None:
+    """One flipped bit in the largest array file: damage that only the checksum sees."""
+    data = max((p for p in directory.rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
+    damaged = bytearray(data.read_bytes())
+    damaged[len(damaged) // 2] ^= 0x01
+    data.write_bytes(bytes(damaged))
+
+
+def test_interrupted_save_and_damaged_checkpoint_fall_back(env, reference, tmp_path):
+    run_dir = copy_run(reference, tmp_path / "run")
+    ckpts = run_dir / "checkpoints"
+    (ckpts / "2000").rename(ckpts / "2000.orbax-checkpoint-tmp")  # a save cut off half-way ...
+    truncate_files(ckpts / "2000.orbax-checkpoint-tmp")
+    flip_a_bit(ckpts / "1600" / "state")  # ... and a complete checkpoint damaged afterwards
+
+    resumed = cli(env, f"resume={run_dir}")
+    assert resumed.returncode == 0, resumed.stderr
+    assert "checkpoints/1600 is damaged: its arrays fail their checksum" in resumed.stderr
+    assert "checkpoints/2000" not in resumed.stderr  # never considered
+    assert rows(run_dir) == rows(reference)
+    assert_same_final_state(run_dir, reference)
+    assert steps(run_dir) == ["1200", "1600", "2000"]  # the temporary directory is gone
+    assert [p.name.split("-")[0] for p in (run_dir / "corrupt_checkpoints").iterdir()] == ["1600"]
+
+
+def test_truncated_newest_checkpoint_is_skipped(reference, tmp_path, capsys):
+    run_dir = copy_run(reference, tmp_path / "run")
+    truncate_files(run_dir / "checkpoints" / "2000")
+    reader = Checkpoints(run_dir, write=False)
+    try:
+        _, meta = reader.restore_newest(Trainer(build_config(ARGS)), buffer=False)
+    finally:
+        reader.close()
+    assert meta["env_steps"] == 1600
+    assert "checkpoints/2000 is damaged" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- (3) refusals
+
+
+@pytest.fixture
+def refused(reference, tmp_path, capsys):
+    """Run the CLI in-process on a copy of the reference; check exit 2 and an untouched directory."""
+    run_dir = copy_run(reference, tmp_path / "run")
+
+    def run(*args, edit=None) -> str:
+        if edit:
+            edit(run_dir)
+        before = snapshot(run_dir)
+        capsys.readouterr()
+        assert train_main([a.format(run_dir=run_dir) for a in args]) == 2
+        assert snapshot(run_dir) == before
+        return capsys.readouterr().err
+
+    return run
+
+
+def test_refuses_a_changed_computation(refused):
+    err = refused("resume={run_dir}", "agent.alpha=0.2", "eval_every=400")
+    assert "agent.alpha (saved 0.1, asked 0.2)" in err and "eval_every" in err
+
+
+def test_refuses_an_existing_run_dir(refused):
+    assert "already holds a run" in refused(*ARGS, "run_dir={run_dir}")
+
+
+def test_refuses_a_checkpoint_of_another_shape(refused):
+    def edit(run_dir):
+        path = run_dir / "config.yaml"
+        cfg = yaml.safe_load(path.read_text())
+        cfg["agent"]["hidden_sizes"] = [64, 64]
+        path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+
+    err = refused("resume={run_dir}", edit=edit)
+    assert "holds env=pendulum algo=apaa" in err and "hidden_sizes=32,32" in err and "hidden_sizes=64,64" in err
+
+
+def test_resume_checks_total_steps_and_reads_only(reference, tmp_path):
+    """Raising total_steps may resume; going below the newest checkpoint may not; neither writes."""
+    run_dir = copy_run(reference, tmp_path / "run")
+    before = snapshot(run_dir)
+    cfg = checkpoint.resume_config({"resume": str(run_dir), "total_steps": "3000"})
+    resumed = checkpoint.resume(cfg, Trainer(cfg))
+    assert (resumed.step, len(resumed.rows), resumed.state.buffer is not None) == (FINAL, 10, True)
+    low = dataclasses.replace(cfg, total_steps=1000)
+    with pytest.raises(ConfigError, match="total_steps"):
+        checkpoint.resume(low, Trainer(low))
+    assert snapshot(run_dir) == before
+
+
+def test_checkpoint_without_buffers_restores_empty_buffers(reference, tmp_path):
+    cfg = build_config(ARGS + ["checkpoint_buffer=false"])
+    trainer = Trainer(cfg)
+    state, _ = restore(reference)
+    saver = Checkpoints(tmp_path, keep=1)
+    saver.save(trainer, state, epoch=9, rows=10)
+    saver.close()
+    assert not (tmp_path / "checkpoints" / str(FINAL) / "buffer").exists()
+    reader = Checkpoints(tmp_path, write=False)
+    restored, meta = reader.restore_newest(trainer)
+    reader.close()
+    assert restored.buffer is None and meta["buffer"] is False
+    assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(restored.agent), jax.tree.leaves(state.agent)))
+
+
+# --------------------------------------------------------------------------- (4) the saved policy
+
+
+def test_load_policy_and_evaluate(env, reference):
+    import apaa_jax
+
+    act = apaa_jax.load_policy(reference)
+    one, batch = np.asarray(act(np.zeros(3, np.float32))), np.asarray(act(np.ones((5, 3), np.float32)))
+    assert one.shape == (1,) and batch.shape == (5, 1)
+    assert np.all(np.isfinite(batch)) and np.all(np.abs(batch) <= 1.0)
+    with pytest.raises(ValueError, match="seed"):
+        apaa_jax.load_policy(reference, seed=1)
+
+    proc = cli(env, f"run_dir={reference}", "episodes=2", module="apaa_jax.evaluate")
+    assert proc.returncode == 0, proc.stderr
+    last = rows(reference)[-1]
+    assert f"seed 0: return {last['eval_return'][0]:.3f}" in proc.stdout  # the run's last evaluation again
