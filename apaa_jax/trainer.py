@@ -5,7 +5,7 @@ steps. Each iteration, for every seed at once (the seed axis is vmapped): act in
 seed's envs (uniform random during warm-up), step them, store the transitions in the
 seed's ring buffer, then — once warm-up is over — run ``updates_per_step`` gradient
 iterations, each on a fresh uniform batch. ``evaluate`` is a second jitted function that
-rolls out the policy mean. The Python loop in ``apaa_jax.run`` only evaluates, logs and
+rolls out the policy mean. The Python loop in ``apaa_jax.loop`` only evaluates, logs and
 checkpoints between epochs; both functions compile once per run (the carried state is
 type-stable and donated, so the buffers are updated in place).
 """
