@@ -26,11 +26,14 @@ __all__ = [
     "apaa_critic_loss",
     "apaa_actor_loss",
     "td_critic_loss",
+    "twin_critic_loss",
     "ddpg_target",
+    "td3_target_action",
     "td3_target",
     "sac_target",
     "deterministic_actor_loss",
     "sac_actor_loss",
+    "brac_actor_loss",
     "sac_alpha_loss",
     "gaussian_kl",
     "gaussian_log_prob",
@@ -112,38 +115,78 @@ def apaa_actor_loss(q1: Array, q2: Array, gate: Array, lam: Array, logp: Array, 
     return -jnp.mean(pairwise_q(q1, q2, gate) - alpha * (lam + k) * logp)
 
 
+# --------------------------------------------------------------------------- baselines (SPEC §6)
+
+
+def twin_critic_loss(q1: Array, q2: Array, target: Array) -> Array:
+    """Twin-critic regression of TD3 / SAC: ½(Q1 − sg(y))² + ½(Q2 − sg(y))², each averaged over the batch.
+
+    Both critics regress on the same target (Fujimoto et al. 2018, Algorithm 1; Haarnoja et al. 2018, Eq. 5).
+    """
+    return td_critic_loss(q1, target) + td_critic_loss(q2, target)
+
+
 def ddpg_target(reward: Array, discount: Array, q_next: Array) -> Array:
-    """DDPG target y = r + discount·Q'(s', π'(s'))."""
+    """DDPG target y = r + discount·Q'(s', π'(s')) (Lillicrap et al. 2015, Algorithm 1)."""
+    chex.assert_rank([reward, discount, q_next], 1)
     chex.assert_equal_shape([reward, discount, q_next])
     return reward + discount * q_next
 
 
+def td3_target_action(action_next: Array, noise: Array, noise_clip: Array) -> Array:
+    """TD3 target policy smoothing ã' = clip(π'(s') + clip(ε, −c, c), −1, 1) (Fujimoto et al. 2018, Eq. 15).
+
+    ``action_next`` is π'(s') [..., A]; ``noise`` is ε ~ N(0, σ̃²) already drawn and scaled, of the
+    same shape; ``noise_clip`` is the scalar c. Actions are bounded in [−1, 1].
+    """
+    chex.assert_equal_shape([action_next, noise])
+    chex.assert_rank(noise_clip, 0)
+    return jnp.clip(action_next + jnp.clip(noise, -noise_clip, noise_clip), -1.0, 1.0)
+
+
 def td3_target(reward: Array, discount: Array, q1_next: Array, q2_next: Array) -> Array:
-    """TD3 clipped double-Q target y = r + discount·min(Q'1, Q'2)(s', ã'), ã' the smoothed target action."""
+    """TD3 clipped double-Q target y = r + discount·min(Q'1, Q'2)(s', ã') (Fujimoto et al. 2018, Eq. 10),
+    ã' the smoothed target action of ``td3_target_action``."""
+    chex.assert_equal_shape([q1_next, q2_next])
     return ddpg_target(reward, discount, jnp.minimum(q1_next, q2_next))
 
 
 def sac_target(reward: Array, discount: Array, q1_next: Array, q2_next: Array, logp_next: Array, alpha: Array) -> Array:
-    """SAC soft target y = r + discount·[min(Q'1, Q'2)(s',a') − α·log π(a'|s')], α a scalar."""
+    """SAC soft target y = r + discount·[min(Q'1, Q'2)(s',a') − α·log π(a'|s')], a' ~ π(·|s'), α a scalar
+    (Haarnoja et al. 2018b, Eq. 3 with the clipped double-Q of §5)."""
+    chex.assert_equal_shape([q1_next, q2_next, logp_next])
     chex.assert_rank(alpha, 0)
     return ddpg_target(reward, discount, jnp.minimum(q1_next, q2_next) - alpha * logp_next)
 
 
 def deterministic_actor_loss(q: Array) -> Array:
-    """DDPG / TD3 actor loss −mean Q(s, π(s))."""
+    """DDPG / TD3 actor loss −mean Q(s, π(s)) (Silver et al. 2014 deterministic policy gradient; TD3 uses Q1)."""
     chex.assert_rank(q, 1)
     return -jnp.mean(q)
 
 
 def sac_actor_loss(q: Array, logp: Array, alpha: Array) -> Array:
-    """SAC actor loss mean[α·log π(a|s) − Q(s,a)], a reparameterised, Q = min(Q1, Q2)."""
+    """SAC actor loss mean[α·log π(a|s) − Q(s,a)], a reparameterised, Q = min(Q1, Q2)
+    (Haarnoja et al. 2018b, Eq. 7)."""
+    chex.assert_rank([q, logp], 1)
     chex.assert_equal_shape([q, logp])
     chex.assert_rank(alpha, 0)
     return jnp.mean(alpha * logp - q)
 
 
+def brac_actor_loss(q: Array, logp: Array, alpha: Array, kl: Array, kl_weight: Array) -> Array:
+    """BRAC-style regularised SAC actor loss: ``sac_actor_loss`` + α_d·mean KL(π_θ(·|s) ‖ π_θ_old(·|s)).
+
+    SPEC §6 (the APAA paper's BRAC baseline, after Wu et al. 2019's policy regularisation);
+    ``kl`` [B] is per-state, e.g. from ``gaussian_kl``; ``kl_weight`` is the scalar α_d.
+    """
+    chex.assert_equal_shape([q, kl])
+    chex.assert_rank(kl_weight, 0)
+    return sac_actor_loss(q, logp, alpha) + kl_weight * jnp.mean(kl)
+
+
 def sac_alpha_loss(log_alpha: Array, logp: Array, target_entropy: Array) -> Array:
-    """SAC-t temperature loss −mean[log α·sg(log π + H̄)].
+    """SAC-t temperature loss −mean[log α·sg(log π + H̄)] (Haarnoja et al. 2018b, Eq. 18, in log α).
 
     Gradient descent on log α raises α when the policy entropy −log π falls below the
     target H̄ and lowers it when the entropy is above.
@@ -164,6 +207,8 @@ def gaussian_kl(mean_p: Array, scale_p: Array, mean_q: Array, scale_q: Array) ->
     """Closed-form KL(N(μp, σp) ‖ N(μq, σq)) of diagonal Gaussians, summed over the last axis.
 
     KL = Σ [log σq/σp + (σp² + (μp − μq)²) / (2σq²) − ½]; used by BRAC's policy regulariser.
+    KL is invariant under a shared bijection, so for the tanh-squashed head the KL of the
+    pre-tanh Gaussians is the KL of the squashed policies.
     """
     chex.assert_equal_shape([mean_p, scale_p, mean_q, scale_q])
     var_ratio = jnp.square(scale_p / scale_q)

@@ -7,13 +7,18 @@ from __future__ import annotations
 
 import types
 
-from apaa_jax.agents import apaa
+from apaa_jax.agents import apaa, brac, ddpg, sac, sac_t, td3
 from apaa_jax.agents.common import AgentState
 
 __all__ = ["ALGORITHMS", "get_agent", "AgentState"]
 
 _REGISTRY: dict[str, types.ModuleType] = {
     "apaa": apaa,
+    "ddpg": ddpg,
+    "td3": td3,
+    "sac": sac,
+    "sac_t": sac_t,
+    "brac": brac,
 }
 ALGORITHMS = tuple(_REGISTRY)
 

@@ -13,7 +13,8 @@ from apaa_jax import losses
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import GaussianPolicy
 
-__all__ = ["AgentState", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "apply_adam"]
+__all__ = ["AgentState", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "apply_adam",
+           "tree_select"]
 
 Params = Any
 
@@ -56,6 +57,15 @@ def polyak(target: Params, online: Params, tau: float) -> Params:
     if tau == 1.0:
         return online
     return optax.incremental_update(online, target, tau)
+
+
+def tree_select(pred: jax.Array, on_true: Params, on_false: Params) -> Params:
+    """Leafwise ``jnp.where(pred, on_true, on_false)`` of two same-structured trees, ``pred`` a scalar.
+
+    The jit- and vmap-safe way to skip an update on some iterations (TD3's delayed actor):
+    both branches are computed and one is kept, with no Python branch on a traced value.
+    """
+    return jax.tree.map(lambda t, f: jnp.where(pred, t, f), on_true, on_false)
 
 
 def gaussian_policy(config: AgentConfig, action_size: int) -> GaussianPolicy:

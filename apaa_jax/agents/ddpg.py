@@ -1,0 +1,173 @@
+"""DDPG (Lillicrap et al. 2015) and the deterministic actor-critic family it heads (SPEC §6).
+
+A deterministic actor μ(s) = tanh(MLP(s)) (``DeterministicPolicy``) and Q critics, trained by
+the deterministic policy gradient −mean Q(s, μ(s)). One ``update`` is one iteration in the
+order of SPEC §4: critic step, actor step (on the critics just updated), target update.
+
+``DeterministicVariant`` names the three things TD3 (Fujimoto et al. 2018) adds, so TD3 is
+this module's update with them switched on (``apaa_jax.agents.td3``):
+
+- ``twin``: two critics (``TwinCritic``), the min of the target twins in the target
+  (clipped double Q); the actor follows Q1. Off: one ``Critic``.
+- ``smooth_target``: the target action is clip(μ'(s') + clip(ε, −c, c), −1, 1),
+  ε ~ N(0, ``target_noise``²), c = ``target_noise_clip``.
+- ``delay``: the actor step and every target update happen only on iterations with
+  ``steps % policy_delay == 0`` (the first iteration updates); the critics step on every
+  iteration. The skipped steps are computed and discarded (``tree_select``), which keeps
+  the update free of Python branches under ``jit`` and ``vmap``. ``actor_loss`` is the
+  loss computed this iteration, also on iterations whose actor step is discarded.
+
+Collection acts with clip(μ(s) + N(0, ``exploration_noise_std``²), −1, 1) (SPEC §1);
+evaluation with μ(s). ``q`` and ``q_value`` are Q for one critic, min(Q1, Q2) for twins (the
+value the algorithm bootstraps from).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from apaa_jax import losses
+from apaa_jax.agents.common import AgentState, adam, apply_adam, explore, polyak, tree_select
+from apaa_jax.config import AgentConfig
+from apaa_jax.networks import Critic, DeterministicPolicy, TwinCritic
+from apaa_jax.types import Transition
+
+__all__ = ["init", "act", "update", "q_value", "DeterministicVariant", "DDPG", "family_init", "family_update",
+           "family_q_value"]
+
+
+@dataclasses.dataclass(frozen=True)
+class DeterministicVariant:
+    """Which of TD3's three changes to DDPG are on (see the module docstring)."""
+
+    twin: bool = False
+    smooth_target: bool = False
+    delay: bool = False
+
+
+DDPG = DeterministicVariant()
+
+
+def _nets(variant: DeterministicVariant, config: AgentConfig, action_size: int) -> tuple[nn.Module, nn.Module]:
+    critic = (TwinCritic if variant.twin else Critic)(config.hidden_sizes, config.critic_layer_norm)
+    return DeterministicPolicy(config.hidden_sizes, action_size), critic
+
+
+def _critic_qs(variant: DeterministicVariant, critic: nn.Module, params, obs, action) -> tuple[jax.Array, ...]:
+    """Every critic's Q(s, a) as a tuple: (Q,) or (Q1, Q2)."""
+    q = critic.apply(params, obs, action)
+    return tuple(q) if variant.twin else (q,)
+
+
+def _value(qs: tuple[jax.Array, ...]) -> jax.Array:
+    """The value estimate: Q, or min(Q1, Q2) for twins."""
+    return jnp.minimum(*qs) if len(qs) == 2 else qs[0]
+
+
+def family_init(variant: DeterministicVariant, key: jax.Array, obs_size: int, action_size: int,
+                config: AgentConfig) -> AgentState:
+    """Fresh actor and critic(s), targets equal to the online networks, Adam states, 0 iterations done."""
+    actor, critic = _nets(variant, config, action_size)
+    k_actor, k_critic = jax.random.split(key)
+    obs = jnp.zeros((1, obs_size), jnp.float32)
+    actor_params = actor.init(k_actor, obs)
+    critic_params = critic.init(k_critic, obs, jnp.zeros((1, action_size), jnp.float32))
+    return AgentState(
+        actor_params=actor_params,
+        target_actor_params=actor_params,
+        critic_params=critic_params,
+        target_critic_params=critic_params,
+        actor_opt_state=adam(config.actor_lr).init(actor_params),
+        critic_opt_state=adam(config.critic_lr).init(critic_params),
+        extra_params={},
+        extra_opt_state=(),
+        steps=jnp.zeros((), jnp.int32),
+        config=config,
+        obs_size=obs_size,
+        action_size=action_size,
+    )
+
+
+def act(state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
+    """μ(s) if ``deterministic``, else clip(μ(s) + ε_x, −1, 1), ε_x ~ N(0, exploration_noise_std²)."""
+    action = DeterministicPolicy(state.config.hidden_sizes, state.action_size).apply(state.actor_params, obs)
+    if deterministic:
+        return action
+    return explore(action, key, state.config.exploration_noise_std)
+
+
+def family_q_value(variant: DeterministicVariant, state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
+    """The value estimate Q(s, a) (min(Q1, Q2) for twins) of the online critic(s)."""
+    _, critic = _nets(variant, state.config, state.action_size)
+    return _value(_critic_qs(variant, critic, state.critic_params, obs, action))
+
+
+def family_update(variant: DeterministicVariant, state: AgentState, batch: Transition,
+                  key: jax.Array) -> tuple[AgentState, dict[str, jax.Array]]:
+    """One iteration on a batch [B]: critic step, actor step, target update (each gated as ``variant`` says)."""
+    cfg = state.config
+    actor, critic = _nets(variant, cfg, state.action_size)
+
+    # Target: y = r + γ(1 − terminal)·Q'(s', ã'), min over twin target critics.
+    action_n = actor.apply(state.target_actor_params, batch.next_obs)
+    if variant.smooth_target:
+        noise = cfg.target_noise * jax.random.normal(key, action_n.shape, action_n.dtype)
+        action_n = losses.td3_target_action(action_n, noise, jnp.float32(cfg.target_noise_clip))
+    q_n = _critic_qs(variant, critic, state.target_critic_params, batch.next_obs, action_n)
+    discount = cfg.discount * (1.0 - batch.terminal)
+    target = losses.td3_target(batch.reward, discount, *q_n) if variant.twin else losses.ddpg_target(
+        batch.reward, discount, *q_n)
+
+    def critic_loss_fn(critic_params):
+        qs = _critic_qs(variant, critic, critic_params, batch.obs, batch.action)
+        loss = losses.twin_critic_loss(*qs, target) if variant.twin else losses.td_critic_loss(*qs, target)
+        return loss, _value(qs)
+
+    critic_params, critic_opt_state, critic_loss, q = apply_adam(
+        cfg.critic_lr, critic_loss_fn, state.critic_params, state.critic_opt_state)
+
+    def actor_loss_fn(actor_params):
+        qs = _critic_qs(variant, critic, critic_params, batch.obs, actor.apply(actor_params, batch.obs))
+        return losses.deterministic_actor_loss(qs[0]), ()  # Q, or Q1 for twins (TD3)
+
+    actor_params, actor_opt_state, actor_loss, _ = apply_adam(
+        cfg.actor_lr, actor_loss_fn, state.actor_params, state.actor_opt_state)
+    target_actor_params = polyak(state.target_actor_params, actor_params, cfg.tau_actor)
+    target_critic_params = polyak(state.target_critic_params, critic_params, cfg.tau_critic)
+
+    if variant.delay:
+        on = state.steps % cfg.policy_delay == 0
+        actor_params = tree_select(on, actor_params, state.actor_params)
+        actor_opt_state = tree_select(on, actor_opt_state, state.actor_opt_state)
+        target_actor_params = tree_select(on, target_actor_params, state.target_actor_params)
+        target_critic_params = tree_select(on, target_critic_params, state.target_critic_params)
+
+    new_state = state.replace(
+        actor_params=actor_params,
+        target_actor_params=target_actor_params,
+        critic_params=critic_params,
+        target_critic_params=target_critic_params,
+        actor_opt_state=actor_opt_state,
+        critic_opt_state=critic_opt_state,
+        steps=state.steps + 1,
+    )
+    return new_state, dict(critic_loss=critic_loss, actor_loss=actor_loss, q=jnp.mean(q))
+
+
+def init(key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> AgentState:
+    """DDPG: one critic, a deterministic actor."""
+    return family_init(DDPG, key, obs_size, action_size, config)
+
+
+def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentState, dict[str, jax.Array]]:
+    """One DDPG iteration: y = r + γ(1 − terminal)·Q'(s', μ'(s')); critic, actor, targets."""
+    return family_update(DDPG, state, batch, key)
+
+
+def q_value(state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
+    """Q(s, a) of the online critic."""
+    return family_q_value(DDPG, state, obs, action)

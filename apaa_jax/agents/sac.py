@@ -1,0 +1,198 @@
+"""SAC (Haarnoja et al. 2018) with a fixed temperature, and the SAC family's shared update (SPEC §6).
+
+The policy is the Gaussian head of SPEC §1 (``GaussianPolicy``: tanh mean, softplus scale +
+``min_scale``, not squashed unless ``config.squash``), the critics are twins (``TwinCritic``)
+regressed on the soft clipped double-Q target
+
+    y = r + γ(1 − terminal)·[min(Q'1, Q'2)(s', a') − α·log π_θ'(a'|s')],  a' ~ π_θ'(·|s'),
+
+and the actor minimises mean[α·log π_θ(a|s) − min(Q1, Q2)(s, a)], a reparameterised, on the
+critics just updated. One ``update`` is one iteration in the order of SPEC §4: critic step,
+actor step, temperature step (if any), target update.
+
+``SacVariant`` holds the hooks by which SAC-t (``sac_t``: learned α) and BRAC (``brac``: a KL
+term in the actor loss) differ from SAC; each of those modules is this update with its hooks.
+Collection samples a ~ π_θ(·|s) and adds exploration noise (``explore``), as APAA does;
+evaluation acts with the mean. ``q`` and ``q_value`` are min(Q1, Q2).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from apaa_jax import losses
+from apaa_jax.agents.common import (AgentState, adam, apply_adam, explore, gaussian_policy, polyak,
+                                    sample_gaussian)
+from apaa_jax.config import AgentConfig
+from apaa_jax.networks import TwinCritic
+from apaa_jax.types import Transition
+
+__all__ = ["init", "act", "update", "q_value", "SacVariant", "SAC", "family_init", "family_update",
+           "sac_actor_objective"]
+
+Params = Any
+Metrics = dict[str, jax.Array]
+
+
+def _no_extra(config: AgentConfig) -> tuple[Params, optax.OptState]:
+    return {}, ()
+
+
+def fixed_temperature(state: AgentState) -> jax.Array:
+    """α = ``config.alpha`` (SAC, BRAC)."""
+    return jnp.asarray(state.config.alpha, jnp.float32)
+
+
+def sac_actor_objective(config: AgentConfig, q: jax.Array, logp: jax.Array, alpha: jax.Array,
+                        policy: tuple[jax.Array, jax.Array], old_policy: tuple[jax.Array, jax.Array]
+                        ) -> tuple[jax.Array, Metrics]:
+    """SAC's actor loss (``losses.sac_actor_loss``); ``policy`` and ``old_policy`` (mean, scale) unused."""
+    return losses.sac_actor_loss(q, logp, alpha), {}
+
+
+def _keep_extra(state: AgentState, logp: jax.Array) -> tuple[Params, optax.OptState, Metrics]:
+    return state.extra_params, state.extra_opt_state, {}
+
+
+@dataclasses.dataclass(frozen=True)
+class SacVariant:
+    """How a member of the SAC family differs from SAC.
+
+    - ``init_extra(config) -> (extra_params, extra_opt_state)``: what it learns besides actor and critics.
+    - ``temperature(state) -> α``: the scalar temperature used by this iteration's target and actor loss.
+    - ``actor_loss(config, q, logp, alpha, policy, old_policy) -> (loss, metrics)``: q = min(Q1, Q2)(s, a)
+      and logp = log π_θ(a|s) [B] at the reparameterised a; ``policy`` = (mean, scale) of π_θ(·|s),
+      differentiable; ``old_policy`` = (mean, scale) of the actor before this update, held constant.
+    - ``update_extra(state, logp) -> (extra_params, extra_opt_state, metrics)``: after the actor step,
+      with this iteration's actor log π (held constant).
+    Every metrics dict must have the same keys on every iteration.
+    """
+
+    init_extra: Callable[[AgentConfig], tuple[Params, optax.OptState]] = _no_extra
+    temperature: Callable[[AgentState], jax.Array] = fixed_temperature
+    actor_loss: Callable[..., tuple[jax.Array, Metrics]] = sac_actor_objective
+    update_extra: Callable[[AgentState, jax.Array], tuple[Params, optax.OptState, Metrics]] = _keep_extra
+
+
+SAC = SacVariant()
+
+
+def _nets(config: AgentConfig, action_size: int):
+    return gaussian_policy(config, action_size), TwinCritic(config.hidden_sizes, config.critic_layer_norm)
+
+
+def family_init(variant: SacVariant, key: jax.Array, obs_size: int, action_size: int,
+                config: AgentConfig) -> AgentState:
+    """Fresh policy and twin critics, targets equal to the online networks, Adam states, the variant's extras."""
+    extra_params, extra_opt_state = variant.init_extra(config)  # first: it may reject the config
+    actor, critic = _nets(config, action_size)
+    k_actor, k_critic = jax.random.split(key)
+    obs = jnp.zeros((1, obs_size), jnp.float32)
+    actor_params = actor.init(k_actor, obs)
+    critic_params = critic.init(k_critic, obs, jnp.zeros((1, action_size), jnp.float32))
+    return AgentState(
+        actor_params=actor_params,
+        target_actor_params=actor_params,
+        critic_params=critic_params,
+        target_critic_params=critic_params,
+        actor_opt_state=adam(config.actor_lr).init(actor_params),
+        critic_opt_state=adam(config.critic_lr).init(critic_params),
+        extra_params=extra_params,
+        extra_opt_state=extra_opt_state,
+        steps=jnp.zeros((), jnp.int32),
+        config=config,
+        obs_size=obs_size,
+        action_size=action_size,
+    )
+
+
+def act(state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
+    """The policy mean (tanh of it if squashed) if ``deterministic``, else a sample plus exploration noise."""
+    cfg = state.config
+    mean, scale = gaussian_policy(cfg, state.action_size).apply(state.actor_params, obs)
+    if deterministic:
+        return jnp.clip(jnp.tanh(mean) if cfg.squash else mean, -1.0, 1.0)
+    k_sample, k_noise = jax.random.split(key)
+    action, _ = sample_gaussian(mean, scale, k_sample, cfg.squash)
+    return explore(action, k_noise, cfg.exploration_noise_std)
+
+
+def q_value(state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
+    """min(Q1, Q2)(s, a) of the online critics, the value the SAC family bootstraps from."""
+    _, critic = _nets(state.config, state.action_size)
+    return jnp.minimum(*critic.apply(state.critic_params, obs, action))
+
+
+def family_update(variant: SacVariant, state: AgentState, batch: Transition,
+                  key: jax.Array) -> tuple[AgentState, Metrics]:
+    """One iteration on a batch [B]: critic step, actor step, ``variant.update_extra``, target update."""
+    cfg = state.config
+    actor, critic = _nets(cfg, state.action_size)
+    alpha = variant.temperature(state)
+    key_next, key_actor = jax.random.split(key)
+
+    # Soft clipped double-Q target from the target actor θ' and the target critics ω'.
+    mean_n, scale_n = actor.apply(state.target_actor_params, batch.next_obs)
+    action_n, logp_n = sample_gaussian(mean_n, scale_n, key_next, cfg.squash)
+    q1_n, q2_n = critic.apply(state.target_critic_params, batch.next_obs, action_n)
+    discount = cfg.discount * (1.0 - batch.terminal)
+    target = losses.sac_target(batch.reward, discount, q1_n, q2_n, logp_n, alpha)
+
+    def critic_loss_fn(critic_params):
+        q1, q2 = critic.apply(critic_params, batch.obs, batch.action)
+        return losses.twin_critic_loss(q1, q2, target), jnp.minimum(q1, q2)
+
+    critic_params, critic_opt_state, critic_loss, q = apply_adam(
+        cfg.critic_lr, critic_loss_fn, state.critic_params, state.critic_opt_state)
+
+    # π_θ_old(·|s), the actor before this update (BRAC's KL); dead code, removed by XLA, for the others.
+    old_policy = jax.lax.stop_gradient(actor.apply(state.actor_params, batch.obs))
+
+    def actor_loss_fn(actor_params):
+        mean, scale = actor.apply(actor_params, batch.obs)
+        action, logp = sample_gaussian(mean, scale, key_actor, cfg.squash)
+        q_pi = jnp.minimum(*critic.apply(critic_params, batch.obs, action))  # the critics just updated
+        loss, loss_metrics = variant.actor_loss(cfg, q_pi, logp, alpha, (mean, scale), old_policy)
+        return loss, (logp, scale, loss_metrics)
+
+    actor_params, actor_opt_state, actor_loss, (logp, scale, loss_metrics) = apply_adam(
+        cfg.actor_lr, actor_loss_fn, state.actor_params, state.actor_opt_state)
+    extra_params, extra_opt_state, extra_metrics = variant.update_extra(state, jax.lax.stop_gradient(logp))
+
+    new_state = state.replace(
+        actor_params=actor_params,
+        target_actor_params=polyak(state.target_actor_params, actor_params, cfg.tau_actor),
+        critic_params=critic_params,
+        target_critic_params=polyak(state.target_critic_params, critic_params, cfg.tau_critic),
+        actor_opt_state=actor_opt_state,
+        critic_opt_state=critic_opt_state,
+        extra_params=extra_params,
+        extra_opt_state=extra_opt_state,
+        steps=state.steps + 1,
+    )
+    metrics = dict(
+        critic_loss=critic_loss,
+        actor_loss=actor_loss,
+        q=jnp.mean(q),
+        logp=jnp.mean(logp),
+        policy_scale=jnp.mean(scale),
+        alpha=alpha,
+        **loss_metrics,
+        **extra_metrics,
+    )
+    return new_state, metrics
+
+
+def init(key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> AgentState:
+    """SAC: Gaussian policy, twin critics, fixed α."""
+    return family_init(SAC, key, obs_size, action_size, config)
+
+
+def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentState, Metrics]:
+    """One SAC iteration with the fixed temperature α = ``config.alpha``."""
+    return family_update(SAC, state, batch, key)

@@ -1,0 +1,336 @@
+"""The five baselines of SPEC §6 behind the agent interface: updates on random data, the
+properties that tell each algorithm apart, seeds under vmap, and learning on the pendulum."""
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import LEARN, LEARNED_RETURN
+
+from apaa_jax import losses
+from apaa_jax.agents import get_agent, sac_t
+from apaa_jax.agents.common import gaussian_policy, sample_gaussian
+from apaa_jax.config import AgentConfig
+from apaa_jax.networks import Critic, DeterministicPolicy, TwinCritic
+from apaa_jax.types import Transition
+
+OBS, ACT, B = 5, 2, 32
+# τ_a < 1 keeps a separate target actor, so the tests see its updates. Every test that can uses
+# this one config: each other config is another compile of every function it touches.
+CFG = AgentConfig(hidden_sizes=(32, 32), tau_actor=0.5)
+ALGOS = ("ddpg", "td3", "sac", "sac_t", "brac")
+SAC_KEYS = {"critic_loss", "actor_loss", "q", "logp", "policy_scale", "alpha"}
+METRIC_KEYS = {
+    "ddpg": {"critic_loss", "actor_loss", "q"},
+    "td3": {"critic_loss", "actor_loss", "q"},
+    "sac": SAC_KEYS,
+    "sac_t": SAC_KEYS | {"alpha_loss"},
+    "brac": SAC_KEYS | {"kl"},
+}
+
+
+def random_batch(key, batch=B):
+    k = jax.random.split(key, 5)
+    return Transition(
+        obs=jax.random.normal(k[0], (batch, OBS)),
+        action=jax.random.uniform(k[1], (batch, ACT), minval=-1, maxval=1),
+        reward=jax.random.normal(k[2], (batch,)),
+        next_obs=jax.random.normal(k[3], (batch, OBS)),
+        terminal=(jax.random.uniform(k[4], (batch,)) < 0.1).astype(jnp.float32),
+    )
+
+
+def leaves_close(a, b, **kw):
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_allclose(x, y, **kw)
+
+
+def leaves_equal(a, b):
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(x, y)
+
+
+def any_differs(a, b):
+    return any(not np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+# Everything runs jitted: op-by-op (eager) Flax init and updates cost seconds of per-op compiles.
+@functools.lru_cache(maxsize=None)
+def jitted(name, fn):
+    """The algorithm's ``fn`` under jit, compiled once per (name, fn) and static arguments."""
+    static = dict(init=(1, 2, 3), act=(3,)).get(fn, ())
+    return jax.jit(getattr(get_agent(name), fn), static_argnums=static)
+
+
+def init(name, cfg=CFG, seed=0):
+    """``init`` under CFG, then given ``cfg``: the variants tested here (target_noise, kl_weight, squash)
+    have CFG's parameter shapes, and compiling init again (threefry on CPU) costs seconds per config."""
+    state = jitted(name, "init")(jax.random.PRNGKey(seed), OBS, ACT, CFG)
+    shapes = jax.eval_shape(lambda k: get_agent(name).init(k, OBS, ACT, cfg), jax.random.PRNGKey(seed))
+    assert jax.tree.map(lambda x: (x.shape, x.dtype), shapes) == \
+        jax.tree.map(lambda x: (x.shape, x.dtype), state.replace(config=cfg))
+    return state.replace(config=cfg)
+
+
+def update(name, state, batch_seed=1, key_seed=2):
+    return jitted(name, "update")(state, random_batch(jax.random.PRNGKey(batch_seed)), jax.random.PRNGKey(key_seed))
+
+
+# --------------------------------------------------------------------------- every algorithm
+
+
+@pytest.mark.parametrize("name", ALGOS)
+def test_update_is_finite_changes_critics_and_keeps_metric_keys(name):
+    state = init(name)
+    new, metrics = update(name, state)
+    assert int(new.steps) == 1
+    # targets: ω' ← τ_c·ω + (1 − τ_c)·ω', θ' ← τ_a·θ + (1 − τ_a)·θ' (TD3 too: its first iteration updates)
+    polyak = lambda online, target, tau: jax.tree.map(lambda o, t: tau * o + (1 - tau) * t, online, target)  # noqa
+    leaves_close(new.target_critic_params, polyak(new.critic_params, state.target_critic_params, CFG.tau_critic),
+                 rtol=1e-6, atol=1e-7)
+    leaves_close(new.target_actor_params, polyak(new.actor_params, state.target_actor_params, CFG.tau_actor),
+                 rtol=1e-6, atol=1e-7)
+    assert any_differs(state.critic_params, new.critic_params)
+    assert any_differs(state.actor_params, new.actor_params)  # the first iteration updates the actor (TD3 too)
+    for leaf in jax.tree.leaves(new):
+        assert np.all(np.isfinite(leaf))
+    assert set(metrics) == METRIC_KEYS[name]
+    for key, value in metrics.items():
+        assert np.shape(value) == () and np.isfinite(value), key
+    # the same keys, shapes and dtypes on the next iteration (TD3: a non-actor iteration)
+    newer, metrics2 = update(name, new, 3, 4)
+    assert jax.tree.map(lambda x: (x.shape, x.dtype), metrics2) == jax.tree.map(lambda x: (x.shape, x.dtype), metrics)
+    assert jax.tree.structure(newer) == jax.tree.structure(new)
+
+
+@pytest.mark.parametrize("name", ALGOS)
+def test_vmap_over_three_seeds_equals_separate_calls(name):
+    agent, seeds = get_agent(name), 3
+    keys = jax.random.split(jax.random.PRNGKey(7), seeds)
+    steps = jnp.arange(seeds, dtype=jnp.int32)  # per-seed counters: TD3's delay must follow each seed's own
+    singles = [jitted(name, "init")(k, OBS, ACT, CFG).replace(steps=t) for k, t in zip(keys, steps)]
+    states = jax.tree.map(lambda *x: jnp.stack(x), *singles)
+    # init traces under vmap too (it is not compiled: stacking the single inits above is what it returns)
+    vmapped_init = jax.eval_shape(jax.vmap(lambda k: agent.init(k, OBS, ACT, CFG)), keys)
+    assert jax.tree.map(lambda x: (x.shape, x.dtype), vmapped_init) == \
+        jax.tree.map(lambda x: (x.shape, x.dtype), states.replace(steps=jnp.zeros(seeds, jnp.int32)))
+    batches = jax.vmap(random_batch)(jax.random.split(jax.random.PRNGKey(8), seeds))
+    upd_keys = jax.random.split(jax.random.PRNGKey(9), seeds)
+    new, metrics = jax.jit(jax.vmap(agent.update))(states, batches, upd_keys)
+    take = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
+    for i in range(seeds):
+        ref, ref_metrics = jitted(name, "update")(singles[i], take(batches, i), upd_keys[i])
+        leaves_close(take(new, i), ref, rtol=2e-5, atol=2e-6)
+        leaves_close(take(metrics, i), ref_metrics, rtol=2e-5, atol=2e-6)
+    for i in range(1, seeds):  # no seed shares another's key
+        assert any_differs(take(new.critic_params, 0), take(new.critic_params, i))
+    if name == "td3":  # seed 1 is at an odd iteration: its actor step is skipped, the others' are not
+        assert any_differs(take(states.actor_params, 0), take(new.actor_params, 0))
+        leaves_equal(take(states.actor_params, 1), take(new.actor_params, 1))
+        assert any_differs(take(states.actor_params, 2), take(new.actor_params, 2))
+
+
+@pytest.mark.parametrize("name", ALGOS)
+def test_act_and_q_value(name):
+    state = init(name)
+    act = jitted(name, "act")
+    obs = 10 * jax.random.normal(jax.random.PRNGKey(3), (64, OBS))
+    a1, a2 = (act(state, obs, jax.random.PRNGKey(k), False) for k in (4, 5))
+    assert a1.shape == (64, ACT) and np.all(np.abs(a1) <= 1.0)
+    assert any_differs(a1, a2)  # exploration noise
+    d1, d2 = (act(state, obs, jax.random.PRNGKey(k), True) for k in (4, 5))
+    np.testing.assert_array_equal(d1, d2)
+    assert np.all(np.abs(d1) <= 1.0)
+    q = jitted(name, "q_value")(state, obs, a1)
+    assert q.shape == (64,) and np.all(np.isfinite(q))
+
+
+# --------------------------------------------------------------------------- DDPG and TD3
+
+
+def _adam_first_moment_matches(opt_state, grads):
+    """Adam's first moment after one step is (1 − b1)·g = 0.1·g."""
+    leaves_close(opt_state[0].mu, jax.tree.map(lambda g: 0.1 * g, grads), rtol=1e-4, atol=1e-8)
+
+
+def test_ddpg_has_one_critic_and_its_gradients_compose_the_losses():
+    state, batch = init("ddpg"), random_batch(jax.random.PRNGKey(1))
+    new, _ = update("ddpg", state)
+    critic, policy = Critic(CFG.hidden_sizes), DeterministicPolicy(CFG.hidden_sizes, ACT)
+    assert jax.tree.structure(state.critic_params) == jax.tree.structure(
+        jax.eval_shape(critic.init, jax.random.PRNGKey(0), batch.obs, batch.action))
+
+    @jax.jit
+    def reference_grads(state, new):
+        y = losses.ddpg_target(batch.reward, CFG.discount * (1 - batch.terminal),
+                               critic.apply(state.target_critic_params, batch.next_obs,
+                                            policy.apply(state.target_actor_params, batch.next_obs)))
+        g_critic = jax.grad(lambda p: losses.td_critic_loss(critic.apply(p, batch.obs, batch.action), y))(
+            state.critic_params)
+        g_actor = jax.grad(lambda p: losses.deterministic_actor_loss(  # on the critic just updated
+            critic.apply(new.critic_params, batch.obs, policy.apply(p, batch.obs))))(state.actor_params)
+        return g_critic, g_actor
+
+    g_critic, g_actor = reference_grads(state, new)
+    _adam_first_moment_matches(new.critic_opt_state, g_critic)
+    _adam_first_moment_matches(new.actor_opt_state, g_actor)
+
+
+def test_td3_actor_and_targets_update_every_second_iteration_critics_every_iteration():
+    cfg = CFG  # τ_a = 0.5: a separate target actor, so its updates are visible
+    state = init("td3", cfg)
+    actor_losses = []
+    for i in range(4):
+        new, metrics = update("td3", state, 10 + i, 20 + i)
+        assert any_differs(state.critic_params, new.critic_params), i
+        on = i % cfg.policy_delay == 0
+        assert any_differs(state.actor_params, new.actor_params) == on, i
+        assert any_differs(state.target_actor_params, new.target_actor_params) == on, i
+        assert any_differs(state.target_critic_params, new.target_critic_params) == on, i
+        if not on:  # a discarded actor step leaves Adam's state alone too
+            leaves_equal(new.actor_opt_state, state.actor_opt_state)
+        actor_losses.append(float(metrics["actor_loss"]))
+        state = new
+    assert all(np.isfinite(actor_losses)) and len(set(actor_losses)) == 4  # reported on every iteration
+    assert int(state.actor_opt_state[0].count) == 2
+
+
+def test_td3_target_uses_the_smoothed_action():
+    """With no smoothing noise TD3's critic target is the clipped double-Q target at μ'(s') itself."""
+    batch = random_batch(jax.random.PRNGKey(1))
+    assert CFG.target_noise > 0
+    state = init("td3", dataclasses.replace(CFG, target_noise=0.0))
+    mu_quiet = update("td3", state)[0].critic_opt_state[0].mu
+    mu_noisy = update("td3", init("td3"))[0].critic_opt_state[0].mu
+    critic, policy = TwinCritic(CFG.hidden_sizes), DeterministicPolicy(CFG.hidden_sizes, ACT)
+
+    @jax.jit
+    def reference_grads(state):
+        a_next = policy.apply(state.target_actor_params, batch.next_obs)
+        y = losses.td3_target(batch.reward, CFG.discount * (1 - batch.terminal),
+                              *critic.apply(state.target_critic_params, batch.next_obs, a_next))
+        return jax.grad(lambda p: losses.twin_critic_loss(*critic.apply(p, batch.obs, batch.action), y))(
+            state.critic_params)
+
+    leaves_close(mu_quiet, jax.tree.map(lambda g: 0.1 * g, reference_grads(state)), rtol=1e-4, atol=1e-8)
+    assert any_differs(mu_quiet, mu_noisy)
+
+
+# --------------------------------------------------------------------------- the SAC family
+
+
+def test_sac_actor_gradient_composes_the_losses():
+    state, batch, key = init("sac"), random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2)
+    new, metrics = update("sac", state)
+    policy, critic = gaussian_policy(CFG, ACT), TwinCritic(CFG.hidden_sizes)
+    _, key_actor = jax.random.split(key)
+
+    @jax.jit
+    def reference_grads(state, new):
+        def objective(params):
+            action, logp = sample_gaussian(*policy.apply(params, batch.obs), key_actor, CFG.squash)
+            q = jnp.minimum(*critic.apply(new.critic_params, batch.obs, action))  # the critics just updated
+            return losses.sac_actor_loss(q, logp, jnp.float32(CFG.alpha))
+        return jax.grad(objective)(state.actor_params)
+
+    _adam_first_moment_matches(new.actor_opt_state, reference_grads(state, new))
+    np.testing.assert_allclose(metrics["alpha"], CFG.alpha)
+
+
+def _sac_t_log_alpha_step(scale_bias):
+    """One SAC-t iteration from a policy whose scale is softplus(``scale_bias``) + min_scale everywhere."""
+    state = init("sac_t")
+    head = state.actor_params["params"]["scale_head"]
+    head = dict(kernel=jnp.zeros_like(head["kernel"]), bias=jnp.full_like(head["bias"], scale_bias))
+    state = state.replace(actor_params={"params": {**state.actor_params["params"], "scale_head": head}})
+    new, metrics = update("sac_t", state)
+    np.testing.assert_allclose(metrics["alpha"], CFG.alpha, rtol=1e-6)  # the α this iteration used: the initial one
+    entropy = -float(metrics["logp"])  # the one-sample entropy estimate the temperature step sees
+    return float(new.extra_params["log_alpha"] - state.extra_params["log_alpha"]), entropy
+
+
+def test_sac_t_log_alpha_rises_when_entropy_is_below_target_and_falls_when_above():
+    """The paper's target entropy H̄ = 0.5 against a narrow policy (σ ≈ 1.5e-4, entropy about −15 nats
+    over 2 dims) and a broad one (σ ≈ 5, about +6 nats)."""
+    assert CFG.target_entropy == 0.5
+    up, entropy = _sac_t_log_alpha_step(scale_bias=-10.0)
+    assert entropy < CFG.target_entropy
+    np.testing.assert_allclose(up, CFG.alpha_lr, rtol=1e-3)  # Adam's first step: ±lr
+    down, entropy = _sac_t_log_alpha_step(scale_bias=5.0)
+    assert entropy > CFG.target_entropy
+    np.testing.assert_allclose(down, -CFG.alpha_lr, rtol=1e-3)
+
+
+def test_sac_t_rejects_a_zero_initial_alpha():
+    with pytest.raises(ValueError, match="alpha"):
+        sac_t.init(jax.random.PRNGKey(0), OBS, ACT, dataclasses.replace(CFG, alpha=0.0))
+
+
+def test_brac_with_zero_kl_weight_equals_sac_exactly():
+    state_b = init("brac", dataclasses.replace(CFG, kl_weight=0.0))
+    state_s = init("sac")  # SAC has no kl_weight: its compiled update is shared with the other tests
+    for i in range(3):
+        state_b, metrics_b = update("brac", state_b, 10 + i, 20 + i)
+        state_s, metrics_s = update("sac", state_s, 10 + i, 20 + i)
+        leaves_equal(jax.tree.leaves(state_b), jax.tree.leaves(state_s))  # the configs differ in kl_weight only
+        assert float(metrics_b.pop("kl")) == 0.0
+        leaves_equal(metrics_b, metrics_s)
+
+
+def test_brac_kl_term_has_zero_gradient_at_theta_old():
+    """θ_old is the actor the update starts from, so KL(π_θ ‖ π_θ_old) and its gradient are 0 there:
+    with one gradient step per iteration the regulariser does not change BRAC's update (SPEC §6 as written)."""
+    policy = gaussian_policy(CFG, ACT)
+    params = jax.jit(policy.init)(jax.random.PRNGKey(0), jnp.zeros((1, OBS)))
+    obs = random_batch(jax.random.PRNGKey(1)).obs
+
+    @jax.jit
+    def kl_and_grad(params, theta_old):
+        old = jax.lax.stop_gradient(policy.apply(theta_old, obs))
+        return jax.value_and_grad(lambda p: jnp.mean(losses.gaussian_kl(*policy.apply(p, obs), *old)))(params)
+
+    kl, grads = kl_and_grad(params, params)
+    assert float(kl) == 0.0
+    for g in jax.tree.leaves(grads):
+        np.testing.assert_allclose(g, 0.0, atol=1e-7)
+    # away from θ_old the term is positive and has a gradient
+    kl, grads = kl_and_grad(jax.tree.map(lambda x: x + 0.05, params), params)
+    assert float(kl) > 0.0 and any(np.any(g != 0) for g in jax.tree.leaves(grads))
+
+
+@pytest.mark.parametrize("name", ("sac", "brac"))
+def test_squashed_head_gives_finite_updates(name):
+    cfg = dataclasses.replace(CFG, squash=True)
+    state = init(name, cfg)
+    new, metrics = update(name, state)
+    assert all(np.isfinite(v) for v in metrics.values())
+    assert any_differs(state.critic_params, new.critic_params)
+
+
+# --------------------------------------------------------------------------- learning
+
+
+# The APAA learning test's settings (conftest.LEARN: 8,000 pendulum steps, hidden 64,64, batch 128)
+# and bar (conftest.LEARNED_RETURN = −600), except that TD3 gets 12,000 steps: its delayed actor
+# and delayed target critics (τ_c = 0.005 applied every second iteration) learn more slowly on
+# this budget. Measured, eval return at 8,000 steps for seeds 0 / 1 / 2: TD3 −725 / −139 / −1,005;
+# TD3 at 12,000 steps: −158 (seed 0), −134 (seed 2); TD3 with policy_delay=1, seed 0: −181 at 8,000.
+# DDPG at 8,000: −201 / −384 / −197. On 2 CPU cores each run takes 10-20 s.
+PENDULUM_STEPS = dict(td3=12_000)
+
+
+@pytest.mark.parametrize("name", ALGOS)
+def test_learns_pendulum(name):
+    """A random policy scores about −1,200 to −1,500; APAA reaches about −250 with these settings."""
+    from apaa_jax.config import build_config
+    from apaa_jax.loop import train
+
+    overrides = dict(LEARN, algo=name, total_steps=PENDULUM_STEPS.get(name, LEARN["total_steps"]))
+    result = train(build_config(overrides), write=False, progress=False)
+    returns = [round(row["eval_return_mean"]) for row in result.rows]
+    assert result.rows[-1]["eval_return_mean"] > LEARNED_RETURN, returns
