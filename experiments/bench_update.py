@@ -13,22 +13,10 @@ import json
 import time
 
 import jax
-import jax.numpy as jnp
 
 from apaa_jax.agents import get_agent
 from apaa_jax.config import AgentConfig
-from apaa_jax.types import Transition
-
-
-def random_batch(key, batch, obs_size, action_size):
-    k = jax.random.split(key, 4)
-    return Transition(
-        obs=jax.random.normal(k[0], (batch, obs_size)),
-        action=jax.random.uniform(k[1], (batch, action_size), minval=-1, maxval=1),
-        reward=jax.random.normal(k[2], (batch,)),
-        next_obs=jax.random.normal(k[3], (batch, obs_size)),
-        terminal=jnp.zeros((batch,)),
-    )
+from apaa_jax.testing import random_transitions
 
 
 def bench_update(seeds: int, updates: int, obs_size: int = 244, action_size: int = 17, batch: int = 256,
@@ -38,7 +26,7 @@ def bench_update(seeds: int, updates: int, obs_size: int = 244, action_size: int
     config = config or AgentConfig()
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     state = jax.vmap(lambda k: agent.init(k, obs_size, action_size, config))(keys)
-    batches = jax.vmap(lambda k: random_batch(k, batch, obs_size, action_size))(keys)
+    batches = jax.vmap(lambda k: random_transitions(k, batch, obs_size, action_size, terminal_rate=0.0))(keys)
 
     @jax.jit
     def run(state, key):

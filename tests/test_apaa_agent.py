@@ -9,21 +9,14 @@ import pytest
 
 from apaa_jax.agents import apaa
 from apaa_jax.config import AgentConfig
-from apaa_jax.types import Transition
+from apaa_jax.testing import random_transitions
 
 OBS, ACT, B = 5, 2, 32
 CFG = AgentConfig(hidden_sizes=(32, 32))
 
 
 def random_batch(key, batch=B):
-    k = jax.random.split(key, 5)
-    return Transition(
-        obs=jax.random.normal(k[0], (batch, OBS)),
-        action=jax.random.uniform(k[1], (batch, ACT), minval=-1, maxval=1),
-        reward=jax.random.normal(k[2], (batch,)),
-        next_obs=jax.random.normal(k[3], (batch, OBS)),
-        terminal=(jax.random.uniform(k[4], (batch,)) < 0.1).astype(jnp.float32),
-    )
+    return random_transitions(key, batch, OBS, ACT)
 
 
 def leaves_close(a, b, **kw):

@@ -15,7 +15,7 @@ from apaa_jax.agents import get_agent, sac_t
 from apaa_jax.agents.common import gaussian_policy, sample_gaussian
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import Critic, DeterministicPolicy, TwinCritic
-from apaa_jax.types import Transition
+from apaa_jax.testing import random_transitions
 
 OBS, ACT, B = 5, 2, 32
 # τ_a < 1 keeps a separate target actor, so the tests see its updates. Every test that can uses
@@ -33,14 +33,7 @@ METRIC_KEYS = {
 
 
 def random_batch(key, batch=B):
-    k = jax.random.split(key, 5)
-    return Transition(
-        obs=jax.random.normal(k[0], (batch, OBS)),
-        action=jax.random.uniform(k[1], (batch, ACT), minval=-1, maxval=1),
-        reward=jax.random.normal(k[2], (batch,)),
-        next_obs=jax.random.normal(k[3], (batch, OBS)),
-        terminal=(jax.random.uniform(k[4], (batch,)) < 0.1).astype(jnp.float32),
-    )
+    return random_transitions(key, batch, OBS, ACT)
 
 
 def leaves_close(a, b, **kw):

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import optax
 
 from apaa_jax import losses
-from apaa_jax.agents.common import AgentState, adam, apply_adam, explore, polyak, sample_gaussian
+from apaa_jax.agents.common import AgentState, adam, apply_adam, explore, init_state, polyak, sample_gaussian
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import APAAActor, TwinCritic
 from apaa_jax.types import Transition
@@ -30,24 +30,7 @@ def _nets(config: AgentConfig, action_size: int) -> tuple[APAAActor, TwinCritic]
 def init(key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> AgentState:
     """Fresh parameters, targets equal to the online networks, Adam states, t = 0."""
     actor, critic = _nets(config, action_size)
-    k_actor, k_critic = jax.random.split(key)
-    obs = jnp.zeros((1, obs_size), jnp.float32)
-    actor_params = actor.init(k_actor, obs)
-    critic_params = critic.init(k_critic, obs, jnp.zeros((1, action_size), jnp.float32))
-    return AgentState(
-        actor_params=actor_params,
-        target_actor_params=actor_params,
-        critic_params=critic_params,
-        target_critic_params=critic_params,
-        actor_opt_state=adam(config.actor_lr).init(actor_params),
-        critic_opt_state=adam(config.critic_lr).init(critic_params),
-        extra_params={},
-        extra_opt_state=(),
-        steps=jnp.zeros((), jnp.int32),
-        config=config,
-        obs_size=obs_size,
-        action_size=action_size,
-    )
+    return init_state(actor, critic, key, obs_size, action_size, config)
 
 
 def act(state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:

@@ -13,7 +13,7 @@ from apaa_jax import losses
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import GaussianPolicy
 
-__all__ = ["AgentState", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "apply_adam",
+__all__ = ["AgentState", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "apply_adam",
            "tree_select"]
 
 Params = Any
@@ -39,6 +39,29 @@ class AgentState:
     config: AgentConfig = struct.field(pytree_node=False)
     obs_size: int = struct.field(pytree_node=False)
     action_size: int = struct.field(pytree_node=False)
+
+
+def init_state(actor, critic, key: jax.Array, obs_size: int, action_size: int, config: AgentConfig,
+               extra_params: Params = None, extra_opt_state: optax.OptState = ()) -> AgentState:
+    """Fresh ``actor`` and ``critic`` modules' parameters, targets equal to them, Adam states, 0 updates."""
+    k_actor, k_critic = jax.random.split(key)
+    obs = jnp.zeros((1, obs_size), jnp.float32)
+    actor_params = actor.init(k_actor, obs)
+    critic_params = critic.init(k_critic, obs, jnp.zeros((1, action_size), jnp.float32))
+    return AgentState(
+        actor_params=actor_params,
+        target_actor_params=actor_params,
+        critic_params=critic_params,
+        target_critic_params=critic_params,
+        actor_opt_state=adam(config.actor_lr).init(actor_params),
+        critic_opt_state=adam(config.critic_lr).init(critic_params),
+        extra_params={} if extra_params is None else extra_params,
+        extra_opt_state=extra_opt_state,
+        steps=jnp.zeros((), jnp.int32),
+        config=config,
+        obs_size=obs_size,
+        action_size=action_size,
+    )
 
 
 def adam(learning_rate: float) -> optax.GradientTransformation:
