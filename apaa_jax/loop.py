@@ -29,7 +29,7 @@ from apaa_jax.trainer import Trainer, TrainerState, check_memory
 __all__ = ["train", "TrainResult", "NonFiniteError", "prepare_run_dir", "default_run_dir"]
 
 # Per-seed training scalars averaged over seeds into each metrics row.
-_MEAN_KEYS = ("critic_loss", "actor_loss", "q", "gate", "lam", "k", "logp", "policy_scale", "alpha",
+_MEAN_KEYS = ("critic_loss", "actor_loss", "q", "gate", "lam", "k", "logp", "policy_scale", "alpha", "alpha_loss",
               "kl", "train_return")
 
 
