@@ -12,7 +12,6 @@ dtype it had after ``reset`` (no weak types), so a scan over steps compiles once
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any, Callable
 
 import jax
@@ -213,10 +212,3 @@ def make_env(name: str, episode_length: int = 0) -> VectorEnv:
         raise ValueError(f"env: unknown env {name!r}; allowed: {', '.join(ENV_NAMES)}")
     spec = _SPECS[name]
     return VectorEnv(spec.factory(), episode_length or spec.episode_length, name)
-
-
-@functools.lru_cache(maxsize=None)
-def env_sizes(name: str) -> tuple[int, int]:
-    """(observation size, action size) of a task, without stepping it."""
-    env = make_env(name)
-    return env.obs_size, env.action_size

@@ -193,7 +193,3 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
         if saver:
             saver.close()
     return TrainResult(state=state, rows=rows, run_dir=path, trainer=trainer)
-
-
-def finite_or_none(x: float) -> float | None:
-    return x if math.isfinite(x) else None

@@ -11,8 +11,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-__all__ = ["MLP", "EnsembleTrunk", "Critic", "TwinCritic", "GaussianPolicy", "APAAActor", "DeterministicPolicy",
-           "StateGate"]
+__all__ = ["MLP", "EnsembleTrunk", "Critic", "TwinCritic", "GaussianPolicy", "APAAActor", "DeterministicPolicy"]
 
 
 class MLP(nn.Module):
@@ -154,12 +153,3 @@ class DeterministicPolicy(nn.Module):
     def __call__(self, obs: jax.Array) -> jax.Array:
         return jnp.tanh(MLP(self.hidden_sizes, self.action_size)(obs))
 
-
-class StateGate(nn.Module):
-    """A sigmoid scalar head on s: the ARV Λ_λ(s) or the ARW Γ_μ(s), in (0, 1); returns [...]."""
-
-    hidden_sizes: Sequence[int]
-
-    @nn.compact
-    def __call__(self, obs: jax.Array) -> jax.Array:
-        return nn.sigmoid(MLP(self.hidden_sizes, 1)(obs)[..., 0])
