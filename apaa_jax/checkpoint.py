@@ -147,6 +147,21 @@ def _checksum(tree: Any) -> str:
 # --------------------------------------------------------------------------- the manager
 
 
+def _savable(tree: Any) -> Any:
+    """``tree`` with its zero-size arrays as None: orbax refuses to save them, and MJX states
+    hold some (e.g. the actuator activations of a model that has none)."""
+    return jax.tree.map(lambda x: None if np.prod(x.shape) == 0 else x, tree)
+
+
+def _refill(restored: Any, abstract: Any) -> Any:
+    """Undo ``_savable``: the zero-size arrays back from the target's shapes and dtypes."""
+    def fill(r, a):
+        if a is not None and np.prod(a.shape) == 0:
+            return jax.device_put(jnp.zeros(a.shape, a.dtype), jax.devices()[0])  # committed, as restored arrays
+        return r
+    return jax.tree.map(fill, restored, abstract, is_leaf=lambda x: x is None)
+
+
 def _abstract(trainer: Trainer) -> TrainerState:
     return jax.eval_shape(trainer.init)
 
@@ -178,10 +193,10 @@ class Checkpoints:
         cfg = trainer.cfg
         step = (epoch + 1) * cfg.steps_per_epoch
         core = state.replace(buffer=None)
-        items = dict(state=ocp.args.StandardSave(core))
+        items = dict(state=ocp.args.StandardSave(_savable(core)))
         digest = dict(state=_checksum(core))
         if cfg.checkpoint_buffer:
-            items["buffer"] = ocp.args.StandardSave(state.buffer)
+            items["buffer"] = ocp.args.StandardSave(_savable(state.buffer))
             digest["buffer"] = _checksum(state.buffer)
         meta = dict(format=FORMAT, epoch=epoch, rows=rows, env_steps=step, buffer=cfg.checkpoint_buffer,
                     holds=_describe(cfg, trainer), layout=_layout(state), checksum=digest,
@@ -214,18 +229,20 @@ class Checkpoints:
         if meta["layout"] != _layout(abstract):
             raise ConfigError(f"resume: checkpoint {self.directory / str(step)} holds {meta['holds']}, "
                               f"but this run asks for {_describe(trainer.cfg, trainer)}")
-        items = dict(state=ocp.args.StandardRestore(abstract.replace(buffer=None)))
+        items = dict(state=ocp.args.StandardRestore(_savable(abstract.replace(buffer=None))))
         with_buffer = buffer and meta["buffer"]
         if with_buffer:
-            items["buffer"] = ocp.args.StandardRestore(abstract.buffer)
+            items["buffer"] = ocp.args.StandardRestore(_savable(abstract.buffer))
         try:
             restored = self.manager.restore(step, args=ocp.args.Composite(**items))
         except Exception as err:
             raise CorruptCheckpoint(f"its arrays are unreadable ({type(err).__name__}: {err})") from None
-        if _checksum(restored.state) != meta["checksum"]["state"] or (
-                with_buffer and _checksum(restored.buffer) != meta["checksum"]["buffer"]):
+        restored_state = _refill(restored.state, abstract.replace(buffer=None))
+        restored_buffer = _refill(restored.buffer, abstract.buffer) if with_buffer else None
+        if _checksum(restored_state) != meta["checksum"]["state"] or (
+                with_buffer and _checksum(restored_buffer) != meta["checksum"]["buffer"]):
             raise CorruptCheckpoint("its arrays fail their checksum")
-        state = restored.state.replace(buffer=restored.buffer if with_buffer else None)
+        state = restored_state.replace(buffer=restored_buffer)
         return state, meta
 
     def restore_newest(self, trainer: Trainer, *, buffer: bool = True) -> tuple[TrainerState, dict[str, Any]]:
