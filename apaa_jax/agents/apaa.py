@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import optax
 
 from apaa_jax import losses
-from apaa_jax.agents.common import AgentState, adam, apply_adam, explore, init_state, polyak, sample_gaussian
+from apaa_jax.agents.common import AgentState, gaussian_act, adam, apply_adam, init_state, polyak, sample_gaussian
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import APAAActor, TwinCritic
 from apaa_jax.types import Transition
@@ -38,11 +38,7 @@ def act(state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool =
     cfg = state.config
     actor, _ = _nets(cfg, state.action_size)
     mean, scale, _, _ = actor.apply(state.actor_params, obs)
-    if deterministic:
-        return jnp.clip(jnp.tanh(mean) if cfg.squash else mean, -1.0, 1.0)
-    k_sample, k_noise = jax.random.split(key)
-    action, _ = sample_gaussian(mean, scale, k_sample, cfg.squash)
-    return explore(action, k_noise, cfg.exploration_noise_std)
+    return gaussian_act(mean, scale, key, deterministic, cfg)
 
 
 def q_value(state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:

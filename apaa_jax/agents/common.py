@@ -13,7 +13,7 @@ from apaa_jax import losses
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import GaussianPolicy
 
-__all__ = ["AgentState", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "apply_adam",
+__all__ = ["AgentState", "gaussian_act", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "apply_adam",
            "tree_select"]
 
 Params = Any
@@ -105,6 +105,17 @@ def sample_gaussian(mean: jax.Array, scale: jax.Array, key: jax.Array, squash: b
     # log|d tanh(u)/du| = 2·(log 2 − u − softplus(−2u)), numerically stable
     log_det = jnp.sum(2.0 * (jnp.log(2.0) - raw - jax.nn.softplus(-2.0 * raw)), axis=-1)
     return action, logp - log_det
+
+
+def gaussian_act(mean: jax.Array, scale: jax.Array, key: jax.Array, deterministic: bool,
+                 config: AgentConfig) -> jax.Array:
+    """The env action of a Gaussian policy: its mean (tanh of it if squashed) when ``deterministic``,
+    else a sample plus exploration noise."""
+    if deterministic:
+        return jnp.clip(jnp.tanh(mean) if config.squash else mean, -1.0, 1.0)
+    k_sample, k_noise = jax.random.split(key)
+    action, _ = sample_gaussian(mean, scale, k_sample, config.squash)
+    return explore(action, k_noise, config.exploration_noise_std)
 
 
 def explore(action: jax.Array, key: jax.Array, noise_std: float) -> jax.Array:

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import optax
 
 from apaa_jax import losses
-from apaa_jax.agents.common import (AgentState, apply_adam, explore, gaussian_policy, init_state, polyak,
+from apaa_jax.agents.common import (AgentState, gaussian_act, apply_adam, gaussian_policy, init_state, polyak,
                                     sample_gaussian)
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import TwinCritic
@@ -98,11 +98,7 @@ def act(state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool =
     """The policy mean (tanh of it if squashed) if ``deterministic``, else a sample plus exploration noise."""
     cfg = state.config
     mean, scale = gaussian_policy(cfg, state.action_size).apply(state.actor_params, obs)
-    if deterministic:
-        return jnp.clip(jnp.tanh(mean) if cfg.squash else mean, -1.0, 1.0)
-    k_sample, k_noise = jax.random.split(key)
-    action, _ = sample_gaussian(mean, scale, k_sample, cfg.squash)
-    return explore(action, k_noise, cfg.exploration_noise_std)
+    return gaussian_act(mean, scale, key, deterministic, cfg)
 
 
 def q_value(state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
