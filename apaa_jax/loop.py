@@ -48,6 +48,7 @@ class TrainResult:
     rows: list[dict[str, Any]]
     run_dir: Path | None
     trainer: Trainer
+    finished: bool = True  # False: stopped early by ``time_limit_s`` after a checkpoint; resume to go on
 
 
 def default_run_dir(cfg: TrainConfig) -> Path:
@@ -127,7 +128,8 @@ def _row(cfg: TrainConfig, epoch: int, env_steps: int, wall: float, train_s: flo
 
 
 def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = True, progress: bool = True,
-          on_epoch: Callable[[dict[str, Any]], None] | None = None) -> TrainResult:
+          on_epoch: Callable[[dict[str, Any]], None] | None = None,
+          time_limit_s: float | None = None) -> TrainResult:
     """Train ``cfg`` end to end; write ``config.yaml``, ``metrics.jsonl`` and checkpoints unless ``write`` is false.
 
     With ``cfg.resume`` it continues that run directory instead (``run_dir`` must then be unset
@@ -135,8 +137,13 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
     before any write or epoch compile if the buffers cannot fit the device or the run cannot
     be resumed, and ``NonFiniteError`` (after logging the rows so far) if a loss or parameter
     is NaN/Inf.
+
+    ``time_limit_s`` bounds this call's wall time (counted from its start, compile included):
+    after the first epoch that ends past it, a checkpoint is saved and the result comes back
+    with ``finished=False``; ``resume`` then continues exactly (runs chained through
+    checkpoints, e.g. to fit a fixed-length GPU job).
     """
-    start = time.perf_counter()
+    start = launched = time.perf_counter()
     trainer = Trainer(cfg)
     check_memory(cfg, trainer.env.obs_size, trainer.env.action_size)
     if run_dir:
@@ -165,6 +172,7 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
     saver = checkpoint.Checkpoints(path, cfg.keep_checkpoints) if path else None
     period = _checkpoint_period(cfg)
     bar = ProgressLine(cfg.num_epochs * cfg.steps_per_epoch) if progress else None
+    finished = True
     try:
         for epoch in range(first_epoch, cfg.num_epochs):
             t0 = time.perf_counter()
@@ -178,13 +186,18 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
             rows.append(row)
             if logger:
                 logger.write(row)
+            out_of_time = (time_limit_s is not None and epoch + 1 < cfg.num_epochs
+                           and time.perf_counter() - launched > time_limit_s)
             # After the row: a checkpoint's rows are all on disk. Saved synchronously (run_epoch donates the state).
-            if saver and ((epoch + 1) % period == 0 or epoch + 1 == cfg.num_epochs):
+            if saver and ((epoch + 1) % period == 0 or epoch + 1 == cfg.num_epochs or out_of_time):
                 saver.save(trainer, state, epoch=epoch, rows=len(rows))
             if bar:
                 bar.update(env_steps, row["env_steps_per_s"], row["eval_return_mean"])
             if on_epoch:
                 on_epoch(row)
+            if out_of_time:
+                finished = False
+                break
     finally:
         if bar:
             bar.close()
@@ -192,4 +205,4 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
             logger.close()
         if saver:
             saver.close()
-    return TrainResult(state=state, rows=rows, run_dir=path, trainer=trainer)
+    return TrainResult(state=state, rows=rows, run_dir=path, trainer=trainer, finished=finished)

@@ -126,6 +126,20 @@ def test_killed_run_resumes_bit_identically(env, reference, tmp_path, kill_at, a
     assert steps(run_dir) == steps(reference) == ["1200", "1600", "2000"]  # no half-written save left
 
 
+def test_time_limited_run_chains_through_a_checkpoint(reference, tmp_path):
+    """``time_limit_s`` stops after an epoch with a checkpoint; resuming finishes the very same run."""
+    from apaa_jax.loop import train
+
+    run_dir = tmp_path / "run"
+    first = train(build_config(ARGS), run_dir=run_dir, progress=False, time_limit_s=0.0)
+    assert not first.finished and len(first.rows) == 1
+    assert steps(run_dir) == ["200"]  # off the checkpoint period: saved because time ran out
+    second = train(checkpoint.resume_config({"resume": str(run_dir)}), progress=False)
+    assert second.finished and len(second.rows) == 10
+    assert rows(run_dir) == rows(reference)
+    assert_same_final_state(run_dir, reference)
+
+
 # --------------------------------------------------------------------------- (2) damaged checkpoints
 
 
