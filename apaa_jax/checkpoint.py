@@ -42,6 +42,7 @@ import orbax.checkpoint as ocp
 import yaml
 
 from apaa_jax.config import ConfigError, TrainConfig, config_from_dict, config_to_dict
+from apaa_jax.sharding import host_value, with_sharding
 from apaa_jax.trainer import Trainer, TrainerState
 
 __all__ = ["Checkpoints", "Resumed", "CorruptCheckpoint", "COSMETIC_FIELDS", "load_run_config",
@@ -53,7 +54,7 @@ FORMAT = 1
 
 # Fields a resumed run may change: they do not change what an epoch computes.
 COSMETIC_FIELDS = frozenset({"run_dir", "overwrite", "tensorboard", "resume", "checkpoint_every",
-                             "keep_checkpoints", "checkpoint_buffer", "total_steps"})
+                             "keep_checkpoints", "checkpoint_buffer", "total_steps", "devices"})
 
 
 class CorruptCheckpoint(RuntimeError):
@@ -141,7 +142,7 @@ def _sums(leaves: list[jax.Array]) -> jax.Array:
 
 def _checksum(tree: Any) -> str:
     """A checksum of every bit of every leaf, computed on the device (no host copy of the buffers)."""
-    return hashlib.sha256(np.asarray(_sums(jax.tree.leaves(tree))).tobytes()).hexdigest()
+    return hashlib.sha256(host_value(_sums(jax.tree.leaves(tree))).tobytes()).hexdigest()
 
 
 # --------------------------------------------------------------------------- the manager
@@ -154,16 +155,17 @@ def _savable(tree: Any) -> Any:
 
 
 def _refill(restored: Any, abstract: Any) -> Any:
-    """Undo ``_savable``: the zero-size arrays back from the target's shapes and dtypes."""
+    """Undo ``_savable``: the zero-size arrays back from the target's shapes, dtypes and shardings."""
     def fill(r, a):
         if a is not None and np.prod(a.shape) == 0:
-            return jax.device_put(jnp.zeros(a.shape, a.dtype), jax.devices()[0])  # committed, as restored arrays
+            return jax.device_put(np.zeros(a.shape, a.dtype), a.sharding)
         return r
     return jax.tree.map(fill, restored, abstract, is_leaf=lambda x: x is None)
 
 
 def _abstract(trainer: Trainer) -> TrainerState:
-    return jax.eval_shape(trainer.init)
+    """The trainer's state as shapes, dtypes and shardings: restored arrays land seed-sharded."""
+    return with_sharding(jax.eval_shape(trainer.init), trainer.state_sharding)
 
 
 class Checkpoints:

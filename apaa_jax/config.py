@@ -40,9 +40,14 @@ class ConfigError(ValueError):
 
 
 def _field(default: Any, doc: str, *, low: float | None = None, high: float | None = None,
-           low_open: bool = False, high_open: bool = False, choices: Sequence[Any] | None = None):
-    """A dataclass field with a one-line doc and its allowed range or choices."""
-    metadata = dict(doc=doc, low=low, high=high, low_open=low_open, high_open=high_open, choices=choices)
+           low_open: bool = False, high_open: bool = False, choices: Sequence[Any] | None = None,
+           item_low: int = 1, allow_empty: bool = False):
+    """A dataclass field with a one-line doc and its allowed range or choices.
+
+    For a tuple of ints, ``item_low`` is the least item allowed and ``allow_empty`` admits ``()``.
+    """
+    metadata = dict(doc=doc, low=low, high=high, low_open=low_open, high_open=high_open, choices=choices,
+                    item_low=item_low, allow_empty=allow_empty)
     if isinstance(default, (list, dict)):
         raise TypeError("use tuples for sequence defaults")
     return dataclasses.field(default=default, metadata=metadata)
@@ -87,6 +92,9 @@ class TrainConfig:
     preset: str = _field("", "preset applied under the overrides (a file in apaa_jax/presets/); '' for none")
     seed: int = _field(0, "first seed; seed index i of the run uses seed + i", low=0)
     num_seeds: int = _field(1, "independent seeds trained side by side (vmapped)", low=1)
+    devices: tuple[int, ...] = _field((), "ids of the local devices the seeds are spread over (num_seeds must be a "
+                                          "multiple of their number); empty = all devices", item_low=0,
+                                      allow_empty=True)
     num_envs: int = _field(1, "environments per seed stepped together (paper protocol: 1)", low=1)
     total_steps: int = _field(10_000, "environment steps per seed (rounded up to whole evaluation periods)", low=1)
     warmup_steps: int = _field(2_000, "environment steps per seed of uniform random actions before learning "
@@ -147,8 +155,9 @@ def _type_name(tp) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
-def _coerce(key: str, tp, value: Any) -> Any:
+def _coerce(key: str, tp, value: Any, meta: Mapping[str, Any] | None = None) -> Any:
     """Turn a parsed YAML scalar (or a raw string) into the field's type, or raise ConfigError."""
+    meta = meta or {}
     if isinstance(value, str) and tp is not str:
         try:
             value = yaml.safe_load(value)
@@ -191,6 +200,9 @@ def _coerce(key: str, tp, value: Any) -> Any:
             return str(value)
         raise ConfigError(f"{key}: expected a string, got {value!r}")
     if typing.get_origin(tp) is tuple:
+        item_low, allow_empty = meta.get("item_low", 1), meta.get("allow_empty", False)
+        if value is None and allow_empty:
+            return ()
         if isinstance(value, int) and not isinstance(value, bool):
             value = [value]
         if isinstance(value, str):
@@ -200,9 +212,11 @@ def _coerce(key: str, tp, value: Any) -> Any:
                 items = tuple(int(v) for v in value)
             except (TypeError, ValueError):
                 items = None
-            if items and all(i >= 1 for i in items):
+            if items is not None and (items or allow_empty) and all(i >= item_low for i in items):
                 return items
-        raise ConfigError(f"{key}: expected a comma-separated list of positive integers, got {value!r}")
+        what = "positive integers" if item_low == 1 else f"integers >= {item_low}"
+        raise ConfigError(f"{key}: expected a comma-separated list of {what}"
+                          f"{' (or nothing)' if allow_empty else ''}, got {value!r}")
     raise TypeError(f"unsupported field type {tp} for {key}")
 
 
@@ -263,7 +277,7 @@ def _apply(cfg: TrainConfig, flat: Mapping[str, Any]) -> TrainConfig:
             raise ConfigError(_unknown_key_message(key, list(leaves)))
         f, owner = leaves[key]
         section, _, name = key.rpartition(".")
-        sections.setdefault(section, {})[name] = _coerce(key, _field_type(owner, f), raw)
+        sections.setdefault(section, {})[name] = _coerce(key, _field_type(owner, f), raw, f.metadata)
     agent = dataclasses.replace(cfg.agent, **sections.get("agent", {}))
     return dataclasses.replace(cfg, **sections[""], agent=agent)
 

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import Any, Mapping
 
-__all__ = ["MetricsLogger", "ProgressLine"]
+__all__ = ["MetricsLogger", "ProcessLog", "ProgressLine"]
 
 
 def _json_safe(value: Any) -> Any:
@@ -55,11 +55,37 @@ class MetricsLogger:
             self._writer.close()
 
 
+# Per-seed fields of a metrics row that a process's own log keeps for its seeds.
+_PER_SEED_KEYS = ("eval_return", "value_bias", "value_bias_std")
+
+
+class ProcessLog:
+    """One process's shard of a multi-process run: ``process-<i>.jsonl`` with its own seeds' values.
+
+    Process 0 writes every seed into ``metrics.jsonl``; this file is each process's own record
+    (seed indices, per-seed eval returns and value bias), cut back to ``first_epoch`` rows on resume.
+    """
+
+    def __init__(self, directory: Path, process: int, seeds: list[int], first_epoch: int = 0):
+        directory.mkdir(parents=True, exist_ok=True)
+        self.path = directory / f"process-{process}.jsonl"
+        self.process, self.seeds = process, seeds
+        kept = self.path.read_text().splitlines()[:first_epoch] if self.path.is_file() else []
+        self.path.write_text("".join(line + "\n" for line in kept))
+
+    def write(self, row: Mapping[str, Any]) -> None:
+        shard = dict(epoch=row["epoch"], env_steps=row["env_steps"], process=self.process, seeds=self.seeds)
+        shard.update({key: [row[key][i] for i in self.seeds] for key in _PER_SEED_KEYS if key in row})
+        with self.path.open("a") as fh:
+            fh.write(json.dumps(_json_safe(shard)) + "\n")
+
+
 class ProgressLine:
     """``[#####.....] 40%  12,000/30,000 steps  1,234 steps/s  ETA 0:00:15  return -812.3`` on stderr."""
 
-    def __init__(self, total_steps: int, stream=None, width: int = 24):
+    def __init__(self, total_steps: int, stream=None, width: int = 24, first_steps: int = 0):
         self.total = total_steps
+        self.first = first_steps  # steps done before this process started (a resumed run)
         self.stream = stream or sys.stderr
         self.width = width
         self.start = time.perf_counter()
@@ -69,7 +95,8 @@ class ProgressLine:
         frac = min(steps / self.total, 1.0)
         filled = int(frac * self.width)
         elapsed = time.perf_counter() - self.start
-        eta = (elapsed / frac - elapsed) if frac > 0 else float("nan")
+        done, left = steps - self.first, self.total - steps
+        eta = elapsed * left / done if done > 0 else float("nan")
         eta_text = time.strftime("%H:%M:%S", time.gmtime(eta)) if math.isfinite(eta) else "?"
         ret = "?" if last_return is None or not math.isfinite(last_return) else f"{last_return:,.1f}"
         line = (f"[{'#' * filled}{'.' * (self.width - filled)}] {frac:4.0%}  {steps:,}/{self.total:,} steps  "

@@ -23,7 +23,9 @@ import yaml
 
 from apaa_jax import checkpoint
 from apaa_jax.config import ConfigError, TrainConfig, config_to_dict
-from apaa_jax.logger import MetricsLogger, ProgressLine
+from apaa_jax.distributed import barrier, is_primary
+from apaa_jax.logger import MetricsLogger, ProcessLog, ProgressLine
+from apaa_jax.sharding import local_seeds
 from apaa_jax.trainer import Trainer, TrainerState, check_memory
 
 __all__ = ["train", "TrainResult", "NonFiniteError", "prepare_run_dir", "default_run_dir"]
@@ -56,19 +58,27 @@ def default_run_dir(cfg: TrainConfig) -> Path:
 
 
 def prepare_run_dir(cfg: TrainConfig) -> Path:
-    """Create the run directory and write the resolved config; refuse a used one unless ``overwrite``."""
+    """Create the run directory and write the resolved config; refuse a used one unless ``overwrite``.
+
+    With several processes every one checks (so that all refuse together), then process 0
+    writes while the others wait.
+    """
     run_dir = Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
     if run_dir.exists() and not run_dir.is_dir():
         raise ConfigError(f"run_dir: {run_dir} exists and is not a directory")
-    if run_dir.is_dir() and any(run_dir.iterdir()):
-        if not cfg.overwrite:
-            raise ConfigError(f"run_dir: {run_dir} already holds a run; pick another run_dir or pass overwrite=true")
-        for name in ("metrics.jsonl",):
-            (run_dir / name).unlink(missing_ok=True)
-        for name in (checkpoint.CHECKPOINT_DIR, checkpoint.SET_ASIDE_DIR):
-            shutil.rmtree(run_dir / name, ignore_errors=True)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    _write_config(run_dir, cfg)
+    used = run_dir.is_dir() and any(run_dir.iterdir())
+    if used and not cfg.overwrite:
+        raise ConfigError(f"run_dir: {run_dir} already holds a run; pick another run_dir or pass overwrite=true")
+    barrier("apaa_jax:run_dir_checked")
+    if is_primary():
+        if used:
+            for name in ("metrics.jsonl",):
+                (run_dir / name).unlink(missing_ok=True)
+            for name in (checkpoint.CHECKPOINT_DIR, checkpoint.SET_ASIDE_DIR, PROCESS_LOG_DIR):
+                shutil.rmtree(run_dir / name, ignore_errors=True)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        _write_config(run_dir, cfg)
+    barrier("apaa_jax:run_dir_ready")
     return run_dir
 
 
@@ -85,6 +95,18 @@ def _truncate_metrics(run_dir: Path, rows: int) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_bytes(b"".join(line + b"\n" for line in lines))
     os.replace(tmp, path)
+
+
+PROCESS_LOG_DIR = "process_logs"
+
+
+def _agreed(flag: bool) -> bool:
+    """Process 0's ``flag`` on every process (a decision all of them must take together)."""
+    if jax.process_count() == 1:
+        return flag
+    from jax.experimental import multihost_utils
+
+    return bool(multihost_utils.broadcast_one_to_all(np.bool_(flag)))
 
 
 def _checkpoint_period(cfg: TrainConfig) -> int:
@@ -145,7 +167,7 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
     """
     start = launched = time.perf_counter()
     trainer = Trainer(cfg)
-    check_memory(cfg, trainer.env.obs_size, trainer.env.action_size)
+    check_memory(cfg, trainer.env.obs_size, trainer.env.action_size, num_devices=trainer.num_devices)
     if run_dir:
         cfg = dataclasses.replace(cfg, run_dir=str(run_dir))
     path, rows, first_epoch, state = None, [], 0, None
@@ -155,23 +177,27 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
         start -= (rows[-1].get("wall_s") or 0.0) if rows else 0.0
         if write:
             path = resumed.run_dir
-            _truncate_metrics(path, len(rows))
-            _write_config(path, cfg)
-            checkpoint.set_aside_after(path, resumed.step)
+            barrier("apaa_jax:resume_checked")
+            if is_primary():
+                _truncate_metrics(path, len(rows))
+                _write_config(path, cfg)
+                checkpoint.set_aside_after(path, resumed.step)
+            barrier("apaa_jax:resume_ready")
     elif write:
         path = prepare_run_dir(cfg)
     if state is None or state.buffer is None:
-        # Committed to the device as restored arrays are, so that a resumed run compiles the
-        # very same executable (committed and uncommitted inputs lower to different HLO).
-        fresh = jax.device_put(trainer.init(), jax.devices()[0])
+        fresh = trainer.init()  # seed-sharded over the trainer's devices, as restored arrays are
         if state is not None and first_epoch < cfg.num_epochs:
             print("warning: the checkpoint holds no replay buffers (checkpoint_buffer=false); they restart "
                   "empty, so this resume is not exact", file=sys.stderr)
         state = fresh if state is None else state.replace(buffer=fresh.buffer)
-    logger = MetricsLogger(path, cfg.tensorboard) if path else None
+    logger = MetricsLogger(path, cfg.tensorboard) if path and is_primary() else None
+    shard_log = (ProcessLog(path / PROCESS_LOG_DIR, jax.process_index(), local_seeds(trainer.mesh, cfg.num_seeds),
+                            first_epoch) if path and jax.process_count() > 1 else None)
     saver = checkpoint.Checkpoints(path, cfg.keep_checkpoints) if path else None
     period = _checkpoint_period(cfg)
-    bar = ProgressLine(cfg.num_epochs * cfg.steps_per_epoch) if progress else None
+    bar = (ProgressLine(cfg.num_epochs * cfg.steps_per_epoch, first_steps=first_epoch * cfg.steps_per_epoch)
+           if progress and is_primary() else None)
     finished = True
     try:
         for epoch in range(first_epoch, cfg.num_epochs):
@@ -186,8 +212,10 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
             rows.append(row)
             if logger:
                 logger.write(row)
-            out_of_time = (time_limit_s is not None and epoch + 1 < cfg.num_epochs
-                           and time.perf_counter() - launched > time_limit_s)
+            if shard_log:
+                shard_log.write(row)
+            out_of_time = _agreed(time_limit_s is not None and epoch + 1 < cfg.num_epochs
+                                  and time.perf_counter() - launched > time_limit_s)
             # After the row: a checkpoint's rows are all on disk. Saved synchronously (run_epoch donates the state).
             if saver and ((epoch + 1) % period == 0 or epoch + 1 == cfg.num_epochs or out_of_time):
                 saver.save(trainer, state, epoch=epoch, rows=len(rows))

@@ -4,6 +4,9 @@ Every key of ``apaa_jax.config.TrainConfig`` can be set as ``key=value`` (nested
 ``agent.alpha=0.2``); ``preset=paper`` or ``preset=fast`` applies a preset underneath.
 ``resume=RUN_DIR`` continues a run from its newest checkpoint: its config.yaml is the base
 and the other keys given override it (only ``total_steps`` and output keys may change).
+Under ``JAX_COORDINATOR_ADDRESS``/``JAX_NUM_PROCESSES``/``JAX_PROCESS_ID`` (one process per
+host) it joins ``jax.distributed`` first and spreads the seeds over all hosts' devices.
+Compiled programs are cached on disk (``apaa_jax.compile_cache``), so a relaunch skips them.
 Exit codes: 0 done, 2 bad configuration (nothing written), 3 a non-finite loss or parameter.
 """
 
@@ -46,9 +49,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
 
-    from apaa_jax.loop import NonFiniteError, train  # imported after validation: jax start-up is slow
+    from apaa_jax.compile_cache import enable_persistent_cache  # imported after validation: jax is slow
+    from apaa_jax.distributed import initialize_from_env
+    from apaa_jax.loop import NonFiniteError, train
 
     try:
+        initialize_from_env()
+        enable_persistent_cache()
         result = train(cfg)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -18,9 +18,10 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
-from apaa_jax import replay
+from apaa_jax import replay, sharding
 from apaa_jax.agents import AgentState, get_agent
 from apaa_jax.config import ConfigError, TrainConfig
 from apaa_jax.envs import EnvState, VectorEnv, make_env, _strong
@@ -45,7 +46,7 @@ def seed_keys(seed: int, num_seeds: int) -> jax.Array:
 
 
 def _device_memory_bytes() -> int | None:
-    stats = jax.devices()[0].memory_stats() or {}
+    stats = jax.local_devices()[0].memory_stats() or {}
     if "bytes_limit" in stats:
         return int(stats["bytes_limit"])
     try:
@@ -54,16 +55,20 @@ def _device_memory_bytes() -> int | None:
         return None
 
 
-def check_memory(cfg: TrainConfig, obs_size: int, action_size: int, fraction: float = 0.8) -> int:
-    """Bytes the replay buffers need; raise ConfigError if they exceed ``fraction`` of the device."""
-    need = cfg.num_seeds * replay.buffer_bytes(cfg.buffer_size, obs_size, action_size)
+def check_memory(cfg: TrainConfig, obs_size: int, action_size: int, fraction: float = 0.8,
+                 num_devices: int = 1) -> int:
+    """Bytes the replay buffers need per device (the seeds split over ``num_devices``); raise
+    ConfigError if they exceed ``fraction`` of one device."""
+    seeds = cfg.num_seeds // num_devices
+    need = seeds * replay.buffer_bytes(cfg.buffer_size, obs_size, action_size)
     have = _device_memory_bytes()
     if have is not None and need > fraction * have:
         raise ConfigError(
-            f"buffer_size: replay buffers need {need / 2**30:.1f} GiB "
-            f"({cfg.num_seeds} seeds x {cfg.buffer_size:,} transitions x "
-            f"{replay.transition_bytes(obs_size, action_size)} B) but the device has {have / 2**30:.1f} GiB; "
-            f"lower buffer_size or num_seeds (num_envs={cfg.num_envs} fills them faster)")
+            f"buffer_size: replay buffers need {need / 2**30:.1f} GiB per device "
+            f"({seeds} seeds x {cfg.buffer_size:,} transitions x "
+            f"{replay.transition_bytes(obs_size, action_size)} B) but a device has {have / 2**30:.1f} GiB; "
+            f"lower buffer_size or num_seeds, or spread the seeds over more devices "
+            f"(num_envs={cfg.num_envs} fills them faster)")
     return need
 
 
@@ -79,6 +84,9 @@ def _discount_horizon(discount: float, tolerance: float = 1e-2) -> int:
 class Trainer:
     """The jitted pieces of one run: ``init``, ``run_epoch`` and ``evaluate``.
 
+    The seed axis of every carried array is sharded over ``mesh`` (``apaa_jax.sharding``):
+    the functions are single SPMD programs whatever the device count, taking and returning
+    seed-sharded states and returning their summaries replicated.
     ``trace_counts`` records how often each was traced (a test checks it stays 1).
     """
 
@@ -86,29 +94,35 @@ class Trainer:
         self.cfg = cfg
         self.env = env or make_env(cfg.env, cfg.episode_length)
         self.agent = get_agent(cfg.algo)
+        self.mesh = sharding.seed_mesh(cfg.num_seeds, cfg.devices)
+        self.state_sharding = sharding.state_shardings(self.mesh, jax.eval_shape(self._init))
+        seeds, copy = sharding.seed_sharding(self.mesh), sharding.replicated(self.mesh)
         self.trace_counts = {"run_epoch": 0, "evaluate": 0}
-        self.run_epoch = jax.jit(self._run_epoch, donate_argnums=0)
-        self.evaluate = jax.jit(self._evaluate)
+        self.init = jax.jit(self._init, out_shardings=self.state_sharding)
+        self.run_epoch = jax.jit(self._run_epoch, donate_argnums=0, in_shardings=(self.state_sharding,),
+                                 out_shardings=(self.state_sharding, copy))
+        self.evaluate = jax.jit(self._evaluate, in_shardings=(self.state_sharding.agent, seeds),
+                                out_shardings=copy)
+        self._eval_keys = jax.jit(self._eval_keys_of, out_shardings=seeds)
+
+    @property
+    def num_devices(self) -> int:
+        return self.mesh.size
 
     # ------------------------------------------------------------------ init
 
-    def init(self) -> TrainerState:
-        """Agents, empty buffers and fresh episodes for every seed."""
+    def _init(self) -> TrainerState:
+        """Agents, empty buffers and fresh episodes for every seed (``init``, jitted)."""
         cfg, env = self.cfg, self.env
         keys = seed_keys(cfg.seed, cfg.num_seeds)
         split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
         k_agent, k_env, k_loop = split[:, 0], split[:, 1], split[:, 2]
-
-        @jax.jit
-        def _init(k_agent, k_env, k_loop):
-            agent = jax.vmap(lambda k: self.agent.init(k, env.obs_size, env.action_size, cfg.agent))(k_agent)
-            buffer = jax.vmap(lambda _: replay.init_buffer(cfg.buffer_size, env.obs_size, env.action_size))(k_agent)
-            env_keys = jax.vmap(lambda k: jax.random.split(k, cfg.num_envs))(k_env)
-            state = TrainerState(agent=agent, buffer=buffer, env=env.reset(env_keys), key=k_loop,
-                                 env_steps=jnp.zeros((), jnp.int32))
-            return _strong(state)
-
-        return _init(k_agent, k_env, k_loop)
+        agent = jax.vmap(lambda k: self.agent.init(k, env.obs_size, env.action_size, cfg.agent))(k_agent)
+        buffer = jax.vmap(lambda _: replay.init_buffer(cfg.buffer_size, env.obs_size, env.action_size))(k_agent)
+        env_keys = jax.vmap(lambda k: jax.random.split(k, cfg.num_envs))(k_env)
+        state = TrainerState(agent=agent, buffer=buffer, env=env.reset(env_keys), key=k_loop,
+                             env_steps=jnp.zeros((), jnp.int32))
+        return _strong(state)
 
     # ------------------------------------------------------------------ one epoch
 
@@ -239,5 +253,8 @@ class Trainer:
 
     def eval_keys(self, epoch: int) -> jax.Array:
         """Evaluation keys per seed for the evaluation after ``epoch``: independent of the loop's keys."""
+        return self._eval_keys(np.int32(epoch))
+
+    def _eval_keys_of(self, epoch: jax.Array) -> jax.Array:
         base = seed_keys(self.cfg.seed, self.cfg.num_seeds)
         return jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, 0x5EED), epoch))(base)

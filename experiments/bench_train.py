@@ -5,9 +5,15 @@ Parts (run all by default, in one process, same card):
            its ratio to the bare update (experiments/bench_update.py) measured here too.
   collect  the paper protocol's collection alone (act, env step, store; no update).
   fast     1 seed, 128 envs, 32 updates per vectorised step, batch 512 (Brax SAC's humanoid
-           settings, see experiments/peer_brax_sac.py): steady env steps/s.
+           settings, see experiments/peer_brax_sac.py): steady env steps/s, for each of
+           ``--fast-algos`` (APAA and our SAC: the same loop, SAC's smaller update).
+  seeds    the paper protocol with 1, 10, 30, 60 seeds (``--seed-counts``) on one device:
+           env steps/s per seed and in total, and device memory in use; 200k-transition
+           buffers (60 seeds x 1M humanoid transitions would not fit 80 GB; the buffer size
+           does not change the step time).
   startup  a fresh subprocess: seconds from its launch to the end of the first gradient
-           update, fast settings with 8,192 warm-up steps (Brax SAC's min replay).
+           update, fast settings with 8,192 warm-up steps (Brax SAC's min replay); twice,
+           with an empty and then a filled persistent compilation cache (what the CLI uses).
 
     python experiments/bench_train.py --env humanoid --out train.json
 """
@@ -15,10 +21,13 @@ Parts (run all by default, in one process, same card):
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import gc
 import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 
 import jax
@@ -76,12 +85,30 @@ def fast_config(env: str, iterations: int, warmup: int = 8192):
                              buffer_size=1_000_000, warmup_steps=warmup, eval_every=128 * iterations))
 
 
-def part_fast(env: str, iterations: int) -> dict:
-    return dict(part="fast", env=env, **time_epochs(fast_config(env, iterations, warmup=128)))
+def part_fast(env: str, iterations: int, algo: str = "apaa") -> dict:
+    cfg = dataclasses.replace(fast_config(env, iterations, warmup=128), algo=algo)
+    return dict(part="fast", env=env, algo=algo, **time_epochs(cfg))
+
+
+def _memory_gib() -> dict:
+    stats = jax.devices()[0].memory_stats() or {}
+    return {k + "_gib": round(stats[k] / 2**30, 2) for k in ("bytes_in_use", "peak_bytes_in_use") if k in stats}
+
+
+def part_seeds(env: str, iterations: int, seeds: int) -> dict:
+    """Paper protocol with ``seeds`` seeds on one device: how the cost of a seed falls as seeds are added."""
+    cfg = build_config(dict(env=env, algo="apaa", num_seeds=seeds, num_envs=1, updates_per_step=1, batch_size=256,
+                            buffer_size=200_000, warmup_steps=256, eval_every=iterations))
+    row = dict(part="seeds", env=env, num_seeds=seeds, **time_epochs(cfg), **_memory_gib())
+    gc.collect()
+    return row
 
 
 def startup_child(env: str, launched: float) -> None:
     """Launch -> first update: one epoch of exactly the warm-up iterations, the last of which learns."""
+    from apaa_jax.compile_cache import enable_persistent_cache
+
+    enable_persistent_cache()
     phases = dict(imports_s=time.time() - launched)
     t = time.time()
     cfg = fast_config(env, iterations=8192 // 128)  # the 64th iteration reaches 8,192 and learns
@@ -101,11 +128,13 @@ def startup_child(env: str, launched: float) -> None:
     print(json.dumps(dict(part="startup", env=env, launch_to_first_update_s=time.time() - launched, **phases)))
 
 
-def part_startup(env: str) -> dict:
+def part_startup(env: str, cache_dir: str, cache: str) -> dict:
+    """One launch in a fresh process; ``cache`` labels the state of ``cache_dir`` (empty or filled)."""
+    child_env = {**os.environ, "APAA_JAX_CACHE_DIR": cache_dir}
+    child_env.pop("JAX_COMPILATION_CACHE_DIR", None)
     out = subprocess.run([sys.executable, __file__, "--startup-child", str(time.time()), "--env", env],
-                         capture_output=True,
-                         text=True, check=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+                         capture_output=True, text=True, check=True, env=child_env)
+    return dict(json.loads(out.stdout.strip().splitlines()[-1]), compile_cache=cache)
 
 
 def main():
@@ -114,6 +143,9 @@ def main():
     parser.add_argument("--parts", nargs="+", default=["startup", "paper", "collect", "fast"])
     parser.add_argument("--paper-iterations", type=int, default=2000)
     parser.add_argument("--fast-iterations", type=int, default=100)
+    parser.add_argument("--fast-algos", nargs="+", default=["apaa", "sac"])
+    parser.add_argument("--seed-counts", type=int, nargs="+", default=[1, 10, 30, 60])
+    parser.add_argument("--seeds-iterations", type=int, default=1000)
     parser.add_argument("--startup-child", type=float, default=0.0, help=argparse.SUPPRESS)
     parser.add_argument("--out", default="")
     args = parser.parse_args()
@@ -122,20 +154,21 @@ def main():
         return
     rows = []
     if "startup" in args.parts:  # first, before this process takes the GPU
-        rows.append(part_startup(args.env))
-        print(json.dumps(rows[-1]), flush=True)
+        cache_dir = tempfile.mkdtemp(prefix="apaa-xla-cache-")
+        for cache in ("empty", "filled"):
+            rows.append(part_startup(args.env, cache_dir, cache))
+            print(json.dumps(rows[-1]), flush=True)
     print(f"device: {jax.devices()[0].device_kind}  jax {jax.__version__}", flush=True)
+    jobs = {"paper": lambda: [part_paper(args.env, args.paper_iterations)],
+            "collect": lambda: [part_collect(args.env, args.paper_iterations)],
+            "fast": lambda: (part_fast(args.env, args.fast_iterations, a) for a in args.fast_algos),
+            "seeds": lambda: (part_seeds(args.env, args.seeds_iterations, n) for n in args.seed_counts)}
     for part in [p for p in args.parts if p != "startup"]:
-        if part == "paper":
-            row = part_paper(args.env, args.paper_iterations)
-        elif part == "fast":
-            row = part_fast(args.env, args.fast_iterations)
-        elif part == "collect":
-            row = part_collect(args.env, args.paper_iterations)
-        else:
-            raise SystemExit(f"--parts: unknown part {part!r}; allowed: startup, paper, collect, fast")
-        rows.append(row)
-        print(json.dumps(row), flush=True)
+        if part not in jobs:
+            raise SystemExit(f"--parts: unknown part {part!r}; allowed: startup, {', '.join(jobs)}")
+        for row in jobs[part]():
+            rows.append(row)
+            print(json.dumps(row), flush=True)
     if args.out:
         with open(args.out, "w") as fh:
             json.dump(dict(device=jax.devices()[0].device_kind, jax=jax.__version__, rows=rows), fh, indent=1)

@@ -25,7 +25,8 @@ if not hasattr(jax, "device_put_replicated"):
 
 
 def run(env_name: str, steps: int, evals: int, seed: int, episode_length: int, discounting: float,
-        num_envs: int = 128, updates: int = 32, batch: int = 512, min_replay: int = 8192) -> dict:
+        num_envs: int = 128, updates: int = 32, batch: int = 512, min_replay: int = 8192,
+        learning_rate: float = 6e-4, normalize_observations: bool = True, eval_envs: int = 128) -> dict:
     from brax import envs
     from brax.training.agents.sac import train as sac
 
@@ -40,12 +41,14 @@ def run(env_name: str, steps: int, evals: int, seed: int, episode_length: int, d
         print(json.dumps(points[-1]), flush=True)
 
     sac.train(environment=env, num_timesteps=steps, episode_length=episode_length, num_envs=num_envs,
-              num_eval_envs=128, learning_rate=6e-4, discounting=discounting, seed=seed, batch_size=batch,
-              num_evals=evals, normalize_observations=True, min_replay_size=min_replay,
+              num_eval_envs=eval_envs, learning_rate=learning_rate, discounting=discounting, seed=seed,
+              batch_size=batch, num_evals=evals, normalize_observations=normalize_observations,
+              min_replay_size=min_replay,
               max_replay_size=1_000_000, grad_updates_per_step=updates, progress_fn=progress)
     steady = [p["training_sps"] for p in points[2:] if p["training_sps"] == p["training_sps"]]
     return dict(peer="brax_sac", env=env_name, seed=seed, steps=steps, num_envs=num_envs,
-                updates_per_step=updates, batch=batch, launch_to_first_eval_s=points[0]["wall_s"],
+                updates_per_step=updates, batch=batch, learning_rate=learning_rate,
+                normalize_observations=normalize_observations, launch_to_first_eval_s=points[0]["wall_s"],
                 steady_env_steps_per_s=max(steady) if steady else None, total_s=time.time() - launched,
                 points=points)
 
@@ -58,10 +61,19 @@ def main():
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--episode-length", type=int, default=1000)
     parser.add_argument("--discounting", type=float, default=0.99)
+    parser.add_argument("--num-envs", type=int, default=128)
+    parser.add_argument("--updates", type=int, default=32, help="grad_updates_per_step")
+    parser.add_argument("--batch", type=int, default=512)
+    parser.add_argument("--min-replay", type=int, default=8192)
+    parser.add_argument("--lr", type=float, default=6e-4)
+    parser.add_argument("--eval-envs", type=int, default=128)
+    parser.add_argument("--no-normalize", action="store_true", help="normalize_observations=False")
     parser.add_argument("--out", default="")
     args = parser.parse_args()
     print(f"device: {jax.devices()[0].device_kind}  jax {jax.__version__}", flush=True)
-    result = run(args.env, args.steps, args.evals, args.seed, args.episode_length, args.discounting)
+    result = run(args.env, args.steps, args.evals, args.seed, args.episode_length, args.discounting,
+                 num_envs=args.num_envs, updates=args.updates, batch=args.batch, min_replay=args.min_replay,
+                 learning_rate=args.lr, normalize_observations=not args.no_normalize, eval_envs=args.eval_envs)
     print(json.dumps({k: v for k, v in result.items() if k != "points"}), flush=True)
     if args.out:
         with open(args.out, "w") as fh:
