@@ -75,6 +75,8 @@ class AgentConfig:
     critic_loss: str = _field("joint", "APAA critic loss: 'joint' regresses the pairwise Q (Eq. 9-10), "
                                        "'independent' regresses Q1 and Q2 each", choices=("joint", "independent"))
     critic_layer_norm: bool = _field(False, "LayerNorm after each hidden layer of the critics (off in the paper)")
+    normalize_observations: bool = _field(False, "standardise observations by the running mean and variance of all "
+                                                 "collected ones, per seed (off in the paper; Brax SAC's option)")
     target_noise: float = _field(0.2, "TD3 target policy smoothing noise scale", low=0.0)
     target_noise_clip: float = _field(0.5, "TD3 clip of the target smoothing noise", low=0.0)
     policy_delay: int = _field(2, "TD3 actor and target update delay, in iterations", low=1)

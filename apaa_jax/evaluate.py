@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apaa_jax.agents import AgentState
+from apaa_jax.agents.common import observe
 from apaa_jax.checkpoint import Checkpoints, load_run_config
 from apaa_jax.config import ConfigError, config_from_dict, parse_overrides
 from apaa_jax.trainer import Trainer
@@ -59,7 +60,7 @@ def load_policy(path: Path | str, seed: int = 0) -> Callable[[jax.Array], jax.Ar
     def act(agent: AgentState, obs: jax.Array) -> jax.Array:
         obs = jnp.asarray(obs, jnp.float32)
         batch = obs if obs.ndim > 1 else obs[None]
-        action = policy.act(agent, batch, jax.random.PRNGKey(0), True)
+        action = policy.act(agent, observe(agent, batch), jax.random.PRNGKey(0), True)
         return action if obs.ndim > 1 else action[0]
 
     return lambda obs: act(agent, obs)

@@ -23,6 +23,7 @@ from flax import struct
 
 from apaa_jax import replay, sharding
 from apaa_jax.agents import AgentState, get_agent
+from apaa_jax.agents.common import observe, record_observations
 from apaa_jax.config import ConfigError, TrainConfig
 from apaa_jax.envs import EnvState, VectorEnv, make_env, _strong
 
@@ -140,6 +141,8 @@ class Trainer:
         def one_update(agent, keys):
             k_sample = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
             batch = jax.vmap(lambda b, k: replay.sample(b, k, cfg.batch_size))(buffer, k_sample)
+            batch = jax.vmap(lambda a, b: b.replace(obs=observe(a, b.obs), next_obs=observe(a, b.next_obs)))(
+                agent, batch)
             return jax.vmap(self.agent.update)(agent, batch, keys)
 
         agent, metrics = jax.lax.scan(one_update, agent, keys)
@@ -151,7 +154,8 @@ class Trainer:
         k_next, k_act, k_random, k_update = (keys[:, i] for i in range(4))
 
         obs = state.env.sim.obs
-        policy_action = jax.vmap(lambda a, o, k: self.agent.act(a, o, k, False))(state.agent, obs, k_act)
+        agent = jax.vmap(record_observations)(state.agent, obs)  # identity unless normalize_observations
+        policy_action = jax.vmap(lambda a, o, k: self.agent.act(a, observe(a, o), k, False))(agent, obs, k_act)
         random_action = jax.vmap(lambda k: jax.random.uniform(k, obs.shape[1:2] + (env.action_size,),
                                                                minval=-1.0, maxval=1.0))(k_random)
         warm = state.env_steps < cfg.warmup_steps
@@ -165,8 +169,8 @@ class Trainer:
         template = self._metrics_template(state)
         agent, metrics = jax.lax.cond(
             learning,
-            lambda: self._learn(state.agent, buffer, k_update),
-            lambda: (state.agent, template),
+            lambda: self._learn(agent, buffer, k_update),
+            lambda: (agent, template),
         )
         finished = jnp.logical_or(info.terminal, info.truncated)
         out = dict(
@@ -214,8 +218,8 @@ class Trainer:
         def step(carry, _):
             env_state, alive = carry
             obs = env_state.sim.obs
-            action = jax.vmap(lambda a, o: self.agent.act(a, o, jax.random.PRNGKey(0), True))(agent, obs)
-            q = jax.vmap(self.agent.q_value)(agent, obs, action)
+            action = jax.vmap(lambda a, o: self.agent.act(a, observe(a, o), jax.random.PRNGKey(0), True))(agent, obs)
+            q = jax.vmap(lambda a, o, u: self.agent.q_value(a, observe(a, o), u))(agent, obs, action)
             env_state, transition, info = env.step(env_state, action, auto_reset=False)
             record = dict(reward=transition.reward * alive, q=q, alive=alive, terminal=info.terminal & alive)
             alive = alive & ~(info.terminal | info.truncated)

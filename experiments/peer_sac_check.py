@@ -102,12 +102,13 @@ def main():
     parser.add_argument("--updates", type=int, default=32)
     parser.add_argument("--lr", type=float, default=6e-4)
     parser.add_argument("--warmup", type=int, default=8192)
+    parser.add_argument("--mem", type=float, default=0.9, help="GPU memory fraction shared by all the runs")
     parser.add_argument("--workdir", default="")
     parser.add_argument("--out", default="")
     args = parser.parse_args()
     workdir = Path(args.workdir or tempfile.mkdtemp(prefix="peer-sac-"))
     workdir.mkdir(parents=True, exist_ok=True)
-    fraction = 0.9 / (len(args.envs) * (args.seeds + 1))
+    fraction = args.mem / (len(args.envs) * (args.seeds + 1))
     t0 = time.time()
     started = {env: start_env(env, args, workdir, fraction) for env in args.envs}  # everything at once
     results = []

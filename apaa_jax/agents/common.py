@@ -9,11 +9,11 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from apaa_jax import losses
+from apaa_jax import losses, normalization
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import GaussianPolicy
 
-__all__ = ["AgentState", "gaussian_act", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "apply_adam",
+__all__ = ["AgentState", "observe", "record_observations", "gaussian_act", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "apply_adam",
            "tree_select"]
 
 Params = Any
@@ -24,7 +24,9 @@ class AgentState:
     """Everything a learner needs to resume: one instance per seed (leading seed axis when vmapped).
 
     ``extra_params`` holds what only some algorithms learn besides actor and critic (SAC-t's
-    log α); ``steps`` counts gradient iterations done (the t of k_t = 1 − β^t).
+    log α); ``steps`` counts gradient iterations done (the t of k_t = 1 − β^t); ``obs_stats``
+    are the running observation statistics (``apaa_jax.normalization``; unused unless
+    ``config.normalize_observations``). The algorithms see observations through ``observe``.
     """
 
     actor_params: Params
@@ -36,6 +38,7 @@ class AgentState:
     extra_params: Params
     extra_opt_state: optax.OptState
     steps: jax.Array
+    obs_stats: normalization.RunningStats
     config: AgentConfig = struct.field(pytree_node=False)
     obs_size: int = struct.field(pytree_node=False)
     action_size: int = struct.field(pytree_node=False)
@@ -58,6 +61,7 @@ def init_state(actor, critic, key: jax.Array, obs_size: int, action_size: int, c
         extra_params={} if extra_params is None else extra_params,
         extra_opt_state=extra_opt_state,
         steps=jnp.zeros((), jnp.int32),
+        obs_stats=normalization.init_stats(obs_size),
         config=config,
         obs_size=obs_size,
         action_size=action_size,
@@ -122,3 +126,17 @@ def explore(action: jax.Array, key: jax.Array, noise_std: float) -> jax.Array:
     """The collected action clip(a + ε_x, −1, 1), ε_x ~ N(0, noise_std²) (SPEC §1)."""
     noise = noise_std * jax.random.normal(key, action.shape, action.dtype)
     return jnp.clip(action + noise, -1.0, 1.0)
+
+
+def observe(state: AgentState, obs: jax.Array) -> jax.Array:
+    """The observation as the learner sees it: normalised if ``normalize_observations``, else as is."""
+    if not state.config.normalize_observations:
+        return obs
+    return normalization.normalize(state.obs_stats, obs)
+
+
+def record_observations(state: AgentState, obs: jax.Array) -> AgentState:
+    """Fold a batch of collected observations [N, obs_size] into the running statistics (if used)."""
+    if not state.config.normalize_observations:
+        return state
+    return state.replace(obs_stats=normalization.update_stats(state.obs_stats, obs))

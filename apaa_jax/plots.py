@@ -1,0 +1,308 @@
+"""The paper's comparison figures and table from loaded results (``apaa_jax.results.load_results``).
+
+* Fig. 2 ``learning_curves``: evaluation return against env steps, the mean over seeds and its
+  bootstrap confidence band, every algorithm, one panel per env;
+* Fig. 3 ``apaa_vs_sac_t``: the same for APAA and SAC-t only;
+* Fig. 5 ``value_bias``: the value bias (mean Q − discounted return-to-go, SPEC §7) over
+  training, zero marked, so over- and under-estimation read off directly;
+* the table (``apaa_jax.stats.summary_table``): final return and normalised AUC with
+  bootstrap intervals and APAA's difference from each baseline; ``table_markdown`` renders it.
+
+Each algorithm keeps one colour everywhere and each line carries its name at its right end.
+Figures are ``matplotlib.figure.Figure`` objects drawn without pyplot (Agg canvas, no global
+state); matplotlib is imported only here, when a figure is made. ``write_figures`` writes the
+PNGs with a CSV of the plotted numbers beside each, and the table as CSV and Markdown.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from apaa_jax import stats
+from apaa_jax.results import CellResult, write_csv
+
+__all__ = ["ALGO_STYLE", "Band", "auto_smoothing", "curve_bands", "curves_figure", "learning_curves",
+           "apaa_vs_sac_t", "value_bias",
+           "band_rows", "table_markdown", "write_figures", "label", "color"]
+
+# Name and colour of every algorithm, the same in every figure; APAA in the strongest colour.
+ALGO_STYLE = {
+    "apaa": ("APAA", "#d62728"),
+    "ddpg": ("DDPG", "#9467bd"),
+    "td3": ("TD3", "#2ca02c"),
+    "sac": ("SAC", "#17becf"),
+    "sac_t": ("SAC-t", "#1f77b4"),
+    "brac": ("BRAC", "#ff7f0e"),
+}
+_UNKNOWN_COLOR = "#7f7f7f"
+_FEW_SEEDS = 5  # below this the table warns that the percentile bootstrap is unreliable
+_FIELD_LABEL = {"eval_return": "evaluation return", "value_bias": "value bias: mean Q − discounted return-to-go"}
+
+
+def label(algo: str) -> str:
+    return ALGO_STYLE.get(algo, (algo, None))[0]
+
+
+def color(algo: str) -> str:
+    return ALGO_STYLE.get(algo, (None, _UNKNOWN_COLOR))[1]
+
+
+@dataclasses.dataclass(frozen=True)
+class Band:
+    """One algorithm's curve in one env: the mean over seeds and its interval at each evaluation."""
+
+    env: str
+    algo: str
+    field: str
+    env_steps: np.ndarray
+    estimate: stats.Estimate  # arrays [evaluations]
+    num_seeds: int
+    level: float
+    smooth: int  # evaluations in the trailing moving average of each seed's curve (1 = none)
+    synthetic: bool
+
+
+def auto_smoothing(cells: Iterable[CellResult], points: int = 100) -> int:
+    """A moving-average window that leaves about ``points`` independent points per curve (1 for short curves)."""
+    return max(1, round(max(len(c.env_steps) for c in cells) / points))
+
+
+def curve_bands(cells: Iterable[CellResult], field: str = "eval_return", *, algos: Sequence[str] | None = None,
+                smooth: int | None = None, level: float = 0.95, n_boot: int = 2_000, seed: int = 0) -> list[Band]:
+    """The mean and percentile-bootstrap interval over seeds of ``field`` (``eval_return`` or
+    ``value_bias``) at every evaluation of every cell (of ``algos`` if given), each seed's curve
+    first smoothed by a trailing moving average over ``smooth`` evaluations (None: ``auto_smoothing``)."""
+    cells = [c for c in cells if algos is None or c.algo in algos]
+    smooth = auto_smoothing(cells) if smooth is None and cells else (smooth or 1)
+    bands = []
+    for c in cells:
+        curves = stats.moving_average(getattr(c, field), smooth)
+        est = stats.bootstrap_ci(curves, level=level, n_boot=n_boot, rng=stats.make_rng(seed, c.env, c.algo, field))
+        bands.append(Band(env=c.env, algo=c.algo, field=field, env_steps=np.asarray(c.env_steps), estimate=est,
+                          num_seeds=c.num_seeds, level=level, smooth=smooth, synthetic=c.synthetic))
+    return bands
+
+
+def band_rows(bands: Iterable[Band]) -> list[dict[str, Any]]:
+    """The plotted numbers as tidy rows: env, algo, field, env_steps, seeds present, smoothing window,
+    mean, low, high."""
+    return [dict(env=b.env, algo=b.algo, field=b.field, env_steps=int(s), seeds=int(b.estimate.n[i]),
+                 smooth=b.smooth, mean=b.estimate.mean[i], low=b.estimate.low[i], high=b.estimate.high[i])
+            for b in bands for i, s in enumerate(b.env_steps)]
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def _new_figure(panels: int):
+    from matplotlib.figure import Figure  # lazily: the core package does not need matplotlib
+
+    cols = min(panels, 3)
+    rows = math.ceil(panels / cols)
+    fig = Figure(figsize=(max(6.0, 4.8 * cols), 3.7 * rows + 0.7), layout="constrained")
+    axes = fig.subplots(rows, cols, squeeze=False).ravel()
+    for ax in axes[panels:]:
+        ax.set_visible(False)
+    return fig, axes[:panels]
+
+
+def _spread(ys: Sequence[float], gap: float) -> list[float]:
+    """``ys`` moved apart (in their order) so that neighbours are at least ``gap`` apart, centred on the originals."""
+    order = np.argsort(ys)
+    placed = np.asarray(ys, dtype=float)[order].copy()
+    for i in range(1, len(placed)):
+        placed[i] = max(placed[i], placed[i - 1] + gap)
+    placed -= (placed - np.asarray(ys, dtype=float)[order]).mean()
+    out = np.empty_like(placed)
+    out[order] = placed
+    return out.tolist()
+
+
+def _direct_labels(ax, ends: list[tuple[str, float, float]]) -> None:
+    """Each line's name at its right end, in its colour, pulled apart where they would overlap."""
+    if not ends:
+        return
+    low, high = ax.get_ylim()
+    ys = _spread([y for _, _, y in ends], 0.07 * (high - low))
+    x_max = max(x for _, x, _ in ends)
+    for (algo, _, _), y in zip(ends, ys):
+        ax.annotate(label(algo), xy=(x_max, y), xytext=(4, 0), textcoords="offset points", va="center",
+                    ha="left", color=color(algo), fontsize=9, fontweight="bold", annotation_clip=False)
+
+
+def _seeds_text(bands: Sequence[Band]) -> str:
+    counts = sorted({b.num_seeds for b in bands})
+    return f"{counts[0]} seeds" if len(counts) == 1 else f"{counts[0]}–{counts[-1]} seeds"
+
+
+def _panel(ax, env: str, bands: Sequence[Band], *, zero_line: bool) -> None:
+    from matplotlib.ticker import EngFormatter
+
+    ends = []
+    for b in bands:
+        est = b.estimate
+        ok = np.isfinite(est.mean)
+        if not ok.any():
+            continue
+        x = b.env_steps[ok]
+        ax.fill_between(x, est.low[ok], est.high[ok], color=color(b.algo), alpha=0.18, linewidth=0)
+        ax.plot(x, est.mean[ok], color=color(b.algo), linewidth=1.6 if b.algo == "apaa" else 1.1,
+                label=label(b.algo))
+        ends.append((b.algo, float(x[-1]), float(est.mean[ok][-1])))
+    steps = max(int(b.env_steps[-1]) for b in bands)
+    ax.set_title(f"{env} — {_seeds_text(bands)}, {steps:,} env steps", fontsize=10)
+    ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+    ax.set_xlabel("env steps per seed")
+    ax.grid(alpha=0.3, linewidth=0.5)
+    if zero_line:
+        ax.axhline(0.0, color="black", linewidth=0.9, linestyle="--")
+        ax.text(0.01, 0.98, "↑ over-estimates", transform=ax.transAxes, va="top", fontsize=8, color="0.35")
+        ax.text(0.01, 0.02, "↓ under-estimates", transform=ax.transAxes, va="bottom", fontsize=8, color="0.35")
+    if not ends:
+        ax.set_xlim(0, steps)
+        ax.set_ylim(-1, 1)
+        why = ("no evaluation step qualified\n(γ^h < 0.01 needs a terminated episode or\na long enough rest "
+               "of the episode)") if bands[0].field == "value_bias" else "every value is missing"
+        ax.text(0.5, 0.7, f"no values: {why}", transform=ax.transAxes, ha="center", va="center", fontsize=8,
+                color="0.35")
+    else:
+        ax.margins(x=0.02)
+    _direct_labels(ax, ends)
+
+
+def _title(figure: str, bands: Sequence[Band]) -> str:
+    if not bands:
+        return figure
+    b = bands[0]
+    smoothed = f", each seed's curve a trailing mean over {b.smooth} evaluations" if b.smooth > 1 else ""
+    synthetic = ("\nSYNTHETIC DATA, made up for a demonstration: not results"
+                 if any(x.synthetic for x in bands) else "")
+    return f"{figure}\n(mean over seeds, {b.level:.0%} bootstrap confidence band{smoothed}){synthetic}"
+
+
+def curves_figure(bands: Sequence[Band], *, figure: str, ylabel: str, zero_line: bool = False):
+    """One panel per env (in the bands' order), a mean line and band per algorithm; a Figure
+    (with a single note in place of panels where there are no bands). ``figure`` heads the title."""
+    if not bands:
+        fig, (ax,) = _new_figure(1)
+        ax.set_axis_off()
+        ax.text(0.5, 0.5, "nothing to plot: these results hold no runs of the algorithms asked for",
+                transform=ax.transAxes, ha="center", va="center", fontsize=10, color="0.35")
+        fig.suptitle(figure, fontsize=11)
+        return fig
+    envs = list(dict.fromkeys(b.env for b in bands))
+    fig, axes = _new_figure(len(envs))
+    for ax, env in zip(axes, envs):
+        _panel(ax, env, [b for b in bands if b.env == env], zero_line=zero_line)
+    for ax in axes[:: min(len(envs), 3)]:
+        ax.set_ylabel(ylabel)
+    fig.suptitle(_title(figure, bands), fontsize=11)
+    return fig
+
+
+def learning_curves(cells: Iterable[CellResult], *, algos: Sequence[str] | None = None,
+                    bands: Sequence[Band] | None = None, **band_options):
+    """Fig. 2: evaluation return against env steps, every algorithm (or ``algos``), one panel per env.
+    ``band_options`` go to ``curve_bands``; ``bands`` (from it) skips recomputing them."""
+    bands = bands if bands is not None else curve_bands(cells, "eval_return", algos=algos, **band_options)
+    return curves_figure(bands, figure="Fig. 2: evaluation return against env steps",
+                         ylabel=_FIELD_LABEL["eval_return"])
+
+
+def apaa_vs_sac_t(cells: Iterable[CellResult], *, bands: Sequence[Band] | None = None, **band_options):
+    """Fig. 3: APAA against SAC-t (learned temperature), evaluation return against env steps."""
+    pair = ("apaa", "sac_t")
+    bands = ([b for b in bands if b.algo in pair] if bands is not None
+             else curve_bands(cells, "eval_return", algos=pair, **band_options))
+    return curves_figure(bands, figure="Fig. 3: APAA against SAC-t", ylabel=_FIELD_LABEL["eval_return"])
+
+
+def value_bias(cells: Iterable[CellResult], *, algos: Sequence[str] | None = None,
+               bands: Sequence[Band] | None = None, **band_options):
+    """Fig. 5: value bias (mean Q − discounted return-to-go over the qualifying evaluation steps,
+    SPEC §7) over training per algorithm, zero marked: above it the critic over-estimates."""
+    bands = bands if bands is not None else curve_bands(cells, "value_bias", algos=algos, **band_options)
+    return curves_figure(bands, figure="Fig. 5: value estimate against true discounted return",
+                         ylabel=_FIELD_LABEL["value_bias"], zero_line=True)
+
+
+# --------------------------------------------------------------------------- the table
+
+
+def _interval(mean: float | None, low: float | None, high: float | None, *, signed: bool = False) -> str:
+    if mean is None or not math.isfinite(mean):
+        return "–"
+    fmt = "{:+,.0f}" if signed else "{:,.0f}"
+    return f"{fmt.format(mean)} [{low:,.0f}, {high:,.0f}]"
+
+
+def table_markdown(rows: Sequence[dict[str, Any]], *, level: float = 0.95, k: int = 10) -> str:
+    """``stats.summary_table`` rows as a Markdown table; a difference whose interval excludes 0 is bold."""
+    reference = next((r["reference"] for r in rows if r.get("reference")), "apaa")
+    ref = label(reference)
+    head = (f"| env | algorithm | seeds | steps | final return | AUC (mean return) | "
+            f"{ref} − it, final | {ref} − it, AUC |")
+    lines = [head, "|" + "---|" * 8]
+    for r in rows:
+        cells = [r["env"], label(r["algo"]), str(r["seeds"]), f"{r['env_steps']:,}",
+                 _interval(r["final"], r["final_low"], r["final_high"]),
+                 _interval(r["auc"], r["auc_low"], r["auc_high"])]
+        for metric in ("final", "auc"):
+            text = _interval(r[f"{metric}_diff"], r[f"{metric}_diff_low"], r[f"{metric}_diff_high"], signed=True)
+            p = r[f"{metric}_p_welch"]
+            if r[f"{metric}_diff"] is not None:
+                text += f" p={p:.3g}" if p is not None and math.isfinite(p) else ""
+                text = f"**{text}**" if r[f"{metric}_significant"] else text
+            cells.append(text)
+        lines.append("| " + " | ".join(cells) + " |")
+    note = (f"\nMeans over seeds with {level:.0%} percentile-bootstrap intervals; final = mean of the last "
+            f"{k} evaluations (or all, if fewer); AUC = trapezoid area under the return curve / its span of env "
+            f"steps. Bold: the interval of {ref}'s difference excludes 0. p: Welch's t-test, two-sided, not "
+            f"corrected for multiple comparisons.")
+    ends: dict[str, set[int]] = {}
+    for r in rows:
+        ends.setdefault(r["env"], set()).add(r["env_steps"])
+    uneven = [env for env, steps in ends.items() if len(steps) > 1]
+    if uneven:
+        note += (f" Runs in {', '.join(uneven)} end at different env steps (unfinished cells): their "
+                 f"differences compare unequal budgets.")
+    if rows and min(r["seeds"] for r in rows) < _FEW_SEEDS:
+        note += (f" With fewer than {_FEW_SEEDS} seeds the bootstrap intervals are far too narrow (few distinct "
+                 f"resamples): read the p-values.")
+    return "\n".join(lines) + "\n" + note + "\n"
+
+
+# --------------------------------------------------------------------------- everything at once
+
+
+def write_figures(cells: Sequence[CellResult], out_dir: Path | str, *, k: int = 10, level: float = 0.95,
+                  n_boot: int = 10_000, band_boot: int = 2_000, smooth: int | None = None, seed: int = 0,
+                  dpi: int = 130) -> list[Path]:
+    """Figs. 2, 3 and 5 as PNG with the plotted numbers as CSV, and the table as CSV and Markdown,
+    into ``out_dir``; returns the paths written. Fig. 3 is left out where no env has both APAA and
+    SAC-t. ``smooth`` is the curves' moving-average window (None: ``auto_smoothing``); the table
+    uses the raw evaluations."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    options = dict(smooth=smooth, level=level, n_boot=band_boot, seed=seed)
+    returns = curve_bands(cells, "eval_return", **options)
+    biases = curve_bands(cells, "value_bias", **options)
+    figures = [("fig2_learning_curves", learning_curves(cells, bands=returns), returns),
+               ("fig5_value_bias", value_bias(cells, bands=biases), biases)]
+    pair = [b for b in returns if b.algo in ("apaa", "sac_t")]
+    if any({"apaa", "sac_t"} <= {b.algo for b in pair if b.env == env} for env in {b.env for b in pair}):
+        figures.insert(1, ("fig3_apaa_vs_sac_t", apaa_vs_sac_t(cells, bands=pair), pair))
+    written = []
+    for name, fig, bands in figures:
+        fig.savefig(out / f"{name}.png", dpi=dpi)
+        written += [out / f"{name}.png", write_csv(out / f"{name}.csv", band_rows(bands))]
+    rows = stats.summary_table(cells, k=k, level=level, n_boot=n_boot, seed=seed)
+    written.append(write_csv(out / "table_returns.csv", rows))
+    (out / "table_returns.md").write_text(table_markdown(rows, level=level, k=k))
+    written.append(out / "table_returns.md")
+    return written

@@ -1,0 +1,65 @@
+"""Regenerate the comparison figures and table from a results folder (CPU, seconds):
+
+    python experiments/plot.py results/paper-2026-12 [--out DIR]
+
+Writes into the folder (or ``--out``): ``fig2_learning_curves.png`` (return against env steps,
+every algorithm, one panel per env), ``fig3_apaa_vs_sac_t.png``, ``fig5_value_bias.png``
+(mean Q − discounted return-to-go, zero marked), each with a CSV of the plotted means and
+intervals, and ``table_returns.csv`` / ``.md`` (final return and normalised AUC with bootstrap
+intervals, APAA's difference from each baseline and whether it is significant).
+Exit codes: 0 written, 2 bad input (no results folder, no cells, a bad option).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from apaa_jax import plots, results
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    def error(self, message: str):
+        print(f"error: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    p = _OneLineParser(prog="plot.py", description=__doc__.split("\n\n")[0],
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("results_dir", type=Path, help="a results folder written by experiments/run_grid.py")
+    p.add_argument("--out", type=Path, default=None, help="where to write (default: the results folder)")
+    p.add_argument("--final-k", type=int, default=10, help="evaluations averaged into the final return")
+    p.add_argument("--level", type=float, default=0.95, help="confidence level of the intervals")
+    p.add_argument("--boot", type=int, default=10_000, help="bootstrap resamples of the table's intervals")
+    p.add_argument("--band-boot", type=int, default=2_000, help="bootstrap resamples of the curves' bands")
+    p.add_argument("--smooth", type=int, default=None, metavar="EVALS",
+                   help="trailing moving average of each seed's curve over EVALS evaluations in the figures "
+                        "(default: about 100 points per curve; 1 = raw); the table uses the raw evaluations")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap's generator")
+    args = p.parse_args(argv)
+    if min(args.final_k, args.boot, args.band_boot, args.smooth or 1) < 1:
+        p.error("--final-k, --boot, --band-boot and --smooth must be at least 1")
+    if not 0 < args.level < 1:
+        p.error(f"--level: must be in (0, 1); got {args.level}")
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        cells = results.load_results(args.results_dir)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(results.overview(cells))
+    written = plots.write_figures(cells, args.out or args.results_dir, k=args.final_k, level=args.level,
+                                  n_boot=args.boot, band_boot=args.band_boot, smooth=args.smooth, seed=args.seed)
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,381 @@
+"""Run the paper's comparison grid: envs × algorithms, every cell one run with all its seeds vmapped.
+
+    python experiments/run_grid.py --envs hopper,walker2d --algos apaa,sac --seeds 10 --preset paper \\
+        --set total_steps=50000 --name paper-2026-12 [--time-limit 500] [--parallel 2]
+
+Each cell (env, algo) trains in ``RUNS_ROOT/NAME/<env>-<algo>/`` (a normal run directory) and is
+exported to ``RESULTS_ROOT/NAME/<env>-<algo>.json`` and ``.csv`` (``apaa_jax.results``) after it
+ends, also when it stops early. Every cell is resumable, so rerunning the same command continues
+an interrupted grid where it was:
+
+* done (its last metrics row is at the final env step): skipped; exported again only if its
+  results file is missing or older than the run;
+* started (a complete checkpoint exists): continued from it (``resume=``; raising
+  ``total_steps`` with ``--set`` trains longer, any other change is refused);
+* otherwise: started afresh (a directory without a checkpoint is overwritten).
+
+``--time-limit S`` bounds the whole invocation (from the start of ``main``, compiles included):
+each cell gets what is left, saves a checkpoint after the epoch that passes it and stops, so
+leave a margin of one epoch and one checkpoint save (and the imports, ~5 s) below a hard limit.
+``--parallel K`` trains up to K cells at once in worker processes (this script with ``--only``),
+each given 1/K of the device memory (``XLA_PYTHON_CLIENT_MEM_FRACTION``), each logging to
+``RUNS_ROOT/NAME/logs/<env>-<algo>.log``.
+
+Exit codes: 0 every cell done, 2 bad input (nothing run or written), 3 a cell failed (a NaN/Inf,
+a crash; the others still ran), 75 cells left unfinished by the time limit (rerun to continue),
+130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import traceback
+from pathlib import Path
+from typing import Iterable, Sequence
+
+from apaa_jax import results
+from apaa_jax.agents import ALGORITHMS
+from apaa_jax.config import ConfigError, TrainConfig, build_config, config_to_dict, parse_overrides
+
+EXIT_DONE, EXIT_CONFIG, EXIT_FAILED, EXIT_UNFINISHED, EXIT_INTERRUPTED = 0, 2, 3, 75, 130
+# Keys the grid sets itself: they are not --set's to give.
+GRID_KEYS = {"env": "--envs", "algo": "--algos", "num_seeds": "--seeds", "preset": "--preset",
+             "run_dir": "--runs-root", "resume": "(automatic)", "overwrite": "(automatic)"}
+PROGRESS_EVERY_S = 60.0
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with its errors as one ``error: ...`` line and exit code 2."""
+
+    def error(self, message: str):
+        print(f"error: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(EXIT_CONFIG)
+
+
+def _names(text: str) -> list[str]:
+    return list(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    p = OneLineParser(prog="run_grid.py", description=__doc__.split("\n\n")[0],
+                      formatter_class=argparse.RawDescriptionHelpFormatter,
+                      epilog="\n\n".join(__doc__.split("\n\n")[2:]))
+    p.add_argument("--envs", type=_names, required=True, help="comma-separated envs, e.g. hopper,walker2d")
+    p.add_argument("--algos", type=_names, default=list(ALGORITHMS),
+                   help=f"comma-separated algorithms (default: all of {','.join(ALGORITHMS)})")
+    p.add_argument("--seeds", type=int, default=None, help="num_seeds of every cell (default: the preset's)")
+    p.add_argument("--preset", default="", help="preset of every cell, e.g. paper")
+    p.add_argument("--set", dest="sets", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                   help="config overrides of every cell (as for python -m apaa_jax.train)")
+    p.add_argument("--name", required=True, help="the grid's name: RUNS_ROOT/NAME and RESULTS_ROOT/NAME")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                   help="wall-clock budget of this invocation; cells stop at a checkpoint (rerun to continue)")
+    p.add_argument("--parallel", type=int, default=1, metavar="K", help="cells trained at once (subprocesses)")
+    p.add_argument("--runs-root", type=Path, default=Path("runs/grid"))
+    p.add_argument("--results-root", type=Path, default=Path("results"))
+    p.add_argument("--only", action="append", default=[], metavar="ENV:ALGO",
+                   help="run only these cells of the grid (repeatable)")
+    p.add_argument("--status", action="store_true", help="print every cell's state and exit")
+    # A worker's deadline: its parent's, as a time.time().
+    p.add_argument("--deadline", type=float, default=None, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.parallel < 1:
+        p.error(f"--parallel: must be at least 1; got {args.parallel}")
+    if args.time_limit is not None and args.time_limit <= 0:
+        p.error(f"--time-limit: must be positive; got {args.time_limit}")
+    if not args.name or "/" in args.name or args.name.startswith("."):
+        p.error(f"--name: a plain folder name is needed; got {args.name!r}")
+    return args
+
+
+# --------------------------------------------------------------------------- the cells
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """One (env, algo) run of the grid, with all its seeds."""
+
+    env: str
+    algo: str
+    cfg: TrainConfig  # as asked, without run_dir / resume
+    run_dir: Path
+    results_dir: Path
+
+    @property
+    def name(self) -> str:
+        return f"{self.env}-{self.algo}"
+
+
+def plan(args: argparse.Namespace) -> list[Cell]:
+    """Every cell of the grid (only ``--only``'s if given), each config built and validated;
+    ConfigError on bad input, before anything is run or written."""
+    sets = parse_overrides(args.sets)
+    for key in sets:
+        if key in GRID_KEYS:
+            raise ConfigError(f"{key}: set by the grid ({GRID_KEYS[key]}), not by --set")
+    base = dict(sets, preset=args.preset, **({} if args.seeds is None else {"num_seeds": str(args.seeds)}))
+    cells = []
+    for env in args.envs:
+        for algo in args.algos:
+            cfg = build_config({**base, "env": env, "algo": algo})  # names the allowed envs / algorithms
+            cells.append(Cell(env, algo, cfg, args.runs_root / args.name / f"{env}-{algo}",
+                              args.results_root / args.name))
+    if args.only:
+        known = {f"{c.env}:{c.algo}": c for c in cells}
+        unknown = [o for o in args.only if o not in known]
+        if unknown:
+            raise ConfigError(f"--only: {', '.join(unknown)} not in the grid; allowed: {', '.join(known)}")
+        cells = [known[o] for o in dict.fromkeys(args.only)]
+    return cells
+
+
+def _has_checkpoint(run_dir: Path) -> bool:
+    from apaa_jax.checkpoint import CHECKPOINT_DIR, Checkpoints
+
+    if not (run_dir / CHECKPOINT_DIR).is_dir():
+        return False
+    reader = Checkpoints(run_dir, write=False)
+    try:
+        return bool(reader.steps())
+    finally:
+        reader.close()
+
+
+def cell_state(cell: Cell) -> str:
+    """``done`` (last metrics row at the final env step), ``started`` (a complete checkpoint to
+    resume from) or ``new``."""
+    rows = results.read_metrics(cell.run_dir)
+    if rows and rows[-1]["env_steps"] >= results.final_env_steps(cell.cfg):
+        return "done"
+    return "started" if _has_checkpoint(cell.run_dir) else "new"
+
+
+def check_same_config(cell: Cell) -> None:
+    """ConfigError if a done or started cell's run was made with a config that computes otherwise."""
+    from apaa_jax.checkpoint import config_differences, load_run_config
+
+    differ = config_differences(load_run_config(cell.run_dir), config_to_dict(cell.cfg))
+    if differ:
+        raise ConfigError(f"{cell.name}: {cell.run_dir} was run with another config ({'; '.join(differ)}); "
+                          f"use another --name or the same settings")
+
+
+def _results_stale(cell: Cell) -> bool:
+    path = results.cell_path(cell.results_dir, cell.env, cell.algo)
+    metrics = cell.run_dir / "metrics.jsonl"
+    return not path.is_file() or (metrics.is_file() and metrics.stat().st_mtime > path.stat().st_mtime)
+
+
+def export(cell: Cell, grid: str, device: str) -> None:
+    """Write the cell's results if its run has logged any evaluation."""
+    if results.read_metrics(cell.run_dir):
+        results.export_run(cell.run_dir, cell.results_dir, grid=grid, device=device)
+
+
+def _device() -> str:
+    import jax
+
+    d = jax.devices()[0]
+    kind = d.platform if d.device_kind.lower() == d.platform else f"{d.platform}:{d.device_kind}"
+    return f"{kind} x{jax.device_count()}"
+
+
+class _Progress:
+    """A line per cell at its first evaluation and then at most every PROGRESS_EVERY_S seconds."""
+
+    def __init__(self, cell: Cell):
+        self.cell, self.last = cell, -float("inf")
+
+    def __call__(self, row: dict) -> None:
+        if time.monotonic() - self.last >= PROGRESS_EVERY_S:
+            self.last = time.monotonic()
+            print(f"[{self.cell.name}] {row['env_steps']:,}/{results.final_env_steps(self.cell.cfg):,} env steps, "
+                  f"eval return {row['eval_return_mean']:,.1f}, {row['wall_s']:,.0f} s", flush=True)
+
+
+def run_cell(cell: Cell, time_left: float | None, *, grid: str, device: str) -> str:
+    """Train (or continue) one cell in this process and export it; returns ``done``, ``unfinished``
+    or ``failed: ...``."""
+    from apaa_jax.loop import NonFiniteError, train
+
+    state = cell_state(cell)
+    if state == "done":
+        if _results_stale(cell):
+            export(cell, grid, device)
+        return "done"
+    if state == "started":
+        cfg, run_dir = dataclasses.replace(cell.cfg, resume=str(cell.run_dir)), None
+    else:
+        cfg, run_dir = dataclasses.replace(cell.cfg, overwrite=True), cell.run_dir
+    print(f"[{cell.name}] {'continuing' if state == 'started' else 'starting'} in {cell.run_dir}", flush=True)
+    try:
+        result = train(cfg, run_dir=run_dir, progress=False, time_limit_s=time_left, on_epoch=_Progress(cell))
+        status = "done" if result.finished else "unfinished"
+    except (NonFiniteError, ConfigError) as err:
+        status = f"failed: {err}"
+    finally:
+        export(cell, grid, device)
+    return status
+
+
+# --------------------------------------------------------------------------- running the grid
+
+
+def _time_left(deadline: float | None) -> float | None:
+    """Seconds to ``deadline`` (a ``time.time()``: workers get their parent's, start-up included)."""
+    return None if deadline is None else deadline - time.time()
+
+
+def run_here(cells: Sequence[Cell], deadline: float | None, grid: str) -> dict[str, str]:
+    """The cells one after the other in this process."""
+    device = _device()
+    statuses = {}
+    for cell in cells:
+        left = _time_left(deadline)
+        if left is not None and left <= 0 and cell_state(cell) != "done":
+            statuses[cell.name] = "not started (time limit)"
+            continue
+        try:
+            statuses[cell.name] = run_cell(cell, left, grid=grid, device=device)
+        except Exception as err:  # a crash of one cell must not stop the grid; its checkpoints stay
+            traceback.print_exc()
+            statuses[cell.name] = f"failed: {type(err).__name__}: {err}"
+        print(f"[{cell.name}] {statuses[cell.name]}", flush=True)
+    return statuses
+
+
+_RC_STATUS = {EXIT_DONE: "done", EXIT_UNFINISHED: "unfinished", EXIT_FAILED: "failed", EXIT_CONFIG: "failed"}
+
+
+def _worker_command(args: argparse.Namespace, cell: Cell, deadline: float | None) -> list[str]:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--envs", ",".join(args.envs), "--algos",
+           ",".join(args.algos), "--name", args.name, "--runs-root", str(args.runs_root.resolve()),
+           "--results-root", str(args.results_root.resolve()), "--only", f"{cell.env}:{cell.algo}"]
+    cmd += ["--preset", args.preset] if args.preset else []
+    cmd += ["--seeds", str(args.seeds)] if args.seeds is not None else []
+    cmd += ["--set", *args.sets] if args.sets else []
+    cmd += ["--deadline", repr(deadline)] if deadline is not None else []
+    return cmd
+
+
+def _tail(path: Path, lines: int = 3) -> str:
+    text = path.read_text(errors="replace").strip().splitlines() if path.is_file() else []
+    return " | ".join(text[-lines:])
+
+
+def run_workers(cells: Sequence[Cell], args: argparse.Namespace, deadline: float | None) -> dict[str, str]:
+    """Up to ``args.parallel`` cells at once, each in a worker process (this script with ``--only``)."""
+    share = float(os.environ.get("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.75")) / args.parallel
+    env = {**os.environ, "XLA_PYTHON_CLIENT_MEM_FRACTION": f"{share:.3f}"}
+    logs = args.runs_root / args.name / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    statuses: dict[str, str] = {}
+    pending = [c for c in cells if cell_state(c) != "done" or _results_stale(c)]
+    statuses.update({c.name: "done" for c in cells if c not in pending})
+    running: dict[subprocess.Popen, tuple[Cell, Path]] = {}
+    try:
+        while pending or running:
+            while pending and len(running) < args.parallel:
+                left = _time_left(deadline)
+                if left is not None and left <= 0:
+                    statuses.update({c.name: "not started (time limit)" for c in pending})
+                    pending = []
+                    break
+                cell = pending.pop(0)
+                log = logs / f"{cell.name}.log"
+                with log.open("a") as fh:
+                    proc = subprocess.Popen(_worker_command(args, cell, deadline), env=env, stdout=fh,
+                                            stderr=subprocess.STDOUT)
+                running[proc] = (cell, log)
+                print(f"[{cell.name}] worker {proc.pid} started, log {log}", flush=True)
+            for proc in [p for p in running if p.poll() is not None]:
+                cell, log = running.pop(proc)
+                status = _RC_STATUS.get(proc.returncode, f"failed (exit code {proc.returncode})")
+                if status != "done" and status != "unfinished":
+                    status += f": {_tail(log)}"
+                statuses[cell.name] = status
+                print(f"[{cell.name}] {status}", flush=True)
+            time.sleep(0.5)
+    finally:
+        _stop(running)
+    return statuses
+
+
+def _stop(workers: Iterable[subprocess.Popen], grace_s: float = 60.0) -> None:
+    """SIGTERM every worker (each saves nothing new but exports its results), SIGKILL what outlives ``grace_s``."""
+    workers = list(workers)
+    for proc in workers:
+        proc.terminate()
+    end = time.monotonic() + grace_s
+    for proc in workers:
+        try:
+            proc.wait(timeout=max(0.1, end - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def _write_grid_json(args: argparse.Namespace, cells: Sequence[Cell]) -> None:
+    spec = dict(name=args.name, envs=args.envs, algos=args.algos, seeds=args.seeds, preset=args.preset,
+                set=args.sets, runs=str(args.runs_root / args.name), cells=[c.name for c in cells],
+                command=" ".join(sys.argv), updated_at=time.strftime("%Y-%m-%d %H:%M:%S"))
+    path = args.results_root / args.name / "grid.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".grid.json.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(spec, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def _exit_code(statuses: dict[str, str]) -> int:
+    if any(s.startswith("failed") for s in statuses.values()):
+        return EXIT_FAILED
+    return EXIT_DONE if all(s == "done" for s in statuses.values()) else EXIT_UNFINISHED
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    started = time.time()
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    deadline = args.deadline if args.time_limit is None else started + args.time_limit
+    try:
+        cells = plan(args)
+        states = {c.name: cell_state(c) for c in cells}
+        for c in cells:
+            if states[c.name] != "new":
+                check_same_config(c)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.status:
+        for c in cells:
+            rows = results.read_metrics(c.run_dir)
+            reached = rows[-1]["env_steps"] if rows else 0
+            print(f"{c.name:<24} {states[c.name]:<8} {reached:>10,}/{results.final_env_steps(c.cfg):,} env steps")
+        return EXIT_DONE
+    if not args.only:
+        _write_grid_json(args, cells)
+    try:
+        if args.parallel > 1 and len(cells) > 1:
+            statuses = run_workers(cells, args, deadline)
+        else:
+            statuses = run_here(cells, deadline, args.name)
+    except KeyboardInterrupt:
+        print("interrupted; rerun the same command to continue", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(f"grid {args.name}: {sum(s == 'done' for s in statuses.values())}/{len(statuses)} cells done "
+          f"in {time.time() - started:,.0f} s; results in {args.results_root / args.name}")
+    for name, status in statuses.items():
+        if status != "done":
+            print(f"  {name}: {status}")
+    return _exit_code(statuses)
+
+
+if __name__ == "__main__":
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(EXIT_INTERRUPTED))  # so the finally blocks run (workers stop)
+    sys.exit(main())

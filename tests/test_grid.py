@@ -1,0 +1,201 @@
+"""experiments/run_grid.py on a tiny pendulum grid (2 algorithms × 2 seeds × 3 evaluations), then
+experiments/plot.py on its results.
+
+One uninterrupted grid (run with --parallel 2, so through worker processes) is the reference.
+Another grid is killed with SIGKILL once its first cell has a checkpoint, its second cell is
+stopped by the time limit after one epoch over a directory left without a checkpoint, and then
+the same command is run again: it must continue both cells and end with the reference's results.
+The subprocesses and this process share the session's persistent XLA cache (conftest), so only
+the reference pays the compiles; what needs no subprocess runs ``main`` in this process.
+"""
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from apaa_jax import results, stats
+from apaa_jax.checkpoint import config_differences
+from apaa_jax.config import config_to_dict
+
+REPO = Path(__file__).resolve().parents[1]
+SCRIPT = REPO / "experiments" / "run_grid.py"
+CELLS = ("pendulum-apaa", "pendulum-ddpg")
+ARGS = ["--envs", "pendulum", "--algos", "apaa,ddpg", "--seeds", "2", "--name", "tiny",
+        "--set", "agent.hidden_sizes=32,32", "batch_size=64", "buffer_size=5000", "total_steps=600",
+        "eval_every=200", "eval_episodes=2", "warmup_steps=200", "checkpoint_every=200", "tensorboard=false"]
+
+
+def load_script():
+    spec = importlib.util.spec_from_file_location("run_grid", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+run_grid = load_script()
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p)
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": path}
+    env.setdefault("JAX_COMPILATION_CACHE_DIR", str(tmp_path_factory.mktemp("xla-cache")))
+    env.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    return env
+
+
+def roots(root: Path) -> list[str]:
+    return ["--runs-root", str(root / "runs"), "--results-root", str(root / "results")]
+
+
+def grid(env, root: Path, *extra: str, timeout: int = 400) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(SCRIPT), *ARGS, *roots(root), *extra], env=env, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def snapshot(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def reference(env, tmp_path_factory) -> Path:
+    """The uninterrupted grid, two cells at once in worker processes; no test may change it."""
+    root = tmp_path_factory.mktemp("reference")
+    proc = grid(env, root, "--parallel", "2")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert all(f"[{c}] worker" in proc.stdout for c in CELLS), proc.stdout
+    return root
+
+
+def assert_same_results(root: Path, reference: Path) -> None:
+    got, want = (results.load_results(r / "results" / "tiny") for r in (root, reference))
+    assert [c.name for c in got] == [c.name for c in want] == list(CELLS)
+    for a, b in zip(got, want):
+        assert a.finished and b.finished and a.seeds == b.seeds == [0, 1]
+        np.testing.assert_array_equal(a.env_steps, [200, 400, 600])
+        np.testing.assert_array_equal(a.env_steps, b.env_steps)
+        np.testing.assert_array_equal(a.eval_return, b.eval_return)
+        np.testing.assert_array_equal(a.value_bias, b.value_bias)  # NaN on pendulum: it never terminates
+        assert config_differences(a.config, b.config) == []
+        assert a.versions["jax"] and a.device.startswith("cpu")
+
+
+def test_reference_results_hold_the_runs_curves(reference):
+    cells = results.load_results(reference / "results" / "tiny")
+    for cell in cells:
+        rows = results.read_metrics(reference / "runs" / "tiny" / cell.name)
+        np.testing.assert_allclose(cell.eval_return, np.array([r["eval_return"] for r in rows]).T, rtol=1e-5)
+        assert cell.total_steps == 600 and cell.config["algo"] == cell.algo
+    spec = json.loads((reference / "results" / "tiny" / "grid.json").read_text())
+    assert spec["cells"] == list(CELLS) and spec["seeds"] == 2
+
+
+def test_interrupted_grid_continues_to_the_same_results(env, reference, tmp_path, capsys):
+    runs = tmp_path / "runs" / "tiny"
+    # 1. SIGKILL the grid as soon as its first cell has saved a checkpoint.
+    proc = subprocess.Popen([sys.executable, str(SCRIPT), *ARGS, *roots(tmp_path)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    while proc.poll() is None and time.monotonic() < deadline:
+        if (runs / CELLS[0] / "checkpoints" / "200").is_dir():
+            proc.send_signal(signal.SIGKILL)
+            break
+        time.sleep(0.005)
+    assert proc.wait(timeout=60) == -signal.SIGKILL, "the grid ended before it could be killed"
+    assert not (runs / CELLS[1]).exists()
+
+    # 2. The second cell: a directory without a checkpoint (as a kill before the first save leaves
+    #    it) is started afresh, and the time limit stops it after one epoch, with a checkpoint.
+    cells = run_grid.plan(run_grid.parse_args([*ARGS, *roots(tmp_path)]))
+    (runs / CELLS[1]).mkdir(parents=True)
+    (runs / CELLS[1] / "config.yaml").write_text(yaml.safe_dump(config_to_dict(cells[1].cfg)))
+    (runs / CELLS[1] / "metrics.jsonl").write_text('{"env_steps": 200, "eval_return": [0.0, 0.0]}\n')
+    assert [run_grid.cell_state(c) for c in cells] == ["started", "new"]
+    assert run_grid.run_cell(cells[1], 1e-9, grid="tiny", device="cpu:test") == "unfinished"
+    partial = results.read_cell(tmp_path / "results" / "tiny" / f"{CELLS[1]}.json")
+    assert not partial.finished and partial.env_steps.tolist() == [200] and partial.eval_return[0, 0] != 0.0
+    assert run_grid.cell_state(cells[1]) == "started"
+
+    # 3. The same command again continues both cells and ends where the uninterrupted grid did.
+    capsys.readouterr()
+    assert run_grid.main([*ARGS, *roots(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert all(f"[{c}] continuing" in out for c in CELLS), out
+    assert_same_results(tmp_path, reference)
+
+    # 4. Once more: every cell is done, nothing trains and no results file is rewritten.
+    before = snapshot(tmp_path / "results" / "tiny")
+    assert run_grid.main([*ARGS, *roots(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "continuing" not in out and "starting" not in out and "2/2 cells done" in out, out
+    after = snapshot(tmp_path / "results" / "tiny")
+    assert {k: v for k, v in after.items() if k != "grid.json"} == {k: v for k, v in before.items()
+                                                                    if k != "grid.json"}
+
+
+def test_time_limit_leaves_cells_for_the_next_run_with_exit_75(tmp_path, capsys):
+    assert run_grid.main([*ARGS, *roots(tmp_path), "--time-limit", "0.01"]) == 75
+    out = capsys.readouterr().out
+    assert "not started (time limit)" in out.split(CELLS[1])[-1], out  # the second cell at least is left
+    assert run_grid.main([*ARGS, *roots(tmp_path), "--status"]) == 0
+    states = dict(line.split()[:2] for line in capsys.readouterr().out.splitlines())
+    assert set(states) == set(CELLS) and states[CELLS[1]] == "new" and states[CELLS[0]] in ("new", "started")
+
+
+def test_changed_config_is_refused_and_nothing_changes(reference, capsys):
+    before = snapshot(reference)
+    assert run_grid.main([*ARGS, *roots(reference), "--set", "batch_size=32"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "\n" not in err, err
+    assert "batch_size (saved 64, asked 32)" in err
+    assert snapshot(reference) == before
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--envs", "cartpole"], "env: unknown env 'cartpole'; allowed: ant, halfcheetah, hopper"),
+    (["--algos", "apaa,ppo"], "algo: unknown algorithm 'ppo'; allowed: apaa, ddpg, td3, sac, sac_t, brac"),
+    (["--set", "algo=sac"], "algo: set by the grid (--algos)"),
+    (["--set", "agent.alpha=-1"], "agent.alpha: must be in [0, inf)"),
+    (["--only", "pendulum:sac"], "--only: pendulum:sac not in the grid; allowed: pendulum:apaa, pendulum:ddpg"),
+    (["--parallel", "0"], "--parallel: must be at least 1"),
+    (["--time-limit", "-5"], "--time-limit: must be positive"),
+])
+def test_bad_input_exits_2_with_one_line(extra, message, tmp_path, capsys):
+    try:
+        code = run_grid.main([*ARGS, *roots(tmp_path), *extra])
+    except SystemExit as exit:  # argparse's errors
+        code = exit.code
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith("error: ") and "\n" not in err and message in err, err
+    assert not any(tmp_path.iterdir())
+
+
+def test_plot_regenerates_figures_and_table_from_the_grid_results(env, reference, tmp_path):
+    folder = reference / "results" / "tiny"
+    proc = subprocess.run([sys.executable, str(REPO / "experiments" / "plot.py"), str(folder), "--out", str(tmp_path)],
+                          env=env, capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("fig2_learning_curves", "fig5_value_bias"):
+        assert (tmp_path / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+        assert (tmp_path / f"{name}.csv").read_text().startswith("env,algo,field,env_steps,seeds,smooth,mean,low,high")
+    assert not (tmp_path / "fig3_apaa_vs_sac_t.png").exists()  # no SAC-t in this grid
+    lines = (tmp_path / "table_returns.csv").read_text().splitlines()
+    rows = [dict(zip(lines[0].split(","), line.split(","))) for line in lines[1:]]
+    cells = results.load_results(folder)
+    assert [r["algo"] for r in rows] == ["apaa", "ddpg"] and rows[1]["reference"] == "apaa"
+    for row, cell in zip(rows, cells):
+        final = stats.final_return(cell.eval_return)
+        assert float(row["final"]) == pytest.approx(final.mean(), rel=1e-5)
+    want = stats.final_return(cells[0].eval_return).mean() - stats.final_return(cells[1].eval_return).mean()
+    assert float(rows[1]["final_diff"]) == pytest.approx(want, rel=1e-5)
+    assert (tmp_path / "table_returns.md").is_file()

@@ -1,0 +1,260 @@
+"""apaa_jax.results (run directory → cells → files → cells) and apaa_jax.plots / experiments/plot.py,
+on synthetic cells and a hand-written run directory (no training)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from apaa_jax import results, stats
+from apaa_jax.config import build_config, config_to_dict
+
+from conftest import TINY
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def subprocess_env(**extra):
+    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p)
+    return {**os.environ, "PYTHONPATH": path, "JAX_PLATFORMS": "cpu", **extra}
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory) -> Path:
+    return results.write_synthetic_results(tmp_path_factory.mktemp("synthetic"), envs=("hopper", "ant"),
+                                           seeds=4, evaluations=12)
+
+
+def assert_same_cell(a: results.CellResult, b: results.CellResult, rtol=1e-5):
+    assert (a.env, a.algo, a.seeds, a.total_steps, a.finished) == (b.env, b.algo, b.seeds, b.total_steps, b.finished)
+    np.testing.assert_array_equal(a.env_steps, b.env_steps)
+    np.testing.assert_allclose(a.eval_return, b.eval_return, rtol=rtol)
+    np.testing.assert_allclose(a.value_bias, b.value_bias, rtol=rtol, atol=1e-4)  # NaN where NaN
+
+
+# --------------------------------------------------------------------------- results files
+
+
+def test_cells_round_trip_through_json_to_six_digits(tmp_path):
+    cells = results.synthetic_cells(envs=("hopper",), algos=("apaa", "sac"), seeds=3, evaluations=6)
+    for cell in cells:
+        back = results.read_cell(results.write_cell(cell, tmp_path))
+        assert_same_cell(back, cell)
+        assert np.isnan(back.value_bias[:, 0]).all() and back.synthetic and back.config == cell.config
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "hopper-apaa.csv", "hopper-apaa.json", "hopper-sac.csv", "hopper-sac.json"]
+
+
+def test_tidy_csv_has_a_row_per_seed_and_evaluation(tmp_path):
+    cell = results.synthetic_cells(envs=("hopper",), algos=("apaa",), seeds=3, evaluations=6)[0]
+    results.write_cell(cell, tmp_path)
+    lines = (tmp_path / "hopper-apaa.csv").read_text().splitlines()
+    assert lines[0] == "env,algo,seed,env_steps,eval_return,value_bias"
+    assert len(lines) == 1 + 3 * 6
+    env, algo, seed, steps, ret, bias = lines[2].split(",")  # seed 0, second evaluation
+    assert (env, algo, seed, int(steps)) == ("hopper", "apaa", "0", int(cell.env_steps[1]))
+    assert float(ret) == pytest.approx(cell.eval_return[0, 1], rel=1e-5)
+    assert lines[1].endswith(",")  # the first evaluation's NaN bias is an empty field
+
+
+def test_load_results_orders_cells_and_skips_other_json(synthetic):
+    (synthetic / "grid.json").write_text(json.dumps({"name": "x"}))
+    cells = results.load_results(synthetic)
+    assert [c.name for c in cells[:3]] == ["ant-apaa", "ant-ddpg", "ant-td3"]  # registry order, not file order
+    assert len(cells) == 12 and all(c.synthetic for c in cells)
+
+
+def test_load_results_refuses_empty_and_damaged_folders(tmp_path):
+    with pytest.raises(FileNotFoundError, match="holds no results cells"):
+        results.load_results(tmp_path)
+    cell = results.synthetic_cells(envs=("hopper",), algos=("apaa",), evaluations=3)[0]
+    path = results.write_cell(cell, tmp_path)
+    data = json.loads(path.read_text())
+    del data["eval_return"]
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="damaged results cell"):
+        results.load_results(tmp_path)
+
+
+def fake_run(run_dir: Path, rows: list[dict], **overrides) -> None:
+    """A run directory as the training loop writes it: config.yaml and metrics.jsonl."""
+    cfg = build_config({**TINY, "num_seeds": 2, "total_steps": 600, "eval_every": 200, **overrides})
+    run_dir.mkdir(parents=True)
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(config_to_dict(cfg)))
+    (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def test_read_run_turns_metrics_rows_into_per_seed_curves(tmp_path):
+    rows = [dict(env_steps=200, wall_s=5.0, eval_return=[-1500.0, -1400.0], value_bias=[None, 2.5]),
+            dict(env_steps=400, wall_s=9.5, eval_return=[-900.0, -1000.0], value_bias=[1.0, None])]
+    fake_run(tmp_path / "run", rows, algo="sac", seed=3)
+    with (tmp_path / "run" / "metrics.jsonl").open("a") as fh:
+        fh.write('{"env_steps": 600, "eval_ret')  # a kill mid-write leaves half a last line
+    cell = results.read_run(tmp_path / "run")
+    assert (cell.env, cell.algo, cell.seeds, cell.total_steps, cell.finished) == ("pendulum", "sac", [3, 4], 600, False)
+    np.testing.assert_array_equal(cell.env_steps, [200, 400])
+    np.testing.assert_array_equal(cell.eval_return, [[-1500.0, -900.0], [-1400.0, -1000.0]])
+    np.testing.assert_array_equal(cell.value_bias, [[np.nan, 1.0], [2.5, np.nan]])
+    np.testing.assert_array_equal(cell.wall_s, [5.0, 9.5])
+
+
+def test_export_run_stamps_versions_and_commit(tmp_path):
+    fake_run(tmp_path / "run", [dict(env_steps=600, wall_s=1.0, eval_return=[1.0, 2.0], value_bias=[0.5, 0.5])])
+    cell = results.export_run(tmp_path / "run", tmp_path / "res", grid="g", device="cpu:test")
+    back = results.read_cell(tmp_path / "res" / "pendulum-apaa.json")
+    assert back.finished and back.grid == "g" and back.device == "cpu:test"
+    assert back.versions["jax"] == cell.versions["jax"] is not None and back.versions["python"]
+    assert back.config["agent"]["hidden_sizes"] == [32, 32]
+
+
+def test_find_results_follows_the_environment(tmp_path):
+    assert results.find_results({"APAA_RESULTS": str(tmp_path)}) == tmp_path
+    tiny = results.find_results({"APAA_NOTEBOOK_TINY": "1"})
+    cells = results.load_results(tiny)
+    assert cells and all(c.synthetic for c in cells)
+    (tmp_path / "old").mkdir()
+    (tmp_path / "new").mkdir()
+    results.write_synthetic_results(tmp_path / "old", envs=("hopper",), algos=("apaa",), evaluations=2)
+    results.write_synthetic_results(tmp_path / "new", envs=("hopper",), algos=("apaa",), evaluations=2)
+    os.utime(tmp_path / "old" / "hopper-apaa.json", (1, 1))
+    assert results.newest_grid(tmp_path) == tmp_path / "new"
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def test_figures_keep_one_colour_per_algorithm_and_label_every_line(synthetic):
+    from apaa_jax import plots
+
+    cells = results.load_results(synthetic)
+    fig = plots.learning_curves(cells)
+    axes = [ax for ax in fig.axes if ax.get_visible()]
+    assert [ax.get_title().split(" — ")[0] for ax in axes] == ["ant", "hopper"]
+    assert "4 seeds" in axes[0].get_title() and "6,000 env steps" in axes[0].get_title()
+    assert "SYNTHETIC" in fig._suptitle.get_text()
+    for ax in axes:
+        lines = {line.get_label(): line.get_color() for line in ax.get_lines()}
+        assert lines == {plots.label(a): plots.color(a) for a in plots.ALGO_STYLE}
+        texts = {t.get_text(): t.get_color() for t in ax.texts}
+        assert {name: texts[name] for name in lines} == lines  # a direct label in the line's colour
+
+
+def test_bands_are_the_bootstrap_of_the_seeds(synthetic):
+    from apaa_jax import plots
+
+    cells = results.load_results(synthetic)
+    band = plots.curve_bands(cells[:1], "eval_return", n_boot=500, seed=3)[0]
+    want = stats.bootstrap_ci(cells[0].eval_return, n_boot=500, rng=stats.make_rng(3, "ant", "apaa", "eval_return"))
+    np.testing.assert_array_equal(band.estimate.mean, want.mean)
+    np.testing.assert_array_equal(band.estimate.low, want.low)
+
+
+def test_value_bias_figure_marks_zero_and_empty_panels(tmp_path):
+    from apaa_jax import plots
+
+    cells = results.synthetic_cells(envs=("hopper", "pendulum"), algos=("apaa", "sac"), evaluations=5)
+    for c in cells:
+        if c.env == "pendulum":
+            c.value_bias[:] = np.nan  # pendulum never terminates: no evaluation step qualifies
+    fig = plots.value_bias(cells)
+    hopper, pendulum = [ax for ax in fig.axes if ax.get_visible()]
+    for ax in (hopper, pendulum):
+        assert any(np.all(np.asarray(line.get_ydata()) == 0) for line in ax.get_lines())  # the zero line
+    assert len(hopper.get_lines()) == 3 and len(pendulum.get_lines()) == 1
+    assert any("no evaluation step qualified" in t.get_text() for t in pendulum.texts)
+
+
+def test_direct_labels_are_spread_apart():
+    from apaa_jax.plots import _spread
+
+    ys = [1.0, 1.01, 1.02, 5.0]
+    placed = _spread(ys, 0.5)
+    assert np.all(np.diff(np.sort(placed)) >= 0.5 - 1e-12)
+    assert np.argsort(placed).tolist() == np.argsort(ys).tolist()
+    assert _spread([0.0, 3.0], 1.0) == [0.0, 3.0]  # far enough apart: unmoved
+
+
+def test_table_markdown_bolds_significant_differences():
+    from apaa_jax import plots
+    import types
+
+    def cell(algo, value):
+        return types.SimpleNamespace(env="hopper", algo=algo, env_steps=np.array([1, 2]),
+                                     eval_return=np.full((6, 2), float(value)) + np.arange(6)[:, None])
+    rows = stats.summary_table([cell("apaa", 100), cell("sac", 0), cell("td3", 100)])
+    text = plots.table_markdown(rows)
+    sac, td3 = [line for line in text.splitlines() if "| SAC |" in line or "| TD3 |" in line]
+    assert sac.count("**+100 [") == 2 and "**" not in td3 and td3.count("+0 [") == 2
+
+
+def test_core_modules_do_not_import_matplotlib():
+    code = ("import sys, apaa_jax, apaa_jax.results, apaa_jax.stats, apaa_jax.plots; "
+            "assert 'matplotlib' not in sys.modules, 'matplotlib imported'")
+    proc = subprocess.run([sys.executable, "-c", code], env=subprocess_env(), capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+
+
+# --------------------------------------------------------------------------- experiments/plot.py
+
+
+def plot_cli(*args, timeout=180):
+    return subprocess.run([sys.executable, str(REPO / "experiments" / "plot.py"), *map(str, args)],
+                          env=subprocess_env(), capture_output=True, text=True, timeout=timeout)
+
+
+def test_plot_cli_writes_every_figure_and_table(synthetic, tmp_path):
+    proc = plot_cli(synthetic, "--out", tmp_path, "--boot", 2000)
+    assert proc.returncode == 0, proc.stderr
+    names = {"fig2_learning_curves", "fig3_apaa_vs_sac_t", "fig5_value_bias"}
+    for name in names:
+        assert (tmp_path / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert (tmp_path / f"{name}.png").stat().st_size > 20_000
+    fig3 = (tmp_path / "fig3_apaa_vs_sac_t.csv").read_text().splitlines()
+    assert {line.split(",")[1] for line in fig3[1:]} == {"apaa", "sac_t"}
+    table = (tmp_path / "table_returns.csv").read_text().splitlines()
+    header, rows = table[0].split(","), [dict(zip(table[0].split(","), line.split(","))) for line in table[1:]]
+    assert len(rows) == 12 and {"final", "final_low", "auc_significant", "auc_p_welch"} <= set(header)
+    cells = {c.name: c for c in results.load_results(synthetic)}
+    for row in rows:
+        cell = cells[f"{row['env']}-{row['algo']}"]
+        assert float(row["final"]) == pytest.approx(stats.final_return(cell.eval_return).mean(), rel=1e-5)
+        assert float(row["auc"]) == pytest.approx(stats.normalised_auc(cell.env_steps, cell.eval_return).mean(),
+                                                  rel=1e-5)
+    assert "| hopper | APAA |" in (tmp_path / "table_returns.md").read_text()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["{missing}"], "is not a directory"),
+    (["{empty}"], "holds no results cells"),
+    (["{empty}", "--level", "1.5"], "--level: must be in (0, 1)"),
+])
+def test_plot_cli_bad_input_exits_2_with_one_line(tmp_path, args, message):
+    (tmp_path / "empty").mkdir()
+    proc = plot_cli(*[a.format(missing=tmp_path / "missing", empty=tmp_path / "empty") for a in args])
+    err = proc.stderr.strip()
+    assert proc.returncode == 2 and err.startswith("error: ") and "\n" not in err and message in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty"] and not any((tmp_path / "empty").iterdir())
+
+
+def test_long_curves_are_smoothed_and_say_so(tmp_path):
+    from apaa_jax import plots
+
+    cells = results.synthetic_cells(envs=("hopper",), algos=("apaa", "sac_t"), seeds=3, evaluations=450)
+    assert plots.auto_smoothing(cells) == 4  # about 100 points per curve
+    band = plots.curve_bands(cells, n_boot=200)[0]
+    want = stats.bootstrap_ci(stats.moving_average(cells[0].eval_return, 4), n_boot=200,
+                              rng=stats.make_rng(0, "hopper", "apaa", "eval_return"))
+    np.testing.assert_array_equal(band.estimate.mean, want.mean)
+    assert "trailing mean over 4 evaluations" in plots.learning_curves(cells, n_boot=200)._suptitle.get_text()
+    raw = plots.curve_bands(cells, smooth=1, n_boot=200)[0]
+    np.testing.assert_allclose(raw.estimate.mean, cells[0].eval_return.mean(axis=0))
+    plots.write_figures(cells, tmp_path, n_boot=200, band_boot=200)
+    lines = (tmp_path / "fig3_apaa_vs_sac_t.csv").read_text().splitlines()
+    assert lines[0] == "env,algo,field,env_steps,seeds,smooth,mean,low,high"
+    assert {line.split(",")[5] for line in lines[1:]} == {"4"}

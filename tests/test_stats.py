@@ -1,0 +1,220 @@
+"""apaa_jax.stats on synthetic curves whose answers are known: worked by hand, closed forms, coverage."""
+
+import math
+import types
+
+import numpy as np
+import pytest
+
+from apaa_jax import stats
+
+
+def student_t_sf_closed_form(t: float, df: int) -> float:
+    """P(T > t) of Student's t in closed form for df = 1, 2, 4."""
+    if df == 1:
+        return 0.5 - math.atan(t) / math.pi
+    if df == 2:
+        return 0.5 - t / (2.0 * math.sqrt(2.0 + t * t))
+    x = t / math.sqrt(1.0 + t * t / 4.0)
+    return 0.5 - 3.0 / 8.0 * x * (1.0 - x * x / 12.0)
+
+
+# --------------------------------------------------------------------------- per-seed scores
+
+
+def test_final_return_is_the_mean_of_the_last_k_evaluations():
+    curves = np.array([[0.0, 1.0, 2.0, 3.0, 4.0], [10.0, 10.0, 10.0, 20.0, 30.0]])
+    np.testing.assert_array_equal(stats.final_return(curves, k=2), [3.5, 25.0])
+    np.testing.assert_array_equal(stats.final_return(curves, k=1), [4.0, 30.0])
+    np.testing.assert_array_equal(stats.final_return(curves, k=50), [2.0, 16.0])  # fewer than k: all of them
+    with pytest.raises(ValueError, match="k: must be at least 1"):
+        stats.final_return(curves, k=0)
+
+
+def test_auc_of_constant_and_linear_curves_is_exact_on_uneven_steps():
+    steps = np.array([500, 1000, 2500, 4000, 10_000])
+    constant = np.full((3, 5), -123.25)
+    np.testing.assert_array_equal(stats.normalised_auc(steps, constant), [-123.25] * 3)
+    linear = 2.0 + 0.01 * steps  # the trapezoid rule is exact for a line: the mean is its mid value
+    assert stats.normalised_auc(steps, linear[None])[0] == pytest.approx((linear[0] + linear[-1]) / 2, rel=1e-12)
+
+
+def test_auc_worked_by_hand():
+    # steps 0, 1, 3 and returns 0, 2, 2: area 1 + 4 = 5 over a span of 3.
+    assert stats.normalised_auc([0, 1, 3], np.array([[0.0, 2.0, 2.0]]))[0] == pytest.approx(5.0 / 3.0)
+    assert stats.normalised_auc([700], np.array([[42.0]]))[0] == 42.0  # one evaluation: its value
+
+
+@pytest.mark.parametrize("steps, curves, message", [
+    ([1, 1, 2], np.zeros((2, 3)), "strictly increasing"),
+    ([3, 2, 1], np.zeros((2, 3)), "strictly increasing"),
+    ([1, 2], np.zeros((2, 3)), "do not match"),
+])
+def test_auc_refuses_bad_steps(steps, curves, message):
+    with pytest.raises(ValueError, match=message):
+        stats.normalised_auc(steps, curves)
+
+
+# --------------------------------------------------------------------------- bootstrap intervals
+
+
+def test_constant_values_give_a_degenerate_interval():
+    est = stats.bootstrap_ci(np.full(10, 7.5))
+    assert (est.mean, est.low, est.high, est.n) == (7.5, 7.5, 7.5, 10)
+
+
+def test_interval_contains_the_mean_and_is_reproducible():
+    values = np.random.default_rng(0).normal(3.0, 1.0, 10)
+    first = stats.bootstrap_ci(values, rng=stats.make_rng(4))
+    assert first == stats.bootstrap_ci(values, rng=stats.make_rng(4))
+    assert first != stats.bootstrap_ci(values, rng=stats.make_rng(5))
+    assert first.mean == pytest.approx(values.mean()) and first.low < first.mean < first.high
+    wider = stats.bootstrap_ci(values, level=0.99, rng=stats.make_rng(4))
+    assert wider.low < first.low and wider.high > first.high
+
+
+def test_columns_are_independent_intervals_with_missing_values_left_out():
+    values = np.array([[1.0, 5.0, np.nan], [3.0, 5.0, np.nan], [np.nan, 5.0, np.nan]])
+    est = stats.bootstrap_ci(values, n_boot=2000)
+    np.testing.assert_array_equal(est.n, [2, 3, 0])
+    assert est.mean[0] == 2.0 and 1.0 <= est.low[0] < 2.0 < est.high[0] <= 3.0
+    assert (est.mean[1], est.low[1], est.high[1]) == (5.0, 5.0, 5.0)
+    assert np.isnan([est.mean[2], est.low[2], est.high[2]]).all()
+    # trailing axes come back in their shape
+    assert stats.bootstrap_ci(np.zeros((4, 2, 3))).mean.shape == (2, 3)
+
+
+def test_interval_covers_the_true_mean_about_as_often_as_its_level():
+    true_mean, sigma, seeds, trials = 5.0, 2.0, 30, 2000
+    samples = np.random.default_rng(1).normal(true_mean, sigma, (seeds, trials))  # a column per trial
+    est = stats.bootstrap_ci(samples, n_boot=2000, rng=stats.make_rng(2))
+    coverage = np.mean((est.low <= true_mean) & (true_mean <= est.high))
+    # Percentile bootstrap with 30 seeds: about 93 % at a nominal 95 % (binomial sd 0.6 %).
+    assert 0.91 <= coverage <= 0.965, coverage
+
+
+def test_interval_width_matches_normal_theory_with_many_seeds():
+    values = np.random.default_rng(3).normal(0.0, 1.0, 400)
+    est = stats.bootstrap_ci(values, rng=stats.make_rng(0))
+    half_width = 1.959964 * values.std(ddof=1) / math.sqrt(values.size)
+    assert (est.high - est.low) / 2 == pytest.approx(half_width, rel=0.05)
+
+
+# --------------------------------------------------------------------------- comparing two algorithms
+
+
+def test_well_separated_groups_differ_significantly():
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(1000.0, 50.0, 10), rng.normal(500.0, 50.0, 10)
+    cmp = stats.compare_means(a, b)
+    assert cmp.diff == pytest.approx(a.mean() - b.mean())
+    assert cmp.significant and 0 < cmp.low < cmp.diff < cmp.high
+    assert cmp.p_welch < 1e-8
+    reverse = stats.compare_means(b, a)
+    assert reverse.diff == -cmp.diff and reverse.significant and reverse.high < 0
+
+
+def test_identical_groups_do_not_differ():
+    a = np.random.default_rng(5).normal(0.0, 1.0, 10)
+    cmp = stats.compare_means(a, a.copy())
+    assert cmp.diff == 0.0 and cmp.low < 0.0 < cmp.high and not cmp.significant
+    assert cmp.p_welch == pytest.approx(1.0)
+
+
+def test_constant_groups_give_a_degenerate_difference():
+    cmp = stats.compare_means(np.full(5, 3.0), np.full(7, 1.0))
+    assert (cmp.diff, cmp.low, cmp.high, cmp.significant) == (2.0, 2.0, 2.0, True)
+    assert math.isnan(cmp.p_welch)  # no spread: the t-test is undefined
+
+
+def test_false_positive_rate_of_same_distribution_groups_is_small():
+    rng = np.random.default_rng(6)
+    hits = [stats.compare_means(rng.normal(0, 1, 20), rng.normal(0, 1, 20), n_boot=2000,
+                                rng=stats.make_rng(i)).significant for i in range(300)]
+    assert 0.01 <= np.mean(hits) <= 0.12, np.mean(hits)  # nominal 5 %, the percentile bootstrap runs a bit over
+
+
+# --------------------------------------------------------------------------- Welch's t-test
+
+
+@pytest.mark.parametrize("df", [1, 2, 4])
+@pytest.mark.parametrize("t", [0.0, 0.3, 1.0, 2.5, 12.0])
+def test_student_t_tail_matches_its_closed_form(t, df):
+    assert stats.student_t_sf(t, df) == pytest.approx(student_t_sf_closed_form(t, df), rel=1e-10, abs=1e-14)
+
+
+def test_welch_worked_by_hand():
+    # means 2 and 5, both variances 1 over 3 seeds: t = -3 / sqrt(2/3), Welch-Satterthwaite df = 4.
+    t = 3.0 / math.sqrt(2.0 / 3.0)
+    expected = 2.0 * student_t_sf_closed_form(t, 4)
+    assert stats.welch_p_value([1.0, 2.0, 3.0], [4.0, 5.0, 6.0]) == pytest.approx(expected, rel=1e-10)
+
+
+def test_welch_matches_scipy_where_available():
+    scipy_stats = pytest.importorskip("scipy.stats")
+    rng = np.random.default_rng(7)
+    for na, nb, shift in [(10, 10, 0.5), (5, 12, 2.0), (3, 30, -1.0)]:
+        a, b = rng.normal(0, 1, na), rng.normal(shift, 3, nb)
+        want = scipy_stats.ttest_ind(a, b, equal_var=False).pvalue
+        assert stats.welch_p_value(a, b) == pytest.approx(want, rel=1e-9)
+
+
+def test_welch_is_undefined_without_two_seeds_or_spread():
+    assert math.isnan(stats.welch_p_value([1.0], [2.0, 3.0]))
+    assert math.isnan(stats.welch_p_value([1.0, 1.0], [2.0, 2.0]))
+
+
+# --------------------------------------------------------------------------- the table
+
+
+def cell(env, algo, value, seeds=4, evals=5):
+    """A cell whose every seed scores the constant ``value`` (so every statistic is known)."""
+    return types.SimpleNamespace(env=env, algo=algo, env_steps=np.arange(1, evals + 1) * 100,
+                                 eval_return=np.full((seeds, evals), float(value)))
+
+
+def test_summary_table_of_constant_curves():
+    rows = stats.summary_table([cell("hopper", "apaa", 10), cell("hopper", "sac", 4), cell("ant", "sac", 1)])
+    apaa, sac, lone = rows
+    assert (apaa["env"], apaa["algo"], apaa["seeds"], apaa["env_steps"], apaa["evaluations"]) == (
+        "hopper", "apaa", 4, 500, 5)
+    for metric in ("final", "auc"):
+        assert (apaa[metric], apaa[f"{metric}_low"], apaa[f"{metric}_high"]) == (10.0, 10.0, 10.0)
+        assert apaa[f"{metric}_diff"] is None and apaa["reference"] is None
+        assert (sac[f"{metric}_diff"], sac[f"{metric}_diff_low"], sac[f"{metric}_diff_high"]) == (6.0, 6.0, 6.0)
+        assert sac[f"{metric}_significant"] is True and sac["reference"] == "apaa"
+        assert lone[f"{metric}_diff"] is None  # no APAA run on ant: nothing to compare with
+
+
+def test_summary_table_rows_do_not_depend_on_the_other_cells():
+    rng = np.random.default_rng(8)
+    noisy = [types.SimpleNamespace(env="hopper", algo=a, env_steps=np.array([100, 200, 300]),
+                                   eval_return=rng.normal(0, 1, (6, 3))) for a in ("apaa", "td3", "sac")]
+    full = stats.summary_table(noisy)
+    assert stats.summary_table([noisy[0], noisy[2]])[1] == full[2]
+
+
+def test_interval_quantiles_are_numpys_percentiles_with_nans_left_out():
+    rng = np.random.default_rng(9)
+    samples = rng.normal(size=(301, 40))
+    samples[rng.random(samples.shape) < 0.3] = np.nan
+    samples[:, 3] = np.nan  # a column with nothing present
+    samples[1:, 4] = np.nan  # a column with one value
+    low, high = stats._quantiles(samples, 0.9)
+    with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
+        want = np.nanpercentile(samples, [5.0, 95.0], axis=0)
+    np.testing.assert_allclose(low, want[0], rtol=1e-12)
+    np.testing.assert_allclose(high, want[1], rtol=1e-12)
+    assert np.isnan(low[3]) and low[4] == high[4] == samples[0, 4]
+    complete = rng.normal(size=(301, 5))  # no NaN: numpy's own quantiles
+    np.testing.assert_allclose(stats._quantiles(complete, 0.9), np.percentile(complete, [5.0, 95.0], axis=0))
+
+
+def test_moving_average_is_the_trailing_mean_of_present_values():
+    curves = np.array([[1.0, 2.0, 3.0, 4.0, 5.0], [np.nan, 2.0, np.nan, np.nan, np.nan]])
+    np.testing.assert_array_equal(stats.moving_average(curves, 2), [[1.0, 1.5, 2.5, 3.5, 4.5],
+                                                                    [np.nan, 2.0, 2.0, np.nan, np.nan]])
+    np.testing.assert_array_equal(stats.moving_average(curves, 1), curves)
+    np.testing.assert_allclose(stats.moving_average(curves[:1], 3), [[1.0, 1.5, 2.0, 3.0, 4.0]])
+    with pytest.raises(ValueError, match="window"):
+        stats.moving_average(curves, 0)
