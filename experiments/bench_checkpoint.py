@@ -38,6 +38,7 @@ def bench(env: str, seeds: int, buffer: int, iterations: int, directory: Path) -
     t0 = time.perf_counter()
     state, _ = jax.block_until_ready(trainer.run_epoch(state))
     epoch_s = time.perf_counter() - t0
+    print(json.dumps(dict(epoch_s=epoch_s, iterations=iterations)), flush=True)
     noise = jax.jit(lambda d, k: jax.tree.map(lambda x: jax.random.normal(k, x.shape, x.dtype), d))
     state = state.replace(buffer=state.buffer.replace(
         data=noise(state.buffer.data, jax.random.PRNGKey(0)), size=jnp.full_like(state.buffer.size, buffer)))
@@ -47,6 +48,7 @@ def bench(env: str, seeds: int, buffer: int, iterations: int, directory: Path) -
     save_s = time.perf_counter() - t0
     saver.close()
     size = _dir_bytes(directory / "checkpoints")
+    print(json.dumps(dict(epoch_s=epoch_s, save_s=save_s, checkpoint_bytes=size)), flush=True)
     reader = Checkpoints(directory, write=False)
     t0 = time.perf_counter()
     restored, _ = reader.restore_newest(trainer)

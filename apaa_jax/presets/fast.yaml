@@ -1,7 +1,10 @@
 description: >
-  Massively parallel first cut: many envs per seed, a larger batch and several gradient
-  iterations per vectorised step (UTD = updates_per_step / num_envs). The learner's math is
-  the paper's; only the loop's shape differs. Not yet tuned per task.
+  Massively parallel first cut: many envs per seed, a larger batch, several gradient
+  iterations per vectorised step (UTD = updates_per_step / num_envs) and observation
+  normalisation (Brax SAC's settings on humanoid). The learner's math is the paper's; only
+  the loop's shape and the inputs' scaling differ. The same keys apply to every algorithm,
+  so `algo=sac preset=fast` is the fair comparison. Not yet tuned per task (no per-env
+  section until it is measured: experiments/time_to_return.py).
 defaults:
   num_seeds: 1
   num_envs: 128
@@ -12,3 +15,5 @@ defaults:
   buffer_size: 1000000
   eval_every: 16384
   eval_episodes: 10
+  agent:
+    normalize_observations: true

@@ -1,0 +1,130 @@
+"""Wall-clock to reach evaluation returns: APAA and SAC with the ``fast`` preset beside Brax's SAC and PPO.
+
+Each run is a fresh subprocess given ``--budget-s`` seconds from its launch (imports, env
+build and compiles included); every evaluation is recorded as (wall seconds, env steps,
+return), and the table gives, per threshold, the first wall time at which the evaluation
+return reached it. Ours run through ``apaa_jax.loop.train(..., time_limit_s=)`` (``preset=fast``,
+one seed); Brax's through its own ``train`` functions with the settings of its notebooks
+(SAC: ``experiments/peer_brax_sac.py``'s; PPO: the humanoid settings of Brax's training
+notebook), stopped from their progress callback once the budget is spent.
+
+    python experiments/time_to_return.py --envs humanoid --runs apaa sac brax_sac brax_ppo \
+        --budget-s 600 --thresholds 1000 4000 8000 --out ttr.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).parent
+RUNS = ("apaa", "sac", "brax_sac", "brax_ppo")
+
+
+class _OutOfTime(Exception):
+    pass
+
+
+def ours(env: str, algo: str, budget_s: float, launched: float, overrides: list[str]) -> list[dict]:
+    from apaa_jax.config import build_config
+    from apaa_jax.loop import train
+
+    cfg = build_config(["preset=fast", f"env={env}", f"algo={algo}", "total_steps=100000000", *overrides])
+    points = []
+
+    def record(row):
+        points.append(dict(wall_s=time.time() - launched, env_steps=row["env_steps"],
+                           eval_return=row["eval_return_mean"]))
+        print(json.dumps(points[-1]), flush=True)
+
+    train(cfg, write=False, progress=False, on_epoch=record, time_limit_s=budget_s - (time.time() - launched))
+    return points
+
+
+def brax(env: str, which: str, budget_s: float, launched: float) -> list[dict]:
+    sys.path.insert(0, str(HERE))
+    import peer_brax_sac  # noqa: F401  (aliases jax.device_put_replicated for Brax on jax >= 0.11)
+    from brax import envs
+
+    points = []
+
+    def progress(step, metrics):
+        points.append(dict(wall_s=time.time() - launched, env_steps=int(step),
+                           eval_return=float(metrics.get("eval/episode_reward", float("nan")))))
+        print(json.dumps(points[-1]), flush=True)
+        if time.time() - launched > budget_s:
+            raise _OutOfTime
+
+    environment = envs.get_environment(env, backend="mjx")
+    try:
+        if which == "brax_sac":
+            from brax.training.agents.sac import train as sac
+            sac.train(environment=environment, num_timesteps=100_000_000, episode_length=1000, num_envs=128,
+                      num_eval_envs=128, learning_rate=6e-4, discounting=0.99, seed=0, batch_size=512,
+                      num_evals=200, normalize_observations=True, min_replay_size=8192, max_replay_size=1_000_000,
+                      grad_updates_per_step=32, progress_fn=progress)
+        else:
+            from brax.training.agents.ppo import train as ppo
+            ppo.train(environment=environment, num_timesteps=100_000_000, num_evals=200, reward_scaling=0.1,
+                      episode_length=1000, normalize_observations=True, action_repeat=1, unroll_length=10,
+                      num_minibatches=32, num_updates_per_batch=8, discounting=0.97, learning_rate=3e-4,
+                      entropy_cost=1e-3, num_envs=2048, batch_size=1024, seed=0, progress_fn=progress)
+    except _OutOfTime:
+        pass
+    return points
+
+
+def child(args) -> None:
+    launched = args.launched
+    if args.child in ("apaa", "sac"):
+        points = ours(args.envs[0], args.child, args.budget_s, launched, args.set)
+    else:
+        points = brax(args.envs[0], args.child, args.budget_s, launched)
+    print("RESULT " + json.dumps(points), flush=True)
+
+
+def first_time(points: list[dict], threshold: float) -> float | None:
+    hits = [p["wall_s"] for p in points if p["eval_return"] == p["eval_return"] and p["eval_return"] >= threshold]
+    return min(hits) if hits else None
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=["humanoid"])
+    parser.add_argument("--runs", nargs="+", default=list(RUNS), choices=RUNS)
+    parser.add_argument("--budget-s", type=float, default=600.0)
+    parser.add_argument("--thresholds", type=float, nargs="+", default=[1000, 4000, 8000])
+    parser.add_argument("--set", nargs="*", default=[], help="extra key=value overrides for our runs")
+    parser.add_argument("--out", default="")
+    parser.add_argument("--child", default="", help=argparse.SUPPRESS)
+    parser.add_argument("--launched", type=float, default=0.0, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        child(args)
+        return
+    results = []
+    for env in args.envs:
+        for run in args.runs:
+            cmd = [sys.executable, __file__, "--child", run, "--envs", env, "--budget-s", str(args.budget_s),
+                   "--launched", str(time.time()), "--set", *args.set]
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
+            if proc.returncode or not lines:
+                print(f"{env} {run}: failed (exit {proc.returncode})\n{proc.stderr[-2000:]}", flush=True)
+                continue
+            points = json.loads(lines[-1][len("RESULT "):])
+            best = max((p["eval_return"] for p in points if p["eval_return"] == p["eval_return"]), default=None)
+            row = dict(env=env, run=run, budget_s=args.budget_s, best_return=best,
+                       time_to={str(t): first_time(points, t) for t in args.thresholds}, points=points)
+            results.append(row)
+            print(json.dumps({k: v for k, v in row.items() if k != "points"}), flush=True)
+            if args.out:
+                Path(args.out).write_text(json.dumps(dict(results=results), indent=1))
+
+
+if __name__ == "__main__":
+    main()
