@@ -158,7 +158,10 @@ class VectorEnv:
         self.env = env
         self.name = name
         self.episode_length = int(episode_length)
-        self.obs_size = int(env.observation_size)
+        # Brax's ``observation_size`` runs a reset eagerly, op by op (about a minute for an MJX
+        # task on a CPU); the shape of a traced reset gives the same number in seconds.
+        obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs
+        self.obs_size = int(obs.shape[-1])
         self.action_size = int(env.action_size)
 
     def reset(self, keys: jax.Array) -> EnvState:

@@ -19,7 +19,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from apaa_jax.agents import AgentState
-from apaa_jax.agents.common import observe
 from apaa_jax.checkpoint import Checkpoints, load_run_config
 from apaa_jax.config import ConfigError, config_from_dict, parse_overrides
 from apaa_jax.trainer import Trainer
@@ -33,7 +32,9 @@ Roll out the policy mean of every seed of a run's newest checkpoint and print th
 
 def load_run(run_dir: Path | str, **changes: Any) -> tuple[Trainer, AgentState, dict[str, Any]]:
     """(trainer, agent states [S], checkpoint meta) of a run; ``changes`` override config keys."""
-    cfg = config_from_dict({**load_run_config(run_dir), "resume": "", **changes})
+    # One local device by default: a run trained over several devices (or another machine's) loads anywhere.
+    one_device = {"devices": [jax.local_devices()[0].id]}
+    cfg = config_from_dict({**load_run_config(run_dir), "resume": "", **one_device, **changes})
     trainer = Trainer(cfg)
     reader = Checkpoints(run_dir, write=False)
     try:
@@ -54,13 +55,12 @@ def load_policy(path: Path | str, seed: int = 0) -> Callable[[jax.Array], jax.Ar
     if not 0 <= seed < trainer.cfg.num_seeds:
         raise ValueError(f"seed: the run has seed indices 0..{trainer.cfg.num_seeds - 1}; got {seed}")
     agent = jax.tree.map(lambda x: x[seed], agents)
-    policy = trainer.agent
 
     @jax.jit
     def act(agent: AgentState, obs: jax.Array) -> jax.Array:
         obs = jnp.asarray(obs, jnp.float32)
         batch = obs if obs.ndim > 1 else obs[None]
-        action = policy.act(agent, observe(agent, batch), jax.random.PRNGKey(0), True)
+        action = trainer.policy_mean(agent, batch)
         return action if obs.ndim > 1 else action[0]
 
     return lambda obs: act(agent, obs)

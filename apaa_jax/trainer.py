@@ -200,6 +200,11 @@ class Trainer:
 
     # ------------------------------------------------------------------ evaluation
 
+    def policy_mean(self, agent: AgentState, obs: jax.Array) -> jax.Array:
+        """The deterministic action (the policy mean) of one seed's ``agent`` for ``obs`` [N, obs_size]:
+        what evaluation, saved policies and rendering act with."""
+        return self.agent.act(agent, observe(agent, obs), jax.random.PRNGKey(0), True)
+
     def _evaluate(self, agent: AgentState, key: jax.Array) -> dict[str, jax.Array]:
         """``eval_episodes`` rollouts per seed with the policy mean, all in parallel.
 
@@ -218,7 +223,7 @@ class Trainer:
         def step(carry, _):
             env_state, alive = carry
             obs = env_state.sim.obs
-            action = jax.vmap(lambda a, o: self.agent.act(a, observe(a, o), jax.random.PRNGKey(0), True))(agent, obs)
+            action = jax.vmap(self.policy_mean)(agent, obs)
             q = jax.vmap(lambda a, o, u: self.agent.q_value(a, observe(a, o), u))(agent, obs, action)
             env_state, transition, info = env.step(env_state, action, auto_reset=False)
             record = dict(reward=transition.reward * alive, q=q, alive=alive, terminal=info.terminal & alive)
