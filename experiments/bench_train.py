@@ -7,7 +7,8 @@ Parts (run all by default, in one process, same card):
   fast     1 seed, 128 envs, 32 updates per vectorised step, batch 512 (Brax SAC's humanoid
            settings, see experiments/peer_brax_sac.py): steady env steps/s, for each of
            ``--fast-algos`` (APAA and our SAC: the same loop, SAC's smaller update).
-  seeds    the paper protocol with 1, 10, 30, 60 seeds (``--seed-counts``) on one device:
+  seeds    the paper protocol with 1, 10, 30, 60 seeds (``--seed-counts``), sharded over
+           all visible devices (``--devices 0`` pins one):
            env steps/s per seed and in total, and device memory in use; 200k-transition
            buffers (60 seeds x 1M humanoid transitions would not fit 80 GB; the buffer size
            does not change the step time).
@@ -95,11 +96,15 @@ def _memory_gib() -> dict:
     return {k + "_gib": round(stats[k] / 2**30, 2) for k in ("bytes_in_use", "peak_bytes_in_use") if k in stats}
 
 
-def part_seeds(env: str, iterations: int, seeds: int) -> dict:
-    """Paper protocol with ``seeds`` seeds on one device: how the cost of a seed falls as seeds are added."""
+def part_seeds(env: str, iterations: int, seeds: int, devices: str = "") -> dict:
+    """Paper protocol with ``seeds`` seeds: how the cost of a seed falls as seeds are added.
+
+    The seeds are sharded over every visible device unless ``devices`` (e.g. "0") picks some.
+    """
     cfg = build_config(dict(env=env, algo="apaa", num_seeds=seeds, num_envs=1, updates_per_step=1, batch_size=256,
-                            buffer_size=200_000, warmup_steps=256, eval_every=iterations))
-    row = dict(part="seeds", env=env, num_seeds=seeds, **time_epochs(cfg), **_memory_gib())
+                            buffer_size=200_000, warmup_steps=256, eval_every=iterations, devices=devices))
+    used = len(cfg.devices) or jax.device_count()
+    row = dict(part="seeds", env=env, num_seeds=seeds, devices=used, **time_epochs(cfg), **_memory_gib())
     gc.collect()
     return row
 
@@ -146,6 +151,7 @@ def main():
     parser.add_argument("--fast-algos", nargs="+", default=["apaa", "sac"])
     parser.add_argument("--seed-counts", type=int, nargs="+", default=[1, 10, 30, 60])
     parser.add_argument("--seeds-iterations", type=int, default=1000)
+    parser.add_argument("--devices", default="", help="device ids for the seeds part (default: all visible)")
     parser.add_argument("--startup-child", type=float, default=0.0, help=argparse.SUPPRESS)
     parser.add_argument("--out", default="")
     args = parser.parse_args()
@@ -162,7 +168,7 @@ def main():
     jobs = {"paper": lambda: [part_paper(args.env, args.paper_iterations)],
             "collect": lambda: [part_collect(args.env, args.paper_iterations)],
             "fast": lambda: (part_fast(args.env, args.fast_iterations, a) for a in args.fast_algos),
-            "seeds": lambda: (part_seeds(args.env, args.seeds_iterations, n) for n in args.seed_counts)}
+            "seeds": lambda: (part_seeds(args.env, args.seeds_iterations, n, args.devices) for n in args.seed_counts)}
     for part in [p for p in args.parts if p != "startup"]:
         if part not in jobs:
             raise SystemExit(f"--parts: unknown part {part!r}; allowed: startup, {', '.join(jobs)}")
