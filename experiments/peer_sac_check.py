@@ -10,8 +10,10 @@ Brax has no fixed-α mode.) Differences that remain: Brax fills its first ``min_
 transitions with its initial policy, we with uniform random actions; our seeds are vmapped
 in one program, Brax's run one process each.
 
-Every run of an env is started at once (one process for our seeds, one per Brax seed,
-sharing the GPU), so the wall times say little; the returns are the point.
+The runs of one env are started at once (one process for our seeds, one per Brax seed,
+sharing the GPU), the envs one after another: eight processes at once on one H100 made
+Brax's compiles take over 200 s each. The wall times say little; the returns are the point.
+``--workdir`` must be empty or new: our run refuses a run directory that already holds one.
 
     python experiments/peer_sac_check.py --envs hopper walker2d --seeds 3 --steps 300000 --out peer_sac.json
 """
@@ -102,18 +104,22 @@ def main():
     parser.add_argument("--updates", type=int, default=32)
     parser.add_argument("--lr", type=float, default=6e-4)
     parser.add_argument("--warmup", type=int, default=8192)
-    parser.add_argument("--mem", type=float, default=0.9, help="GPU memory fraction shared by all the runs")
+    parser.add_argument("--mem", type=float, default=0.9, help="GPU memory fraction shared by the runs of one env")
     parser.add_argument("--workdir", default="")
     parser.add_argument("--out", default="")
     args = parser.parse_args()
+    unknown = [env for env in args.envs if env not in ACTION_SIZE]
+    if unknown:
+        parser.error(f"--envs: unknown {', '.join(unknown)}; allowed: {', '.join(ACTION_SIZE)}")
     workdir = Path(args.workdir or tempfile.mkdtemp(prefix="peer-sac-"))
+    if workdir.is_dir() and any(workdir.iterdir()):
+        parser.error(f"--workdir: {workdir} is not empty (an earlier check's runs are there); give a new one")
     workdir.mkdir(parents=True, exist_ok=True)
-    fraction = args.mem / (len(args.envs) * (args.seeds + 1))
-    t0 = time.time()
-    started = {env: start_env(env, args, workdir, fraction) for env in args.envs}  # everything at once
+    fraction = args.mem / (args.seeds + 1)
     results = []
     for env in args.envs:
-        results.append(collect_env(env, args, workdir, started[env], t0))
+        t0 = time.time()
+        results.append(collect_env(env, args, workdir, start_env(env, args, workdir, fraction), t0))
         r = results[-1]
         print(f"{env}: ours (sac_t matched) {r['ours']['final_mean']:.0f} ± {r['ours']['final_std']:.0f}   "
               f"Brax SAC {r['brax']['final_mean']:.0f} ± {r['brax']['final_std']:.0f}   "
