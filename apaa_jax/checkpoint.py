@@ -18,7 +18,7 @@ that, also single flipped bits that tensorstore reads back silently: ``restore_n
 warns about such a checkpoint and falls back to an older one; a resumed run then moves it
 to ``RUN_DIR/corrupt_checkpoints``.
 
-Restoring goes into the structure of ``jax.eval_shape(trainer.init)`` for the asked config,
+Restoring goes into ``trainer.abstract_state`` (the traced shapes of ``init``) for the asked config,
 so shapes and dtypes are checked and static fields come from the current config. No
 pickle anywhere: arrays go through orbax, the rest is JSON, and YAML is read with
 ``yaml.safe_load``.
@@ -42,7 +42,7 @@ import orbax.checkpoint as ocp
 import yaml
 
 from apaa_jax.config import ConfigError, TrainConfig, config_from_dict, config_to_dict
-from apaa_jax.sharding import host_value, with_sharding
+from apaa_jax.sharding import host_value
 from apaa_jax.trainer import Trainer, TrainerState
 
 __all__ = ["Checkpoints", "Resumed", "CorruptCheckpoint", "COSMETIC_FIELDS", "load_run_config",
@@ -163,11 +163,6 @@ def _refill(restored: Any, abstract: Any) -> Any:
     return jax.tree.map(fill, restored, abstract, is_leaf=lambda x: x is None)
 
 
-def _abstract(trainer: Trainer) -> TrainerState:
-    """The trainer's state as shapes, dtypes and shardings: restored arrays land seed-sharded."""
-    return with_sharding(jax.eval_shape(trainer.init), trainer.state_sharding)
-
-
 class Checkpoints:
     """The orbax ``CheckpointManager`` of ``RUN_DIR/checkpoints``: synchronous saves, newest ``keep`` kept.
 
@@ -227,7 +222,7 @@ class Checkpoints:
         size) and CorruptCheckpoint if it is unreadable or fails its checksum.
         """
         meta = self.read_meta(step)
-        abstract = _abstract(trainer)
+        abstract = trainer.abstract_state
         if meta["layout"] != _layout(abstract):
             raise ConfigError(f"resume: checkpoint {self.directory / str(step)} holds {meta['holds']}, "
                               f"but this run asks for {_describe(trainer.cfg, trainer)}")

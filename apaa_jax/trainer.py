@@ -87,7 +87,8 @@ class Trainer:
 
     The seed axis of every carried array is sharded over ``mesh`` (``apaa_jax.sharding``):
     the functions are single SPMD programs whatever the device count, taking and returning
-    seed-sharded states and returning their summaries replicated.
+    seed-sharded states and returning their summaries replicated. ``abstract_state`` is the
+    state's shapes, dtypes and shardings without allocating it (what checkpoints restore into).
     ``trace_counts`` records how often each was traced (a test checks it stays 1).
     """
 
@@ -96,7 +97,9 @@ class Trainer:
         self.env = env or make_env(cfg.env, cfg.episode_length)
         self.agent = get_agent(cfg.algo)
         self.mesh = sharding.seed_mesh(cfg.num_seeds, cfg.devices)
-        self.state_sharding = sharding.state_shardings(self.mesh, jax.eval_shape(self._init))
+        shapes = jax.eval_shape(self._init)  # traced once; checkpoints restore into it
+        self.state_sharding = sharding.state_shardings(self.mesh, shapes)
+        self.abstract_state = sharding.with_sharding(shapes, self.state_sharding)
         seeds, copy = sharding.seed_sharding(self.mesh), sharding.replicated(self.mesh)
         self.trace_counts = {"run_epoch": 0, "evaluate": 0}
         self.init = jax.jit(self._init, out_shardings=self.state_sharding)

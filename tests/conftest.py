@@ -1,11 +1,17 @@
 """Shared test settings: small networks and budgets on the cheap pendulum env."""
 
+import atexit
+import functools
 import os
+import shutil
 import tempfile
 
 # One persistent XLA cache per test session, inherited by the subprocesses the tests start:
-# a program compiled by one test (or process) is not compiled again by the next.
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="apaa-jax-xla-cache-"))
+# a program compiled by one test (or process) is not compiled again by the next. A cache
+# made here is removed when the session ends; one given in the environment is kept.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="apaa-jax-xla-cache-")
+    atexit.register(functools.partial(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 import jax  # noqa: E402  (after the environment, which jax reads at import)
