@@ -20,6 +20,7 @@ import numpy as np
 
 from apaa_jax.agents import AgentState
 from apaa_jax.checkpoint import Checkpoints, load_run_config
+from apaa_jax.cli import arguments, asks_for_help, fail
 from apaa_jax.config import ConfigError, config_from_dict, parse_overrides
 from apaa_jax.trainer import Trainer
 
@@ -67,8 +68,8 @@ def load_policy(path: Path | str, seed: int = 0) -> Callable[[jax.Array], jax.Ar
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if any(a in ("-h", "--help", "help") for a in argv):
+    argv = arguments(argv)
+    if asks_for_help(argv):
         print(USAGE)
         return 0
     try:
@@ -79,8 +80,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         changes = {"eval_episodes": args["episodes"]} if "episodes" in args else {"eval_episodes": 10}
         trainer, agents, meta = load_run(args["run_dir"], **changes)
     except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err, 2)
     cfg = trainer.cfg
     out = jax.device_get(trainer.evaluate(agents, trainer.eval_keys(meta["epoch"])))
     print(f"{args['run_dir']}: checkpoint at {meta['env_steps']:,} env steps per seed, "

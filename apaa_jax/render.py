@@ -31,6 +31,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from apaa_jax.cli import arguments, asks_for_help, fail
 from apaa_jax.config import ConfigError, parse_overrides
 
 __all__ = ["Rollout", "RenderError", "FORMATS", "GL_BACKENDS", "choose_gl_backend", "check_gl", "rollout", "html",
@@ -403,8 +404,8 @@ def _parse(argv: Sequence[str]) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if any(a in ("-h", "--help", "help") for a in argv):
+    argv = arguments(argv)
+    if asks_for_help(argv):
         print(USAGE)
         return 0
     try:
@@ -416,11 +417,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         enable_persistent_cache()  # a second render of the run skips the rollout's compile
         episode = render(**args)
     except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err, 2)
     except RenderError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 3
+        return fail(err, 3)
     ending = "terminated" if episode.terminated else "not terminated: cut by the time limit or steps"
     print(f"{args['out']}: {len(episode.states)} frames, return {episode.episode_return:.3f} ({ending})")
     return 0

@@ -15,6 +15,7 @@ from __future__ import annotations
 import sys
 from typing import Sequence
 
+from apaa_jax.cli import arguments, asks_for_help, fail
 from apaa_jax.config import ConfigError, available_presets, build_config, describe_fields, parse_overrides
 
 USAGE = """usage: python -m apaa_jax.train [key=value ...]
@@ -33,8 +34,8 @@ Keys (type, default, meaning):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if any(a in ("-h", "--help", "help") for a in argv):
+    argv = arguments(argv)
+    if asks_for_help(argv):
         print(USAGE.format(presets=", ".join(available_presets()), fields=describe_fields()))
         return 0
     try:
@@ -46,8 +47,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             cfg = build_config(overrides)
     except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err, 2)
 
     from apaa_jax.compile_cache import enable_persistent_cache  # imported after validation: jax is slow
     from apaa_jax.distributed import initialize_from_env
@@ -58,11 +58,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         enable_persistent_cache()
         result = train(cfg)
     except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err, 2)
     except NonFiniteError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 3
+        return fail(err, 3)
     last = result.rows[-1] if result.rows else {}
     final = last.get("eval_return_mean")  # None in a row read back from a resumed run's metrics.jsonl if NaN
     print(f"done: {last.get('env_steps', 0):,} env steps per seed, final eval return "

@@ -1,0 +1,26 @@
+"""What the command lines (``train``, ``evaluate``, ``render``) share: their arguments, the help
+request and the one-line error that names the problem (exit 2 for bad input, 3 for a failed run)."""
+
+from __future__ import annotations
+
+import sys
+from typing import Sequence
+
+__all__ = ["arguments", "asks_for_help", "fail"]
+
+HELP_WORDS = ("-h", "--help", "help")
+
+
+def arguments(argv: Sequence[str] | None) -> list[str]:
+    """``argv``, or the process's own arguments when None."""
+    return list(sys.argv[1:] if argv is None else argv)
+
+
+def asks_for_help(argv: Sequence[str]) -> bool:
+    return any(a in HELP_WORDS for a in argv)
+
+
+def fail(err: BaseException | str, code: int) -> int:
+    """Print ``error: ERR`` on stderr and return ``code``, the process's exit status."""
+    print(f"error: {err}", file=sys.stderr)
+    return code
