@@ -1,6 +1,8 @@
-"""Shared test settings: small networks and budgets on the cheap pendulum env."""
+"""Shared test settings: small networks and budgets on the cheap pendulum env, the tiny MJX task
+runs, and the persistent XLA cache every test (and every subprocess a test starts) shares."""
 
 import atexit
+import dataclasses
 import functools
 import os
 import shutil
@@ -15,6 +17,7 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 import jax  # noqa: E402  (after the environment, which jax reads at import)
+import pytest  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs",
@@ -43,3 +46,59 @@ LEARN = {
 }
 # A random policy scores about -1,200 to -1,500 per 200-step pendulum episode (checked in test_trainer).
 LEARNED_RETURN = -600.0
+
+# The tiny MJX run of every task test (tests/test_tasks.py); render's tests and the quickstart
+# notebook's tiny mode train exactly this hopper, so CI compiles its programs once.
+TINY_TASK = {"num_envs": 2, "total_steps": 200, "warmup_steps": 100, "eval_every": 100, "eval_episodes": 2,
+             "episode_length": 50, "batch_size": 32, "buffer_size": 1000, "tensorboard": False,
+             "agent.hidden_sizes": "32,32"}
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Run the notebooks last: their kernels are fresh processes that then find every program the
+    in-process tests compiled (the tiny hopper's training, evaluation and rollout) in the cache."""
+    items.sort(key=lambda item: item.path.name == "test_notebooks.py")  # stable: the rest keep their order
+
+
+@dataclasses.dataclass(frozen=True)
+class TinyRun:
+    """A finished tiny training run, and its trainer's trace counts when training ended
+    (later calls into the trainer, from other tests, may trace again)."""
+
+    result: object  # apaa_jax.loop.TrainResult
+    trace_counts: dict
+
+
+def train_tiny_task(env: str, run_dir) -> TinyRun:
+    """Train the tiny run of ``env``, tracing from empty in-memory trace caches as a fresh process does.
+
+    A program's persistent-cache key hashes its lowered module, and how jax outlines shared helpers
+    (``jnp.where``, ``remainder``, ...) into private functions depends on what the process traced
+    before: the tiny hopper lowered after a hundred pendulum tests differs in text from the same
+    hopper lowered by a fresh process (the quickstart notebook's kernel), and would miss the cache.
+    (Clearing before every test would recompile every small program the tests share: slower.)
+    """
+    from apaa_jax.config import build_config
+    from apaa_jax.loop import train
+
+    jax.clear_caches()
+    result = train(build_config({"env": env, **TINY_TASK}), run_dir=run_dir, progress=False)
+    return TinyRun(result, dict(result.trainer.trace_counts))
+
+
+@pytest.fixture(scope="session")
+def tiny_hopper(tmp_path_factory) -> TinyRun:
+    """The tiny hopper run, trained once per session for test_tasks and test_render; no test may
+    write into its run directory. MuJoCo's GL backend is chosen first (for render's in-process MP4:
+    it takes effect only if nothing imported MuJoCo yet) and the variable is put back after."""
+    from apaa_jax import render
+
+    before = os.environ.get("MUJOCO_GL")
+    render.choose_gl_backend()
+    try:
+        return train_tiny_task("hopper", tmp_path_factory.mktemp("tiny-hopper") / "run")
+    finally:
+        if before is None:
+            os.environ.pop("MUJOCO_GL", None)
+        else:
+            os.environ["MUJOCO_GL"] = before

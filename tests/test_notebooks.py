@@ -8,8 +8,10 @@ session's persistent XLA cache (conftest), which the tests share.
 
 from __future__ import annotations
 
+import ast
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -63,3 +65,14 @@ def test_notebooks_run_in_tiny_mode(path, kernel_spec_dir, tmp_path, monkeypatch
     assert not [o for cell in ran for o in cell.outputs if o.output_type == "error"]
     if path.name == "quickstart.ipynb":
         assert (tmp_path / "policy.html").stat().st_size > 0
+
+
+def test_the_quickstart_tiny_mode_trains_the_tests_tiny_hopper():
+    """CI compiles the tiny hopper once for the notebook, test_tasks and test_render (conftest's
+    TINY_TASK) only while the notebook's tiny overrides are exactly those."""
+    from conftest import TINY_TASK
+
+    source = "\n".join(cell.source for cell in nbformat.read(ROOT / "notebooks" / "quickstart.ipynb", as_version=4).cells)
+    match = re.search(r"if TINY:.*?overrides\.update\((\{.*?\})\)", source, re.S)
+    assert match, "the quickstart notebook's tiny-mode overrides were not found"
+    assert ast.literal_eval(match.group(1)) == TINY_TASK

@@ -1,9 +1,8 @@
 """Watching a policy: one episode of a tiny trained hopper run as Brax's HTML viewer and as an MP4.
 
-One run is trained for the whole module (the tiny hopper of test_tasks.py, so the two share
-the compiled programs) and one episode rolled out of its checkpoint. The CLI's bad inputs exit
-2 with one line naming the key, and a missing GL backend exits 3 before the run is even loaded;
-none of them writes a file.
+The session's tiny hopper run (conftest; test_tasks.py uses it too) and one episode rolled out of
+its checkpoint. The CLI's bad inputs exit 2 with one line naming the key, and a missing GL backend
+exits 3 before the run is even loaded; none of them writes a file.
 """
 
 from __future__ import annotations
@@ -22,28 +21,13 @@ import pytest
 from apaa_jax import render
 from apaa_jax.config import build_config
 from apaa_jax.loop import train
-from conftest import TINY
-
-# The same tiny hopper as test_tasks.py (and the quickstart notebook's tiny mode): one compile for all.
-HOPPER = {"env": "hopper", "num_envs": 2, "total_steps": 200, "warmup_steps": 100, "eval_every": 100,
-          "eval_episodes": 2, "episode_length": 50, "batch_size": 32, "buffer_size": 1000, "tensorboard": False,
-          "agent.hidden_sizes": "32,32"}
+from conftest import TINY, TINY_TASK
 
 
 @pytest.fixture(scope="module")
-def hopper(tmp_path_factory):
-    """A trained tiny hopper run (TrainResult); its run directory ends with a checkpoint."""
-    before = os.environ.get("MUJOCO_GL")
-    # For the in-process MP4: takes effect only if nothing imported MuJoCo yet (it reads MUJOCO_GL at
-    # import, which the training below does); the variable is put back for the rest of the session.
-    render.choose_gl_backend()
-    try:
-        return train(build_config(HOPPER), run_dir=tmp_path_factory.mktemp("hopper") / "run", progress=False)
-    finally:
-        if before is None:
-            os.environ.pop("MUJOCO_GL", None)
-        else:
-            os.environ["MUJOCO_GL"] = before
+def hopper(tiny_hopper):
+    """The session's tiny trained hopper run (TrainResult, conftest); its run directory ends with a checkpoint."""
+    return tiny_hopper.result
 
 
 @pytest.fixture(scope="module")
@@ -75,8 +59,8 @@ def test_the_rollout_replays_the_evaluations_episode(hopper, first_eval_key, epi
     assert episode.episode_return == pytest.approx(float(evaluation["episode_returns"][0, 0]), rel=1e-4, abs=1e-4)
     assert len(episode.states) == len(episode.rewards) + 1
     steps = len(episode.rewards)
-    assert 0 < steps <= HOPPER["episode_length"]
-    assert episode.terminated or steps == HOPPER["episode_length"]
+    assert 0 < steps <= TINY_TASK["episode_length"]
+    assert episode.terminated or steps == TINY_TASK["episode_length"]
     positions = np.stack([np.asarray(s.q) for s in episode.states])
     assert np.all(np.abs(np.diff(positions, axis=0)).sum(axis=1) > 0)  # every step moved the hopper
 
@@ -122,7 +106,7 @@ def test_the_cli_writes_the_html(hopper, tmp_path, capsys):
     printed = capsys.readouterr().out
     frames = len(embedded_system(out.read_text())["states"]["x"])
     assert f"{frames} frames" in printed
-    assert 2 <= frames <= HOPPER["episode_length"] + 1
+    assert 2 <= frames <= TINY_TASK["episode_length"] + 1
 
 
 # --------------------------------------------------------------------------- refusals

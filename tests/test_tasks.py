@@ -1,28 +1,27 @@
 """Each of the five Brax/MJX tasks runs a few hundred steps end to end on CPU (one compile each),
-writing its run directory, and its final checkpoint restores to the final state."""
+writing its run directory, and its final checkpoint restores to the final state. The hopper run is
+the session's tiny hopper (conftest), which render's tests use too."""
 
 import jax
 import numpy as np
 import pytest
 
 from apaa_jax.checkpoint import Checkpoints
-from apaa_jax.config import build_config
-from apaa_jax.loop import train
+from conftest import TINY_TASK, train_tiny_task
 
 TASKS = ["ant", "halfcheetah", "hopper", "walker2d", "humanoid"]
 
 
 @pytest.mark.parametrize("env", TASKS)
-def test_task_trains_end_to_end(env, tmp_path):
-    cfg = build_config({"env": env, "num_envs": 2, "total_steps": 200, "warmup_steps": 100, "eval_every": 100,
-                        "eval_episodes": 2, "episode_length": 50, "batch_size": 32, "buffer_size": 1000,
-                        "tensorboard": False, "agent.hidden_sizes": "32,32"})
-    result = train(cfg, run_dir=tmp_path / "run", progress=False)
-    assert [r["env_steps"] for r in result.rows] == [100, 200]
+def test_task_trains_end_to_end(env, tmp_path, request):
+    run = request.getfixturevalue("tiny_hopper") if env == "hopper" else train_tiny_task(env, tmp_path / "run")
+    result = run.result
+    assert result.trainer.cfg.env == env
+    assert [r["env_steps"] for r in result.rows] == [TINY_TASK["eval_every"], TINY_TASK["total_steps"]]
     last = result.rows[-1]
     assert last["learning_iterations"] == 50
     assert np.isfinite(last["critic_loss"]) and np.isfinite(last["eval_return_mean"])
-    assert result.trainer.trace_counts == {"run_epoch": 1, "evaluate": 1}
+    assert run.trace_counts == {"run_epoch": 1, "evaluate": 1}
     # MJX states hold zero-size arrays, which orbax cannot save as such: the checkpoint must round-trip
     restored, meta = Checkpoints(result.run_dir, write=False).restore_newest(result.trainer)
     assert meta["env_steps"] == 200
