@@ -112,6 +112,17 @@ def _describe(cfg: TrainConfig, trainer: Trainer) -> str:
             f"num_envs={cfg.num_envs}, buffer_size={cfg.buffer_size}")
 
 
+def _layout_mismatch(path: Path, meta: Mapping[str, Any], trainer: Trainer) -> str:
+    """Why checkpoint ``path`` cannot restore into ``trainer``: the config it was written for, or, where
+    that reads the same, the state layout of another apaa_jax version (a leaf added or reshaped)."""
+    asked = _describe(trainer.cfg, trainer)
+    if meta["holds"] != asked:
+        return f"resume: checkpoint {path} holds {meta['holds']}, but this run asks for {asked}"
+    return (f"resume: checkpoint {path} holds {asked} as asked, but in the state layout of another apaa_jax "
+            f"version (layout hash {meta['layout'][:12]}, this version's {_layout(trainer.abstract_state)[:12]}); "
+            f"load it with the version that wrote it, or train anew")
+
+
 # --------------------------------------------------------------------------- array fingerprints
 
 
@@ -224,8 +235,7 @@ class Checkpoints:
         meta = self.read_meta(step)
         abstract = trainer.abstract_state
         if meta["layout"] != _layout(abstract):
-            raise ConfigError(f"resume: checkpoint {self.directory / str(step)} holds {meta['holds']}, "
-                              f"but this run asks for {_describe(trainer.cfg, trainer)}")
+            raise ConfigError(_layout_mismatch(self.directory / str(step), meta, trainer))
         items = dict(state=ocp.args.StandardRestore(_savable(abstract.replace(buffer=None))))
         with_buffer = buffer and meta["buffer"]
         if with_buffer:

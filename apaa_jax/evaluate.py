@@ -10,6 +10,7 @@ or no usable checkpoint.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -24,22 +25,35 @@ from apaa_jax.cli import arguments, asks_for_help, fail
 from apaa_jax.config import ConfigError, config_from_dict, parse_overrides
 from apaa_jax.trainer import Trainer
 
-__all__ = ["load_run", "load_policy", "main"]
+__all__ = ["load_run", "load_policy", "run_dir_errors", "main"]
 
 USAGE = """usage: python -m apaa_jax.evaluate run_dir=DIR [episodes=10]
 
 Roll out the policy mean of every seed of a run's newest checkpoint and print the returns."""
 
 
+@contextlib.contextmanager
+def run_dir_errors():
+    """Re-raise the checkpoint loaders' ConfigErrors, worded for train's ``resume`` key, as ``run_dir``'s."""
+    try:
+        yield
+    except ConfigError as err:
+        raise ConfigError("run_dir: " + str(err).removeprefix("resume: ")) from None
+
+
 def load_run(run_dir: Path | str, **changes: Any) -> tuple[Trainer, AgentState, dict[str, Any]]:
-    """(trainer, agent states [S], checkpoint meta) of a run; ``changes`` override config keys."""
+    """(trainer, agent states [S], checkpoint meta) of a run; ``changes`` override config keys.
+    A run directory that cannot be loaded raises a ConfigError naming ``run_dir``."""
     # One local device by default: a run trained over several devices (or another machine's) loads anywhere.
     one_device = {"devices": [jax.local_devices()[0].id]}
-    cfg = config_from_dict({**load_run_config(run_dir), "resume": "", **one_device, **changes})
+    with run_dir_errors():
+        saved = load_run_config(run_dir)
+    cfg = config_from_dict({**saved, "resume": "", **one_device, **changes})
     trainer = Trainer(cfg)
     reader = Checkpoints(run_dir, write=False)
     try:
-        state, meta = reader.restore_newest(trainer, buffer=False)
+        with run_dir_errors():
+            state, meta = reader.restore_newest(trainer, buffer=False)
     finally:
         reader.close()
     return trainer, state.agent, meta

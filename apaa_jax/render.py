@@ -170,27 +170,17 @@ def _open_renderer(model: Any, width: int, height: int) -> Any:
 # --------------------------------------------------------------------------- the episode
 
 
-@contextlib.contextmanager
-def _as_run_dir_error():
-    """Re-raise the loaders' ConfigErrors (named after train's ``resume`` key) as this command's ``run_dir``."""
-    try:
-        yield
-    except ConfigError as err:
-        raise ConfigError("run_dir: " + str(err).removeprefix("resume: ")) from None
-
-
 def _load(run_dir: Path | str, seed: int):
     """``apaa_jax.evaluate.load_run`` of a run directory, its seed index checked first from config.yaml
     (cheap, before the env is built and the checkpoint restored); ConfigError naming the key."""
     from apaa_jax.checkpoint import load_run_config
-    from apaa_jax.evaluate import load_run
+    from apaa_jax.evaluate import load_run, run_dir_errors
 
-    with _as_run_dir_error():
+    with run_dir_errors():
         num_seeds = int(load_run_config(run_dir).get("num_seeds", 1))
     if not 0 <= seed < num_seeds:
         raise ConfigError(f"seed: the run has seed indices 0..{num_seeds - 1}; got {seed}")
-    with _as_run_dir_error():
-        return load_run(run_dir)
+    return load_run(run_dir)
 
 
 def _require_model(trainer) -> None:

@@ -226,6 +226,22 @@ def test_refuses_a_checkpoint_of_another_shape(refused):
     assert "holds env=pendulum algo=apaa" in err and "hidden_sizes=32,32" in err and "hidden_sizes=64,64" in err
 
 
+def test_refuses_the_state_layout_of_another_version_saying_so(refused):
+    """Same config, but the state saved in another layout (as by a version with another AgentState):
+    the message must not read as two identical descriptions."""
+    def edit(run_dir):
+        metas = [p for p in (run_dir / "checkpoints").glob("*/meta/*") if '"layout"' in p.read_text()]
+        assert metas, "no meta item found"
+        for path in metas:
+            meta = json.loads(path.read_text())
+            meta["layout"] = "0" * 64
+            path.write_text(json.dumps(meta))
+
+    err = refused("resume={run_dir}", edit=edit)
+    assert "holds env=pendulum algo=apaa" in err and "as asked" in err
+    assert "state layout of another apaa_jax version (layout hash 000000000000" in err
+
+
 def test_resume_checks_total_steps_and_reads_only(reference, tmp_path):
     """Raising total_steps may resume; going below the newest checkpoint may not; neither writes."""
     run_dir = copy_run(reference, tmp_path / "run")
@@ -271,3 +287,18 @@ def test_load_policy_and_evaluate(env, reference):
     assert proc.returncode == 0, proc.stderr
     last = rows(reference)[-1]
     assert f"seed 0: return {last['eval_return'][0]:.3f}" in proc.stdout  # the run's last evaluation again
+
+
+def test_evaluate_names_run_dir_when_it_cannot_load(reference, tmp_path, capsys):
+    """The evaluate command's refusals name its own key, run_dir, not train's resume."""
+    from apaa_jax.evaluate import main as evaluate_main
+
+    assert evaluate_main([f"run_dir={tmp_path}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: run_dir:") and "holds no config.yaml" in err and len(err.splitlines()) == 1
+    run_dir = copy_run(reference, tmp_path / "run")
+    shutil.rmtree(run_dir / "checkpoints")
+    (run_dir / "checkpoints").mkdir()
+    assert evaluate_main([f"run_dir={run_dir}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: run_dir:") and "no complete checkpoint" in err and "resume" not in err
