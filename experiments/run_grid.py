@@ -17,6 +17,9 @@ an interrupted grid where it was:
 ``--time-limit S`` bounds the whole invocation (from the start of ``main``, compiles included):
 each cell gets what is left, saves a checkpoint after the epoch that passes it and stops, so
 leave a margin of one epoch and one checkpoint save (and the imports, ~5 s) below a hard limit.
+Cells start in order as workers free up, so with fewer workers than cells the first ones spend the
+limit and the rest may get none: to advance every cell in one invocation, give ``--parallel`` the
+number of cells.
 ``--parallel K`` trains up to K cells at once in worker processes (this script with ``--only``),
 each given 1/K of the device memory (``XLA_PYTHON_CLIENT_MEM_FRACTION``), each logging to
 ``RUNS_ROOT/NAME/logs/<env>-<algo>.log``.
