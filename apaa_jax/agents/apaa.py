@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import optax
 
 from apaa_jax import losses
-from apaa_jax.agents.common import AgentState, gaussian_act, adam, apply_adam, init_state, polyak, sample_gaussian
+from apaa_jax.agents.common import AgentState, advance, gaussian_act, adam, apply_adam, init_state, sample_gaussian
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import APAAActor, TwinCritic
 from apaa_jax.types import Transition
@@ -86,15 +86,8 @@ def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentS
     updates, actor_opt_state = adam(cfg.actor_lr).update(actor_grads, state.actor_opt_state, state.actor_params)
     actor_params = optax.apply_updates(state.actor_params, updates)
 
-    new_state = state.replace(
-        actor_params=actor_params,
-        target_actor_params=polyak(state.target_actor_params, actor_params, cfg.tau_actor),
-        critic_params=critic_params,
-        target_critic_params=polyak(state.target_critic_params, critic_params, cfg.tau_critic),
-        actor_opt_state=actor_opt_state,
-        critic_opt_state=critic_opt_state,
-        steps=state.steps + 1,
-    )
+    new_state = advance(state, cfg, actor_params=actor_params, critic_params=critic_params,
+                        actor_opt_state=actor_opt_state, critic_opt_state=critic_opt_state)
     _, scale, lam, gate = outputs
     metrics = dict(
         critic_loss=critic_loss,

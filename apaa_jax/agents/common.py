@@ -14,7 +14,7 @@ from apaa_jax.config import AgentConfig
 from apaa_jax.networks import GaussianPolicy
 
 __all__ = ["AgentState", "observe", "record_observations", "gaussian_act", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "apply_adam",
-           "tree_select"]
+           "tree_select", "advance"]
 
 Params = Any
 
@@ -84,6 +84,23 @@ def polyak(target: Params, online: Params, tau: float) -> Params:
     if tau == 1.0:
         return online
     return optax.incremental_update(online, target, tau)
+
+
+def advance(state: AgentState, config: AgentConfig, *, actor_params: Params, critic_params: Params,
+            actor_opt_state: optax.OptState, critic_opt_state: optax.OptState, **extra) -> AgentState:
+    """The state after one gradient iteration: the new online networks and optimiser states, both
+    target networks moved toward them by Polyak averaging (Eq. 15, ``tau_actor`` / ``tau_critic``),
+    ``steps`` + 1; ``extra`` replaces further fields (SAC-t's ``extra_params``)."""
+    return state.replace(
+        actor_params=actor_params,
+        target_actor_params=polyak(state.target_actor_params, actor_params, config.tau_actor),
+        critic_params=critic_params,
+        target_critic_params=polyak(state.target_critic_params, critic_params, config.tau_critic),
+        actor_opt_state=actor_opt_state,
+        critic_opt_state=critic_opt_state,
+        steps=state.steps + 1,
+        **extra,
+    )
 
 
 def tree_select(pred: jax.Array, on_true: Params, on_false: Params) -> Params:

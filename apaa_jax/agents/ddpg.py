@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 
 from apaa_jax import losses
-from apaa_jax.agents.common import AgentState, apply_adam, explore, init_state, polyak, tree_select
+from apaa_jax.agents.common import AgentState, advance, apply_adam, explore, init_state, tree_select
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import Critic, DeterministicPolicy, TwinCritic
 from apaa_jax.types import Transition
@@ -119,25 +119,13 @@ def family_update(variant: DeterministicVariant, state: AgentState, batch: Trans
 
     actor_params, actor_opt_state, actor_loss, _ = apply_adam(
         cfg.actor_lr, actor_loss_fn, state.actor_params, state.actor_opt_state)
-    target_actor_params = polyak(state.target_actor_params, actor_params, cfg.tau_actor)
-    target_critic_params = polyak(state.target_critic_params, critic_params, cfg.tau_critic)
-
-    if variant.delay:
+    new_state = advance(state, cfg, actor_params=actor_params, critic_params=critic_params,
+                        actor_opt_state=actor_opt_state, critic_opt_state=critic_opt_state)
+    if variant.delay:  # TD3: the actor and both targets move only every policy_delay-th iteration
         on = state.steps % cfg.policy_delay == 0
-        actor_params = tree_select(on, actor_params, state.actor_params)
-        actor_opt_state = tree_select(on, actor_opt_state, state.actor_opt_state)
-        target_actor_params = tree_select(on, target_actor_params, state.target_actor_params)
-        target_critic_params = tree_select(on, target_critic_params, state.target_critic_params)
-
-    new_state = state.replace(
-        actor_params=actor_params,
-        target_actor_params=target_actor_params,
-        critic_params=critic_params,
-        target_critic_params=target_critic_params,
-        actor_opt_state=actor_opt_state,
-        critic_opt_state=critic_opt_state,
-        steps=state.steps + 1,
-    )
+        new_state = new_state.replace(**{
+            name: tree_select(on, getattr(new_state, name), getattr(state, name))
+            for name in ("actor_params", "actor_opt_state", "target_actor_params", "target_critic_params")})
     return new_state, dict(critic_loss=critic_loss, actor_loss=actor_loss, q=jnp.mean(q))
 
 

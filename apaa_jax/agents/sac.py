@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import optax
 
 from apaa_jax import losses
-from apaa_jax.agents.common import (AgentState, gaussian_act, apply_adam, gaussian_policy, init_state, polyak,
+from apaa_jax.agents.common import (AgentState, advance, gaussian_act, apply_adam, gaussian_policy, init_state,
                                     sample_gaussian)
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import TwinCritic
@@ -143,17 +143,9 @@ def family_update(variant: SacVariant, state: AgentState, batch: Transition,
         cfg.actor_lr, actor_loss_fn, state.actor_params, state.actor_opt_state)
     extra_params, extra_opt_state, extra_metrics = variant.update_extra(state, jax.lax.stop_gradient(logp))
 
-    new_state = state.replace(
-        actor_params=actor_params,
-        target_actor_params=polyak(state.target_actor_params, actor_params, cfg.tau_actor),
-        critic_params=critic_params,
-        target_critic_params=polyak(state.target_critic_params, critic_params, cfg.tau_critic),
-        actor_opt_state=actor_opt_state,
-        critic_opt_state=critic_opt_state,
-        extra_params=extra_params,
-        extra_opt_state=extra_opt_state,
-        steps=state.steps + 1,
-    )
+    new_state = advance(state, cfg, actor_params=actor_params, critic_params=critic_params,
+                        actor_opt_state=actor_opt_state, critic_opt_state=critic_opt_state,
+                        extra_params=extra_params, extra_opt_state=extra_opt_state)
     metrics = dict(
         critic_loss=critic_loss,
         actor_loss=actor_loss,
