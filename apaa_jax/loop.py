@@ -126,6 +126,29 @@ def _check_finite(summary: dict[str, np.ndarray], env_steps: int) -> None:
         raise NonFiniteError("parameters", env_steps, _seed_list(~summary["params_finite"]))
 
 
+# Actions live in [-1, 1]: a policy scale this large means the Gaussian head's σ is running away.
+DIVERGING_SCALE = 100.0
+
+
+def _diverging_scale_warning(cfg: TrainConfig, summary: dict[str, np.ndarray], env_steps: int) -> str | None:
+    """A one-line warning when some seed's mean policy scale σ_θ(s) passed ``DIVERGING_SCALE``, else None.
+
+    SPEC §1's head (unsquashed Gaussian, softplus σ with a floor and no ceiling) lets the entropy
+    bonus grow σ without bound once the critics stop opposing it: measured on humanoid (paper
+    preset, APAA and SAC alike), σ reached ~10^5 and Q ~10^6 within 1,000 updates.
+    """
+    scale = summary.get("policy_scale")
+    if scale is None:
+        return None
+    big = np.asarray(scale) > DIVERGING_SCALE
+    if not big.any():
+        return None
+    fix = ("agent.squash=true (the tanh-squashed head) bounds it" if not cfg.agent.squash
+           else "lower agent.alpha or the learning rates")
+    return (f"warning: policy scale σ reached {float(np.max(scale)):.3g} in seed(s) {_seed_list(big)} by env step "
+            f"{env_steps:,} (actions are in [-1, 1]): the policy is diverging; {fix}")
+
+
 def _row(cfg: TrainConfig, epoch: int, env_steps: int, wall: float, train_s: float,
          summary: dict[str, np.ndarray], evaluation: dict[str, np.ndarray]) -> dict[str, Any]:
     row: dict[str, Any] = dict(
@@ -198,7 +221,7 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
     period = _checkpoint_period(cfg)
     bar = (ProgressLine(cfg.num_epochs * cfg.steps_per_epoch, first_steps=first_epoch * cfg.steps_per_epoch)
            if progress and is_primary() else None)
-    finished = True
+    finished, warned_diverging = True, False
     try:
         for epoch in range(first_epoch, cfg.num_epochs):
             t0 = time.perf_counter()
@@ -207,6 +230,10 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
             train_s = time.perf_counter() - t0
             env_steps = (epoch + 1) * cfg.steps_per_epoch
             _check_finite(summary, env_steps)
+            warning = None if warned_diverging else _diverging_scale_warning(cfg, summary, env_steps)
+            if warning and is_primary():
+                print(warning, file=sys.stderr, flush=True)
+            warned_diverging = warned_diverging or warning is not None
             evaluation = jax.device_get(trainer.evaluate(state.agent, trainer.eval_keys(epoch)))
             row = _row(cfg, epoch, env_steps, time.perf_counter() - start, train_s, summary, evaluation)
             rows.append(row)

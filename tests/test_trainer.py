@@ -123,3 +123,17 @@ def test_trainer_init_is_type_stable():
     shapes = jax.tree.map(lambda x: (x.shape, x.dtype, getattr(x, "weak_type", False)), state)
     state2, _ = trainer.run_epoch(state)
     assert jax.tree.map(lambda x: (x.shape, x.dtype, getattr(x, "weak_type", False)), state2) == shapes
+
+
+def test_a_runaway_policy_scale_is_named_with_the_seeds_and_the_fix():
+    from apaa_jax.loop import DIVERGING_SCALE, _diverging_scale_warning
+
+    cfg = build_config(dict(TINY, num_seeds=3))
+    calm = dict(policy_scale=np.array([0.5, 2.0, DIVERGING_SCALE]))
+    assert _diverging_scale_warning(cfg, calm, 1000) is None
+    assert _diverging_scale_warning(cfg, dict(critic_loss=np.ones(3)), 1000) is None  # DDPG/TD3: no σ
+    message = _diverging_scale_warning(cfg, dict(policy_scale=np.array([0.5, 3e5, 150.0])), 12000)
+    assert message.startswith("warning: policy scale σ reached 3e+05 in seed(s) [1, 2] by env step 12,000")
+    assert "agent.squash=true" in message
+    squashed = build_config(dict(TINY, num_seeds=3, **{"agent.squash": True}))
+    assert "agent.squash" not in _diverging_scale_warning(squashed, dict(policy_scale=np.array([1e3, 0, 0])), 1)
