@@ -258,3 +258,12 @@ def test_long_curves_are_smoothed_and_say_so(tmp_path):
     lines = (tmp_path / "fig3_apaa_vs_sac_t.csv").read_text().splitlines()
     assert lines[0] == "env,algo,field,env_steps,seeds,smooth,mean,low,high"
     assert {line.split(",")[5] for line in lines[1:]} == {"4"}
+
+
+@pytest.mark.parametrize("grid", sorted(p.name for p in (REPO / "results").iterdir() if (p / "grid.json").exists()))
+def test_committed_tables_regenerate_from_the_committed_results(grid, tmp_path):
+    """docs/results.md quotes results/<grid>/: one plot.py command on CPU rebuilds the same numbers."""
+    proc = plot_cli(REPO / "results" / grid, "--out", tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("table_returns.md", "table_returns.csv", "fig2_learning_curves.csv", "fig5_value_bias.csv"):
+        assert (tmp_path / name).read_text() == (REPO / "results" / grid / name).read_text(), name
