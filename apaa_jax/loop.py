@@ -230,10 +230,11 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
             train_s = time.perf_counter() - t0
             env_steps = (epoch + 1) * cfg.steps_per_epoch
             _check_finite(summary, env_steps)
-            warning = None if warned_diverging else _diverging_scale_warning(cfg, summary, env_steps)
-            if warning and is_primary():
-                print(warning, file=sys.stderr, flush=True)
-            warned_diverging = warned_diverging or warning is not None
+            if not warned_diverging:  # once per run
+                warning = _diverging_scale_warning(cfg, summary, env_steps)
+                warned_diverging = warning is not None
+                if warning and is_primary():
+                    print(warning, file=sys.stderr, flush=True)
             evaluation = jax.device_get(trainer.evaluate(state.agent, trainer.eval_keys(epoch)))
             row = _row(cfg, epoch, env_steps, time.perf_counter() - start, train_s, summary, evaluation)
             rows.append(row)
