@@ -184,9 +184,12 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
     is NaN/Inf.
 
     ``time_limit_s`` bounds this call's wall time (counted from its start, compile included):
-    after the first epoch that ends past it, a checkpoint is saved and the result comes back
-    with ``finished=False``; ``resume`` then continues exactly (runs chained through
-    checkpoints, e.g. to fit a fixed-length GPU job).
+    no epoch is started that would end past it, judged by the last epoch's duration (training,
+    evaluation and logging; the first epoch's includes its compile, so that guess errs long).
+    The run then saves a checkpoint and comes back with ``finished=False``; ``resume``
+    continues exactly (runs chained through checkpoints, e.g. to fit a fixed-length GPU job).
+    The first epoch always runs, and the final save comes after the limit's check: leave
+    a margin for one checkpoint save below a hard limit.
     """
     start = launched = time.perf_counter()
     trainer = Trainer(cfg)
@@ -242,8 +245,9 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
                 logger.write(row)
             if shard_log:
                 shard_log.write(row)
+            now = time.perf_counter()  # would the next epoch, as long as this one, end past the limit?
             out_of_time = _agreed(time_limit_s is not None and epoch + 1 < cfg.num_epochs
-                                  and time.perf_counter() - launched > time_limit_s)
+                                  and now - launched + (now - t0) > time_limit_s)
             # After the row: a checkpoint's rows are all on disk. Saved synchronously (run_epoch donates the state).
             if saver and ((epoch + 1) % period == 0 or epoch + 1 == cfg.num_epochs or out_of_time):
                 saver.save(trainer, state, epoch=epoch, rows=len(rows))

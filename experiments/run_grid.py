@@ -15,8 +15,9 @@ an interrupted grid where it was:
 * otherwise: started afresh (a directory without a checkpoint is overwritten).
 
 ``--time-limit S`` bounds the whole invocation (from the start of ``main``, compiles included):
-each cell gets what is left, saves a checkpoint after the epoch that passes it and stops, so
-leave a margin of one epoch and one checkpoint save (and the imports, ~5 s) below a hard limit.
+each cell gets what is left, starts no epoch that its last epoch's duration says would end past
+it, saves a checkpoint and stops, so leave a margin of one checkpoint save (and the imports, ~5 s)
+below a hard limit; a first epoch (compile included) longer than the limit still runs to its end.
 Cells start in order as workers free up, so with fewer workers than cells the first ones spend the
 limit and the rest may get none: to advance every cell in one invocation, give ``--parallel`` the
 number of cells.

@@ -140,6 +140,25 @@ def test_time_limited_run_chains_through_a_checkpoint(reference, tmp_path):
     assert_same_final_state(run_dir, reference)
 
 
+def test_time_limit_starts_no_epoch_that_would_end_past_it(monkeypatch):
+    """The limit is judged by the last epoch's duration, so a next epoch that would overrun never starts.
+
+    A fake clock for the loop alone ticks one second per reading; an epoch reads it four times
+    (start, after training, the row's wall time, the limit check), so epoch e ends at 4e + 0 and
+    lasts 3 s: with a limit of 10 s epoch 2 ends at 8 s, a third would end at 11 s > 10, so the
+    run stops after two (stopping only after an epoch that ended past the limit would run three).
+    """
+    import itertools
+    import types
+
+    from apaa_jax import loop
+
+    ticks = itertools.count()
+    monkeypatch.setattr(loop, "time", types.SimpleNamespace(perf_counter=lambda: float(next(ticks))))
+    result = loop.train(build_config(ARGS), write=False, progress=False, time_limit_s=10.0)
+    assert not result.finished and [row["env_steps"] for row in result.rows] == [200, 400]
+
+
 # --------------------------------------------------------------------------- (2) damaged checkpoints
 
 
