@@ -105,6 +105,9 @@ class TrainConfig:
     batch_size: int = _field(256, "transitions per gradient iteration and seed", low=1)
     buffer_size: int = _field(1_000_000, "replay capacity per seed, in transitions", low=1)
     episode_length: int = _field(0, "time limit of an episode, reaching it truncates (bootstraps); 0 = the task's own (1000; pendulum 200)", low=0)
+    ls_iterations: int = _field(0, "line-search iterations per MuJoCo solver iteration of the MJX tasks; 0 = the "
+                                "task's own (MuJoCo's 50; humanoid 4). Each costs a step of every env on a GPU "
+                                "(apaa_jax.envs.set_ls_iterations)", low=0)
     eval_every: int = _field(2_500, "environment steps per seed between evaluations (paper: 500)", low=1)
     eval_episodes: int = _field(10, "evaluation episodes per seed, run in parallel with the policy mean", low=1)
     run_dir: str = _field("", "where the run writes; '' = runs/<env>-<algo>-<time>")
@@ -320,7 +323,7 @@ def build_config(overrides: Mapping[str, Any] | Sequence[str] = ()) -> TrainConf
 def validate(cfg: TrainConfig) -> None:
     """Check every field's range and the cross-field rules; raise ConfigError naming the key."""
     from apaa_jax.agents import ALGORITHMS  # local imports: the registries import this module
-    from apaa_jax.envs import ENV_NAMES
+    from apaa_jax.envs import ENV_NAMES, MJX_ENV_NAMES
 
     for key, f, _ in _leaf_fields(TrainConfig):
         value = cfg
@@ -331,6 +334,9 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(f"env: unknown env {cfg.env!r}; allowed: {', '.join(ENV_NAMES)}")
     if cfg.algo not in ALGORITHMS:
         raise ConfigError(f"algo: unknown algorithm {cfg.algo!r}; allowed: {', '.join(ALGORITHMS)}")
+    if cfg.ls_iterations and cfg.env not in MJX_ENV_NAMES:
+        raise ConfigError(f"ls_iterations: {cfg.env} has no MuJoCo solver; allowed only for "
+                          f"{', '.join(MJX_ENV_NAMES)} (0 keeps the task's own)")
     if cfg.batch_size > cfg.buffer_size:
         raise ConfigError(f"batch_size: must not exceed buffer_size ({cfg.buffer_size}); got {cfg.batch_size}")
     if cfg.buffer_size < cfg.num_envs:

@@ -20,7 +20,7 @@ from flax import struct
 
 from apaa_jax.types import Transition
 
-__all__ = ["ENV_NAMES", "EnvSpec", "EnvState", "StepInfo", "VectorEnv", "make_env", "Pendulum"]
+__all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "EnvState", "StepInfo", "VectorEnv", "make_env", "Pendulum"]
 
 
 # --------------------------------------------------------------------------- a cheap env
@@ -77,12 +77,13 @@ class Pendulum:
 
 @dataclasses.dataclass(frozen=True)
 class EnvSpec:
-    """How to build a task and its time limit."""
+    """How to build a task and its time limit; ``mjx`` tasks have a MuJoCo solver to configure."""
 
     name: str
     factory: Callable[[], Any]
     episode_length: int
     description: str
+    mjx: bool = True
 
 
 def _brax(name: str) -> Callable[[], Any]:
@@ -100,10 +101,12 @@ _SPECS = {
         EnvSpec("hopper", _brax("hopper"), 1000, "Brax Hopper (MJX)"),
         EnvSpec("walker2d", _brax("walker2d"), 1000, "Brax Walker2d (MJX)"),
         EnvSpec("humanoid", _brax("humanoid"), 1000, "Brax Humanoid (MJX)"),
-        EnvSpec("pendulum", Pendulum, 200, "pure-JAX swing-up pendulum (Gym Pendulum-v1 dynamics), for tests"),
+        EnvSpec("pendulum", Pendulum, 200, "pure-JAX swing-up pendulum (Gym Pendulum-v1 dynamics), for tests",
+                mjx=False),
     )
 }
 ENV_NAMES = tuple(_SPECS)
+MJX_ENV_NAMES = tuple(name for name, spec in _SPECS.items() if spec.mjx)
 
 
 # --------------------------------------------------------------------------- vectorised stepping
@@ -209,9 +212,28 @@ class VectorEnv:
         return next_state, transition, info
 
 
-def make_env(name: str, episode_length: int = 0) -> VectorEnv:
-    """The task ``name`` as a ``VectorEnv``; ``episode_length`` 0 keeps the task's own limit."""
+def set_ls_iterations(env: Any, ls_iterations: int) -> None:
+    """Cap the line search of the task's MuJoCo solver at ``ls_iterations`` per solver iteration.
+
+    MJX runs its line search as a ``scan`` of ``ls_iterations`` steps whose finished steps are
+    no-ops; under ``vmap`` every step is computed for every env, so the cap, not the steps a
+    line search needs, sets the cost (MuJoCo's default is 50; Brax's humanoid uses 4). A cap
+    above what the line search needs changes nothing: ``experiments/bench_env_step.py``
+    measures both the cost and the one-step deviation from the task's own setting.
+    """
+    env.sys = env.sys.tree_replace({"opt.ls_iterations": int(ls_iterations)})
+
+
+def make_env(name: str, episode_length: int = 0, ls_iterations: int = 0) -> VectorEnv:
+    """The task ``name`` as a ``VectorEnv``; ``episode_length`` 0 keeps the task's own limit and
+    ``ls_iterations`` 0 its solver's line search (``set_ls_iterations``; MJX tasks only)."""
     if name not in _SPECS:
         raise ValueError(f"env: unknown env {name!r}; allowed: {', '.join(ENV_NAMES)}")
     spec = _SPECS[name]
-    return VectorEnv(spec.factory(), episode_length or spec.episode_length, name)
+    if ls_iterations and not spec.mjx:
+        raise ValueError(f"ls_iterations: {name} has no MuJoCo solver; allowed only for "
+                         f"{', '.join(MJX_ENV_NAMES)} (0 keeps the task's own)")
+    env = spec.factory()
+    if ls_iterations:
+        set_ls_iterations(env, ls_iterations)
+    return VectorEnv(env, episode_length or spec.episode_length, name)

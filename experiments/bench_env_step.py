@@ -1,12 +1,21 @@
-"""MJX step cost per vectorised step, with the solver settings each task runs with.
+"""MJX step cost per vectorised step, with the solver settings each task runs with, and what a
+lower line-search cap (``ls_iterations=``) saves and changes.
 
-    python experiments/bench_env_step.py --envs hopper walker2d humanoid --num-envs 10 --out step.json
+    python experiments/bench_env_step.py --envs hopper walker2d humanoid --num-envs 10 \
+        --ls-iterations 0 8 4 --out step.json
 
 Random actions in ``--num-envs`` envs with auto-reset, a jitted ``lax.scan`` of ``--steps``
-steps, best of 3 timed calls after a compiling one. Prints MJX's effective solver iterations
-and line-search iterations (Brax overrides humanoid's to 1 and 4; hopper and walker2d keep
-their XML's 4 and MuJoCo's default 50): at 1 env per seed the step is latency bound and each
-solver ``while`` iteration counts.
+steps, best of 3 timed calls after a compiling one, for every ``--ls-iterations`` value
+(0 = the task's own: Brax sets humanoid's solver to 1 iteration and 4 line-search steps;
+hopper and walker2d keep their XML's 4 iterations and MuJoCo's default 50). MJX's line search
+is a ``scan`` of that many steps, every one computed for every env under ``vmap``, so at 1 env
+per seed the cap sets the step's cost.
+
+For a capped setting the row also gives its deviation from the task's own: along a rollout of
+the task's own physics, each state is stepped once more with the cap, and the largest
+difference of the next observation (absolute, and relative to the observation's largest
+entry) and of the reward is reported over all steps and envs. A cap the line search never
+reaches gives 0.
 """
 
 from __future__ import annotations
@@ -16,35 +25,68 @@ import json
 import time
 
 import jax
+import jax.numpy as jnp
 
 from apaa_jax.envs import make_env
 
 
-def time_steps(name: str, num_envs: int, steps: int) -> dict:
-    env = make_env(name)
+def _best_time(fn, *, repeats: int = 3) -> tuple[float, float]:
+    """(seconds of the compiling call, best seconds of ``repeats`` calls after it)."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(jax.random.PRNGKey(0)))
+    first = time.perf_counter() - t0
+    best = float("inf")
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(jax.random.PRNGKey(i + 1)))
+        best = min(best, time.perf_counter() - t0)
+    return first, best
+
+
+def _random_actions(key, env, num_envs):
+    return jax.random.uniform(key, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
+
+
+def time_steps(name: str, num_envs: int, steps: int, ls_iterations: int) -> dict:
+    env = make_env(name, ls_iterations=ls_iterations)
 
     @jax.jit
     def rollout(key):
         state = env.reset(jax.random.split(key, num_envs))
 
         def body(state, k):
-            action = jax.random.uniform(k, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
-            state, transition, _ = env.step(state, action)
+            state, transition, _ = env.step(state, _random_actions(k, env, num_envs))
             return state, transition.reward
         return jax.lax.scan(body, state, jax.random.split(key, steps))[1]
 
-    t0 = time.perf_counter()
-    jax.block_until_ready(rollout(jax.random.PRNGKey(0)))
-    first = time.perf_counter() - t0
-    best = float("inf")
-    for i in range(3):
-        t0 = time.perf_counter()
-        jax.block_until_ready(rollout(jax.random.PRNGKey(i + 1)))
-        best = min(best, time.perf_counter() - t0)
+    first, best = _best_time(rollout)
     opt = env.env.sys.opt
     return dict(env=name, num_envs=num_envs, steps=steps, compile_and_first_s=round(first, 2),
                 ms_per_step=round(best / steps * 1e3, 3), solver_iterations=int(opt.iterations),
                 ls_iterations=int(opt.ls_iterations), n_frames=int(env.env._n_frames))
+
+
+def deviation(name: str, num_envs: int, steps: int, ls_iterations: int) -> dict:
+    """Largest one-step difference between the capped physics and the task's own (module docstring)."""
+    own, capped = make_env(name), make_env(name, ls_iterations=ls_iterations)
+
+    @jax.jit
+    def rollout(key):
+        state = own.reset(jax.random.split(key, num_envs))
+
+        def body(state, k):
+            action = _random_actions(k, own, num_envs)
+            next_state, transition, _ = own.step(state, action)
+            other = jax.vmap(capped.env.step)(state.sim, action)
+            obs_diff = jnp.max(jnp.abs(other.obs - transition.next_obs))
+            obs_scale = jnp.max(jnp.abs(transition.next_obs))
+            reward_diff = jnp.max(jnp.abs(other.reward - transition.reward))
+            return next_state, (obs_diff, obs_diff / jnp.maximum(obs_scale, 1e-6), reward_diff)
+        return jax.tree.map(jnp.max, jax.lax.scan(body, state, jax.random.split(key, steps))[1])
+
+    obs_diff, relative, reward_diff = jax.device_get(rollout(jax.random.PRNGKey(0)))
+    return dict(max_obs_deviation=float(obs_diff), max_relative_obs_deviation=float(relative),
+                max_reward_deviation=float(reward_diff))
 
 
 def main():
@@ -52,12 +94,18 @@ def main():
     p.add_argument("--envs", nargs="+", default=["hopper", "walker2d", "humanoid"])
     p.add_argument("--num-envs", type=int, default=10)
     p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--ls-iterations", type=int, nargs="+", default=[0],
+                   help="line-search caps to time (0 = the task's own)")
     p.add_argument("--out", default="")
     args = p.parse_args()
     rows = []
     for name in args.envs:
-        rows.append(time_steps(name, args.num_envs, args.steps))
-        print(json.dumps(rows[-1]), flush=True)
+        for ls in args.ls_iterations:
+            row = time_steps(name, args.num_envs, args.steps, ls)
+            if ls:
+                row.update(deviation(name, args.num_envs, args.steps, ls))
+            rows.append(row)
+            print(json.dumps(rows[-1]), flush=True)
     if args.out:
         with open(args.out, "w") as f:
             json.dump(dict(device=str(jax.devices()[0].device_kind), jax=jax.__version__, rows=rows), f, indent=1)
