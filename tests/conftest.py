@@ -69,7 +69,7 @@ class TinyRun:
     trace_counts: dict
 
 
-def train_tiny_task(env: str, run_dir) -> TinyRun:
+def train_tiny_task(env: str, run_dir, **overrides) -> TinyRun:
     """Train the tiny run of ``env``, tracing from empty in-memory trace caches as a fresh process does.
 
     A program's persistent-cache key hashes its lowered module, and how jax outlines shared helpers
@@ -82,7 +82,7 @@ def train_tiny_task(env: str, run_dir) -> TinyRun:
     from apaa_jax.loop import train
 
     jax.clear_caches()
-    result = train(build_config({"env": env, **TINY_TASK}), run_dir=run_dir, progress=False)
+    result = train(build_config({"env": env, **TINY_TASK, **overrides}), run_dir=run_dir, progress=False)
     return TinyRun(result, dict(result.trainer.trace_counts))
 
 

@@ -26,6 +26,8 @@ BAD = [
     (["agent.critic_loss=mean"], "agent.critic_loss: must be one of joint, independent"),
     (["agent.hidden_sizes=0,3"], "agent.hidden_sizes: expected a comma-separated list of positive integers"),
     (["preset=nope"], "preset: unknown preset 'nope'"),
+    (["env=pendulum", "ls_iterations=4"], "ls_iterations: pendulum has no MuJoCo solver; allowed only for ant,"),
+    (["ls_iterations=-1"], "ls_iterations: must be in [0, inf)"),
     (["total_steps"], "'total_steps': overrides are key=value"),
 ]
 

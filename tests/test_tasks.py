@@ -1,6 +1,7 @@
 """Each of the five Brax/MJX tasks runs a few hundred steps end to end on CPU (one compile each),
 writing its run directory, and its final checkpoint restores to the final state. The hopper run is
-the session's tiny hopper (conftest), which render's tests use too."""
+the session's tiny hopper (conftest), which render's tests use too; walker2d's runs with the paper
+preset's line-search cap (``ls_iterations=4``), which must reach the simulator."""
 
 import jax
 import numpy as np
@@ -14,9 +15,12 @@ TASKS = ["ant", "halfcheetah", "hopper", "walker2d", "humanoid"]
 
 @pytest.mark.parametrize("env", TASKS)
 def test_task_trains_end_to_end(env, tmp_path, request):
-    run = request.getfixturevalue("tiny_hopper") if env == "hopper" else train_tiny_task(env, tmp_path / "run")
+    overrides = {"ls_iterations": 4} if env == "walker2d" else {}
+    run = request.getfixturevalue("tiny_hopper") if env == "hopper" else train_tiny_task(env, tmp_path / "run", **overrides)
     result = run.result
     assert result.trainer.cfg.env == env
+    own = {"humanoid": 4}.get(env, 50)  # Brax's humanoid sets 4; the others keep MuJoCo's 50
+    assert result.trainer.env.env.sys.opt.ls_iterations == overrides.get("ls_iterations", own)
     assert [r["env_steps"] for r in result.rows] == [TINY_TASK["eval_every"], TINY_TASK["total_steps"]]
     last = result.rows[-1]
     assert last["learning_iterations"] == 50
