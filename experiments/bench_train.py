@@ -4,6 +4,8 @@ Parts (run all by default, in one process, same card):
   paper    10 seeds x 1 env, UTD 1, batch 256 (the paper protocol): env steps/s per seed, and
            its ratio to the bare update (experiments/bench_update.py) measured here too.
   collect  the paper protocol's collection alone (act, env step, store; no update).
+           Both take the ``paper`` preset's env settings (hopper's and walker2d's MJX
+           line-search cap, ``ls_iterations``) under the values above.
   fast     1 seed, 128 envs, 32 updates per vectorised step, batch 512 (Brax SAC's humanoid
            settings, see experiments/peer_brax_sac.py): steady env steps/s, for each of
            ``--fast-algos`` (APAA and our SAC: the same loop, SAC's smaller update).
@@ -65,8 +67,8 @@ def time_epochs(cfg, epochs: int = 2, require_learning: bool = True) -> dict:
 
 
 def part_paper(env: str, iterations: int) -> dict:
-    cfg = build_config(dict(env=env, algo="apaa", num_seeds=10, num_envs=1, updates_per_step=1, batch_size=256,
-                            buffer_size=1_000_000, warmup_steps=256, eval_every=iterations))
+    cfg = build_config(dict(preset="paper", env=env, algo="apaa", num_seeds=10, num_envs=1, updates_per_step=1,
+                            batch_size=256, buffer_size=1_000_000, warmup_steps=256, eval_every=iterations))
     train = time_epochs(cfg)
     env_ = Trainer(cfg).env
     bare = bench_update(10, iterations, obs_size=env_.obs_size, action_size=env_.action_size)
@@ -76,8 +78,8 @@ def part_paper(env: str, iterations: int) -> dict:
 
 def part_collect(env: str, iterations: int) -> dict:
     """The paper protocol's collection alone (all iterations in warm-up: act, step, store; no update)."""
-    cfg = build_config(dict(env=env, algo="apaa", num_seeds=10, num_envs=1, batch_size=256, buffer_size=1_000_000,
-                            warmup_steps=10**9, eval_every=iterations))
+    cfg = build_config(dict(preset="paper", env=env, algo="apaa", num_seeds=10, num_envs=1, batch_size=256,
+                            buffer_size=1_000_000, warmup_steps=10**9, eval_every=iterations))
     return dict(part="collect", env=env, **time_epochs(cfg, require_learning=False))
 
 
