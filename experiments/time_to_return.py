@@ -6,7 +6,9 @@ return), and the table gives, per threshold, the first wall time at which the ev
 return reached it. Ours run through ``apaa_jax.loop.train(..., time_limit_s=)`` (``preset=fast``,
 one seed); Brax's through its own ``train`` functions with the settings of its notebooks
 (SAC: ``experiments/peer_brax_sac.py``'s; PPO: the humanoid settings of Brax's training
-notebook), stopped from their progress callback once the budget is spent.
+notebook), stopped from their progress callback once the budget is spent. Brax's env gets the
+same MJX line-search cap as ours (``ls_iterations`` of the fast preset, or of ``--set``), so
+every run steps the same physics at the same cost.
 
     python experiments/time_to_return.py --envs humanoid --runs apaa sac brax_sac brax_ppo \
         --budget-s 600 --thresholds 1000 4000 8000 --out ttr.json
@@ -45,10 +47,13 @@ def ours(env: str, algo: str, budget_s: float, launched: float, overrides: list[
     return points
 
 
-def brax(env: str, which: str, budget_s: float, launched: float) -> list[dict]:
+def brax(env: str, which: str, budget_s: float, launched: float, overrides: list[str]) -> list[dict]:
     sys.path.insert(0, str(HERE))
     import peer_brax_sac  # noqa: F401  (aliases jax.device_put_replicated for Brax on jax >= 0.11)
     from brax import envs
+
+    from apaa_jax.config import build_config
+    from apaa_jax.envs import set_ls_iterations
 
     points = []
 
@@ -60,6 +65,9 @@ def brax(env: str, which: str, budget_s: float, launched: float) -> list[dict]:
             raise _OutOfTime
 
     environment = envs.get_environment(env, backend="mjx")
+    ls_iterations = build_config(["preset=fast", f"env={env}", *overrides]).ls_iterations
+    if ls_iterations:
+        set_ls_iterations(environment, ls_iterations)
     try:
         if which == "brax_sac":
             from brax.training.agents.sac import train as sac
@@ -83,7 +91,7 @@ def child(args) -> None:
     if args.child in ("apaa", "sac"):
         points = ours(args.envs[0], args.child, args.budget_s, launched, args.set)
     else:
-        points = brax(args.envs[0], args.child, args.budget_s, launched)
+        points = brax(args.envs[0], args.child, args.budget_s, launched, args.set)
     print("RESULT " + json.dumps(points), flush=True)
 
 

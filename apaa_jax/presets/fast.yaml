@@ -4,7 +4,10 @@ description: >
   normalisation (Brax SAC's settings on humanoid). The learner's math is the paper's; only
   the loop's shape and the inputs' scaling differ. The same keys apply to every algorithm,
   so `algo=sac preset=fast` is the fair comparison. Not yet tuned per task (no per-env
-  section until it is measured: experiments/time_to_return.py).
+  learning settings until they are measured: experiments/time_to_return.py). Hopper and
+  walker2d cap MJX's line search at 4 steps (ls_iterations, as in the paper preset: the same
+  physics along random rollouts, a fraction of the step's work); time_to_return.py gives
+  Brax's runs the same cap.
 defaults:
   num_seeds: 1
   num_envs: 128
@@ -17,3 +20,8 @@ defaults:
   eval_episodes: 10
   agent:
     normalize_observations: true
+envs:
+  hopper:
+    ls_iterations: 4
+  walker2d:
+    ls_iterations: 4
