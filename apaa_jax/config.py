@@ -323,7 +323,7 @@ def build_config(overrides: Mapping[str, Any] | Sequence[str] = ()) -> TrainConf
 def validate(cfg: TrainConfig) -> None:
     """Check every field's range and the cross-field rules; raise ConfigError naming the key."""
     from apaa_jax.agents import ALGORITHMS  # local imports: the registries import this module
-    from apaa_jax.envs import ENV_NAMES, MJX_ENV_NAMES
+    from apaa_jax.envs import ENV_NAMES, ls_iterations_error
 
     for key, f, _ in _leaf_fields(TrainConfig):
         value = cfg
@@ -334,9 +334,8 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(f"env: unknown env {cfg.env!r}; allowed: {', '.join(ENV_NAMES)}")
     if cfg.algo not in ALGORITHMS:
         raise ConfigError(f"algo: unknown algorithm {cfg.algo!r}; allowed: {', '.join(ALGORITHMS)}")
-    if cfg.ls_iterations and cfg.env not in MJX_ENV_NAMES:
-        raise ConfigError(f"ls_iterations: {cfg.env} has no MuJoCo solver; allowed only for "
-                          f"{', '.join(MJX_ENV_NAMES)} (0 keeps the task's own)")
+    if error := ls_iterations_error(cfg.env, cfg.ls_iterations):
+        raise ConfigError(error)
     if cfg.batch_size > cfg.buffer_size:
         raise ConfigError(f"batch_size: must not exceed buffer_size ({cfg.buffer_size}); got {cfg.batch_size}")
     if cfg.buffer_size < cfg.num_envs:

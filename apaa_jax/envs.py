@@ -20,7 +20,8 @@ from flax import struct
 
 from apaa_jax.types import Transition
 
-__all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "EnvState", "StepInfo", "VectorEnv", "make_env", "Pendulum"]
+__all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "EnvState", "StepInfo", "VectorEnv", "make_env", "set_ls_iterations",
+           "ls_iterations_error", "Pendulum"]
 
 
 # --------------------------------------------------------------------------- a cheap env
@@ -224,15 +225,22 @@ def set_ls_iterations(env: Any, ls_iterations: int) -> None:
     env.sys = env.sys.tree_replace({"opt.ls_iterations": int(ls_iterations)})
 
 
+def ls_iterations_error(name: str, ls_iterations: int) -> str | None:
+    """Why ``ls_iterations`` cannot be set for the task ``name`` (a one-line message), or None."""
+    if ls_iterations and name in _SPECS and not _SPECS[name].mjx:
+        return (f"ls_iterations: {name} has no MuJoCo solver; allowed only for "
+                f"{', '.join(MJX_ENV_NAMES)} (0 keeps the task's own)")
+    return None
+
+
 def make_env(name: str, episode_length: int = 0, ls_iterations: int = 0) -> VectorEnv:
     """The task ``name`` as a ``VectorEnv``; ``episode_length`` 0 keeps the task's own limit and
     ``ls_iterations`` 0 its solver's line search (``set_ls_iterations``; MJX tasks only)."""
     if name not in _SPECS:
         raise ValueError(f"env: unknown env {name!r}; allowed: {', '.join(ENV_NAMES)}")
     spec = _SPECS[name]
-    if ls_iterations and not spec.mjx:
-        raise ValueError(f"ls_iterations: {name} has no MuJoCo solver; allowed only for "
-                         f"{', '.join(MJX_ENV_NAMES)} (0 keeps the task's own)")
+    if error := ls_iterations_error(name, ls_iterations):
+        raise ValueError(error)
     env = spec.factory()
     if ls_iterations:
         set_ls_iterations(env, ls_iterations)
