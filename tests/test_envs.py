@@ -89,3 +89,33 @@ def test_carried_state_keeps_its_dtypes_and_has_no_weak_types():
     for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(stepped)):
         assert a.dtype == b.dtype and a.shape == b.shape
         assert not getattr(a, "weak_type", False) and not getattr(b, "weak_type", False)
+
+
+def test_hopper_line_search_cap_of_the_presets_leaves_its_physics_unchanged():
+    """The paper and fast presets cap hopper's MJX line search at 4 steps (``ls_iterations``) because
+    the cap, not the steps a line search needs, sets the step's cost. That is only sound while the
+    line search needs no more: from the same states and actions, the capped and the own (50-step)
+    physics must give the same next observations, over enough random steps for hopper to fall and
+    touch the ground. A cap of 1 must not (else the comparison could not see a cap that bites)."""
+    from apaa_jax.config import build_config
+    from apaa_jax.envs import make_env
+
+    assert {build_config([f"preset={p}", "env=hopper"]).ls_iterations for p in ("paper", "fast")} == {4}
+    own, capped, tight = make_env("hopper"), make_env("hopper", ls_iterations=4), make_env("hopper", ls_iterations=1)
+    assert own.env.sys.opt.ls_iterations == 50 and capped.env.sys.opt.ls_iterations == 4
+
+    @jax.jit
+    def deviations(key):
+        state = own.reset(jax.random.split(key, 4))
+
+        def body(state, k):
+            action = jax.random.uniform(k, (4, own.action_size), minval=-1.0, maxval=1.0)
+            next_state, transition, _ = own.step(state, action)
+            diff = [jnp.max(jnp.abs(jax.vmap(other.env.step)(state.sim, action).obs - transition.next_obs))
+                    for other in (capped, tight)]
+            return next_state, jnp.stack(diff)
+        return jnp.max(jax.lax.scan(body, state, jax.random.split(key, 300))[1], axis=0)
+
+    capped_diff, tight_diff = np.asarray(deviations(jax.random.PRNGKey(0)))
+    assert capped_diff <= 1e-5, capped_diff
+    assert tight_diff > 1e-3, tight_diff
