@@ -106,7 +106,7 @@ class TrainConfig:
     buffer_size: int = _field(1_000_000, "replay capacity per seed, in transitions", low=1)
     episode_length: int = _field(0, "time limit of an episode, reaching it truncates (bootstraps); 0 = the task's own (1000; pendulum 200)", low=0)
     ls_iterations: int = _field(0, "line-search iterations per MuJoCo solver iteration of the MJX tasks; 0 = the "
-                                "task's own (MuJoCo's 50; humanoid 4). Under vmap every one is computed for every env, "
+                                "task's own (MuJoCo's 50; ant and humanoid 4). Under vmap every one is computed for every env, "
                                 "so the cap sets the step's cost (apaa_jax.envs.set_ls_iterations)", low=0)
     eval_every: int = _field(2_500, "environment steps per seed between evaluations (paper: 500)", low=1)
     eval_episodes: int = _field(10, "evaluation episodes per seed, run in parallel with the policy mean", low=1)

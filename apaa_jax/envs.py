@@ -218,7 +218,7 @@ def set_ls_iterations(env: Any, ls_iterations: int) -> None:
 
     MJX runs its line search as a ``scan`` of ``ls_iterations`` steps whose finished steps are
     no-ops; under ``vmap`` every step is computed for every env, so the cap, not the steps a
-    line search needs, sets the cost (MuJoCo's default is 50; Brax's humanoid uses 4). A cap
+    line search needs, sets the cost (MuJoCo's default is 50; Brax's ant and humanoid use 4). A cap
     above what the line search needs changes nothing: ``experiments/bench_env_step.py``
     measures both the cost and the one-step deviation from the task's own setting.
     """

@@ -6,8 +6,8 @@ lower line-search cap (``ls_iterations=``) saves and changes.
 
 Random actions in ``--num-envs`` envs with auto-reset, a jitted ``lax.scan`` of ``--steps``
 steps, best of 3 timed calls after a compiling one, for every ``--ls-iterations`` value
-(0 = the task's own: Brax sets humanoid's solver to 1 iteration and 4 line-search steps;
-hopper and walker2d keep their XML's 4 iterations and MuJoCo's default 50). MJX's line search
+(0 = the task's own: Brax sets ant's and humanoid's solver to 1 iteration and 4 line-search steps;
+hopper, walker2d and halfcheetah keep their XML's 4 iterations and MuJoCo's default 50). MJX's line search
 is a ``scan`` of that many steps, every one computed for every env under ``vmap``, so at 1 env
 per seed the cap sets the step's cost.
 

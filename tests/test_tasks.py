@@ -19,7 +19,7 @@ def test_task_trains_end_to_end(env, tmp_path, request):
     run = request.getfixturevalue("tiny_hopper") if env == "hopper" else train_tiny_task(env, tmp_path / "run", **overrides)
     result = run.result
     assert result.trainer.cfg.env == env
-    own = {"humanoid": 4}.get(env, 50)  # Brax's humanoid sets 4; the others keep MuJoCo's 50
+    own = {"ant": 4, "humanoid": 4}.get(env, 50)  # Brax sets 4 for these; the others keep MuJoCo's 50
     assert result.trainer.env.env.sys.opt.ls_iterations == overrides.get("ls_iterations", own)
     assert [r["env_steps"] for r in result.rows] == [TINY_TASK["eval_every"], TINY_TASK["total_steps"]]
     last = result.rows[-1]

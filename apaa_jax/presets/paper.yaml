@@ -4,7 +4,7 @@ description: >
   500 env steps with 10 rollouts, 10 seeds. The network and learner values are the
   AgentConfig defaults, which already are Table 1's. Warm-up is this project's choice (the
   paper names none): 10,000 uniform random steps. Hopper and walker2d cap MJX's line search
-  at 4 steps per solver iteration (ls_iterations; humanoid's own setting): on a GPU at 1 env
+  at 4 steps per solver iteration (ls_iterations; ant's and humanoid's own setting): on a GPU at 1 env
   per seed it cuts their step cost several-fold, and along random rollouts the next
   observation is unchanged (bit-identical on hopper, within 2e-7 relative on walker2d;
   experiments/bench_env_step.py).
