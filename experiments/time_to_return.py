@@ -31,11 +31,18 @@ class _OutOfTime(Exception):
     pass
 
 
-def ours(env: str, algo: str, budget_s: float, launched: float, overrides: list[str]) -> list[dict]:
+def fast_config(env: str, overrides: list[str], algo: str = "apaa"):
+    """Our runs' config: the ``fast`` preset on ``env`` with ``--set``'s overrides, unbounded in steps
+    (the budget stops it); Brax's runs read their line-search cap from it too."""
     from apaa_jax.config import build_config
+
+    return build_config(["preset=fast", f"env={env}", f"algo={algo}", "total_steps=100000000", *overrides])
+
+
+def ours(env: str, algo: str, budget_s: float, launched: float, overrides: list[str]) -> list[dict]:
     from apaa_jax.loop import train
 
-    cfg = build_config(["preset=fast", f"env={env}", f"algo={algo}", "total_steps=100000000", *overrides])
+    cfg = fast_config(env, overrides, algo)
     points = []
 
     def record(row):
@@ -52,7 +59,6 @@ def brax(env: str, which: str, budget_s: float, launched: float, overrides: list
     import peer_brax_sac  # noqa: F401  (aliases jax.device_put_replicated for Brax on jax >= 0.11)
     from brax import envs
 
-    from apaa_jax.config import build_config
     from apaa_jax.envs import set_ls_iterations
 
     points = []
@@ -65,7 +71,7 @@ def brax(env: str, which: str, budget_s: float, launched: float, overrides: list
             raise _OutOfTime
 
     environment = envs.get_environment(env, backend="mjx")
-    ls_iterations = build_config(["preset=fast", f"env={env}", *overrides]).ls_iterations
+    ls_iterations = fast_config(env, overrides).ls_iterations
     if ls_iterations:
         set_ls_iterations(environment, ls_iterations)
     try:
