@@ -6,7 +6,9 @@
 * Fig. 5 ``value_bias``: the value bias (mean Q − discounted return-to-go, SPEC §7) over
   training, zero marked, so over- and under-estimation read off directly;
 * the table (``apaa_jax.stats.summary_table``): final return and normalised AUC with
-  bootstrap intervals and APAA's difference from each baseline; ``table_markdown`` renders it.
+  bootstrap intervals and APAA's difference from each baseline; ``table_markdown`` renders it;
+* ``time_to_return_figure``: evaluation return against wall-clock seconds from launch, one line
+  per run of ``experiments/time_to_return.py`` (issue 9's curves).
 
 Each algorithm keeps one colour everywhere and each line carries its name at its right end.
 Figures are ``matplotlib.figure.Figure`` objects drawn without pyplot (Agg canvas, no global
@@ -28,7 +30,7 @@ from apaa_jax.results import CellResult, write_csv
 
 __all__ = ["ALGO_STYLE", "Band", "auto_smoothing", "curve_bands", "curves_figure", "learning_curves",
            "apaa_vs_sac_t", "value_bias",
-           "band_rows", "table_markdown", "write_figures", "label", "color"]
+           "band_rows", "table_markdown", "write_figures", "label", "color", "time_to_return_figure"]
 
 # Name and colour of every algorithm, the same in every figure; APAA in the strongest colour.
 ALGO_STYLE = {
@@ -39,17 +41,19 @@ ALGO_STYLE = {
     "sac_t": ("SAC-t", "#1f77b4"),
     "brac": ("BRAC", "#ff7f0e"),
 }
+# Brax's own learners, beside ours in experiments/time_to_return.py.
+PEER_STYLE = {"brax_sac": ("Brax SAC", "#000000"), "brax_ppo": ("Brax PPO", "#8c564b")}
 _UNKNOWN_COLOR = "#7f7f7f"
 _FEW_SEEDS = 5  # below this the table warns that the percentile bootstrap is unreliable
 _FIELD_LABEL = {"eval_return": "evaluation return", "value_bias": "value bias: mean Q − discounted return-to-go"}
 
 
 def label(algo: str) -> str:
-    return ALGO_STYLE.get(algo, (algo, None))[0]
+    return {**ALGO_STYLE, **PEER_STYLE}.get(algo, (algo, None))[0]
 
 
 def color(algo: str) -> str:
-    return ALGO_STYLE.get(algo, (None, _UNKNOWN_COLOR))[1]
+    return {**ALGO_STYLE, **PEER_STYLE}.get(algo, (None, _UNKNOWN_COLOR))[1]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -261,7 +265,7 @@ def table_markdown(rows: Sequence[dict[str, Any]], *, level: float = 0.95, k: in
             cells.append(text)
         lines.append("| " + " | ".join(cells) + " |")
     note = (f"\nMeans over seeds with {level:.0%} percentile-bootstrap intervals; final = mean of the last "
-            f"{k} evaluations (or all, if fewer); AUC = trapezoid area under the return curve / its span of env "
+            f"{k} evaluations, or of the last tenth of them if that is fewer (at least the last one); AUC = trapezoid area under the return curve / its span of env "
             f"steps. Bold: the interval of {ref}'s difference excludes 0. p: Welch's t-test, two-sided, not "
             f"corrected for multiple comparisons.")
     ends: dict[str, set[int]] = {}
@@ -306,3 +310,31 @@ def write_figures(cells: Sequence[CellResult], out_dir: Path | str, *, k: int = 
     (out / "table_returns.md").write_text(table_markdown(rows, level=level, k=k))
     written.append(out / "table_returns.md")
     return written
+
+
+def time_to_return_figure(results: Sequence[dict[str, Any]], thresholds: Sequence[float] = ()):
+    """Evaluation return against wall-clock seconds from launch (imports and compiles included),
+    one panel per env and one line per run, from ``experiments/time_to_return.py``'s ``results``
+    (each ``env``, ``run`` and ``points`` of ``wall_s`` / ``eval_return``); ``thresholds`` dotted.
+    Each evaluation's return holds until the next one (steps, not lines: between two evaluations
+    the return is unknown, and the last one measured is what a run stopped then is known to have)."""
+    envs = list(dict.fromkeys(r["env"] for r in results))
+    fig, axes = _new_figure(len(envs))
+    for ax, env in zip(axes, envs):
+        ends = []
+        for r in (r for r in results if r["env"] == env):
+            points = [p for p in r["points"] if math.isfinite(p["eval_return"])]
+            if not points:
+                continue
+            x, y = [p["wall_s"] for p in points], [p["eval_return"] for p in points]
+            ax.plot(x, y, marker="o", markersize=3, color=color(r["run"]), lw=1.8 if r["run"] == "apaa" else 1.3,
+                    drawstyle="steps-post")
+            ends.append((r["run"], x[-1], y[-1]))
+        for t in thresholds:
+            ax.axhline(t, color="0.6", lw=0.8, ls=":")
+        _direct_labels(ax, ends)
+        ax.set_title(env)
+        ax.set_xlabel("wall-clock from launch, s (compiles included)")
+        ax.set_ylabel("evaluation return")
+        ax.set_xlim(left=0)
+    return fig

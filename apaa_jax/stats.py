@@ -26,7 +26,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["Estimate", "Comparison", "final_return", "normalised_auc", "moving_average", "bootstrap_ci",
+__all__ = ["Estimate", "Comparison", "final_window", "final_return", "normalised_auc", "moving_average", "bootstrap_ci",
            "compare_means", "welch_p_value", "student_t_sf", "make_rng", "summary_table"]
 
 # Elements of the [resamples, columns] matrix of bootstrap means built at once (32 MB of float64).
@@ -63,17 +63,26 @@ def make_rng(seed: int, *names: str) -> np.random.Generator:
 # --------------------------------------------------------------------------- per-seed scores
 
 
+def final_window(evaluations: int, k: int = 10) -> int:
+    """How many of a curve's last evaluations its final return averages: ``k``, but no more than
+    the last tenth of the curve (and at least one), so that a short run's "final" return is its
+    end and not the mean of its whole curve, warm-up included. At the paper protocol's 2,000
+    evaluations (1M steps, one every 500) it is ``k``; at 10 evaluations, the last one."""
+    if k < 1:
+        raise ValueError(f"k: must be at least 1; got {k}")
+    return max(1, min(k, evaluations // 10))
+
+
 def final_return(curves: np.ndarray, k: int = 10) -> np.ndarray:
-    """Per-seed final return: the mean of the last ``k`` evaluations (all of them if there are fewer).
+    """Per-seed final return: the mean of the last ``final_window(evaluations, k)`` evaluations.
 
     ``curves`` is ``[..., evaluations]``; returns ``[...]``.
     """
     curves = np.asarray(curves, dtype=float)
-    if k < 1:
-        raise ValueError(f"k: must be at least 1; got {k}")
+    window = final_window(curves.shape[-1], k)
     if curves.shape[-1] == 0:
         raise ValueError("final_return: the curves hold no evaluation")
-    return curves[..., -k:].mean(axis=-1)
+    return curves[..., -window:].mean(axis=-1)
 
 
 def normalised_auc(env_steps: Sequence[float], curves: np.ndarray) -> np.ndarray:
@@ -281,7 +290,8 @@ def _beta_continued_fraction(x: float, a: float, b: float, *, eps: float = 1e-15
 
 def summary_table(cells: Iterable[Any], *, reference: str = "apaa", k: int = 10, level: float = 0.95,
                   n_boot: int = 10_000, seed: int = 0) -> list[dict[str, Any]]:
-    """One row per (env, algo): final return (last ``k`` evaluations) and normalised AUC, each the
+    """One row per (env, algo): final return (``final_window``: the last ``k`` evaluations, at most
+    the last tenth of them) and normalised AUC, each the
     mean over seeds with its bootstrap interval, and — for algorithms other than ``reference`` in an
     env where the reference ran — the reference's difference from it (reference − algo), its
     interval, whether it is significant, and the Welch p-value. No correction for multiple tests.

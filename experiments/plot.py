@@ -31,7 +31,7 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("results_dir", type=Path, help="a results folder written by experiments/run_grid.py")
     p.add_argument("--out", type=Path, default=None, help="where to write (default: the results folder)")
-    p.add_argument("--final-k", type=int, default=10, help="evaluations averaged into the final return")
+    p.add_argument("--final-k", type=int, default=10, help="evaluations averaged into the final return (at most the last tenth of them)")
     p.add_argument("--level", type=float, default=0.95, help="confidence level of the intervals")
     p.add_argument("--boot", type=int, default=10_000, help="bootstrap resamples of the table's intervals")
     p.add_argument("--band-boot", type=int, default=2_000, help="bootstrap resamples of the curves' bands")

@@ -12,6 +12,10 @@ every run steps the same physics at the same cost.
 
     python experiments/time_to_return.py --envs humanoid --runs apaa sac brax_sac brax_ppo \
         --budget-s 600 --thresholds 1000 4000 8000 --out ttr.json
+
+The JSON holds every run's points, the card and the package versions (read in the runs' own
+processes, so that this parent never takes the GPU); ``--plot ttr.json`` draws it as
+``ttr.png`` (return against wall-clock, ``apaa_jax.plots.time_to_return_figure``), on a CPU.
 """
 
 from __future__ import annotations
@@ -98,12 +102,27 @@ def child(args) -> None:
         points = ours(args.envs[0], args.child, args.budget_s, launched, args.set)
     else:
         points = brax(args.envs[0], args.child, args.budget_s, launched, args.set)
-    print("RESULT " + json.dumps(points), flush=True)
+    import jax
+
+    from apaa_jax.results import package_versions
+
+    print("RESULT " + json.dumps(dict(device=jax.devices()[0].device_kind, versions=package_versions(),
+                                      points=points)), flush=True)
 
 
 def first_time(points: list[dict], threshold: float) -> float | None:
     hits = [p["wall_s"] for p in points if p["eval_return"] == p["eval_return"] and p["eval_return"] >= threshold]
     return min(hits) if hits else None
+
+
+def plot(path: Path, thresholds: list[float]) -> Path:
+    """``path``'s results as a PNG beside it."""
+    from apaa_jax.plots import time_to_return_figure
+
+    results = json.loads(path.read_text())["results"]
+    out = path.with_suffix(".png")
+    time_to_return_figure(results, thresholds).savefig(out, dpi=130)
+    return out
 
 
 def main():
@@ -114,11 +133,15 @@ def main():
     parser.add_argument("--thresholds", type=float, nargs="+", default=[1000, 4000, 8000])
     parser.add_argument("--set", nargs="*", default=[], help="extra key=value overrides for our runs")
     parser.add_argument("--out", default="")
+    parser.add_argument("--plot", default="", metavar="JSON", help="draw an --out file as a PNG beside it, and exit")
     parser.add_argument("--child", default="", help=argparse.SUPPRESS)
     parser.add_argument("--launched", type=float, default=0.0, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         child(args)
+        return
+    if args.plot:
+        print(f"wrote {plot(Path(args.plot), args.thresholds)}")
         return
     results = []
     for env in args.envs:
@@ -130,14 +153,17 @@ def main():
             if proc.returncode or not lines:
                 print(f"{env} {run}: failed (exit {proc.returncode})\n{proc.stderr[-2000:]}", flush=True)
                 continue
-            points = json.loads(lines[-1][len("RESULT "):])
+            found = json.loads(lines[-1][len("RESULT "):])
+            points = found["points"]
             best = max((p["eval_return"] for p in points if p["eval_return"] == p["eval_return"]), default=None)
             row = dict(env=env, run=run, budget_s=args.budget_s, best_return=best,
-                       time_to={str(t): first_time(points, t) for t in args.thresholds}, points=points)
+                       time_to={str(t): first_time(points, t) for t in args.thresholds},
+                       device=found["device"], versions=found["versions"], points=points)
             results.append(row)
-            print(json.dumps({k: v for k, v in row.items() if k != "points"}), flush=True)
+            print(json.dumps({k: v for k, v in row.items() if k not in ("points", "versions")}), flush=True)
             if args.out:
-                Path(args.out).write_text(json.dumps(dict(results=results), indent=1))
+                Path(args.out).write_text(json.dumps(dict(date=time.strftime("%Y-%m-%d"), command=sys.argv,
+                                                          results=results), indent=1))
 
 
 if __name__ == "__main__":

@@ -267,3 +267,36 @@ def test_committed_tables_regenerate_from_the_committed_results(grid, tmp_path):
     assert proc.returncode == 0, proc.stderr
     for name in ("table_returns.md", "table_returns.csv", "fig2_learning_curves.csv", "fig5_value_bias.csv"):
         assert (tmp_path / name).read_text() == (REPO / "results" / grid / name).read_text(), name
+
+
+# --------------------------------------------------------------------------- experiments/time_to_return.py
+
+
+def test_time_to_return_plot_draws_each_run_as_steps_and_first_time_finds_the_first_hit(tmp_path):
+    sys.path.insert(0, str(REPO / "experiments"))
+    import time_to_return
+
+    ours = [dict(wall_s=100.0, env_steps=131072, eval_return=300.0), dict(wall_s=150.0, env_steps=262144,
+                                                                          eval_return=float("nan")),
+            dict(wall_s=200.0, env_steps=393216, eval_return=1200.0), dict(wall_s=250.0, env_steps=524288,
+                                                                           eval_return=900.0)]
+    peer = [dict(wall_s=140.0, env_steps=0, eval_return=80.0), dict(wall_s=260.0, env_steps=510720,
+                                                                     eval_return=2200.0)]
+    assert time_to_return.first_time(ours, 1000) == 200.0  # the NaN evaluation is skipped, not a hit
+    assert time_to_return.first_time(ours, 250) == 100.0 and time_to_return.first_time(ours, 5000) is None
+    path = tmp_path / "ttr.json"
+    path.write_text(json.dumps(dict(results=[dict(env="humanoid", run="apaa", points=ours),
+                                             dict(env="humanoid", run="brax_sac", points=peer)])))
+    proc = subprocess.run([sys.executable, str(REPO / "experiments" / "time_to_return.py"), "--plot", str(path),
+                           "--thresholds", "1000"], env=subprocess_env(), capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert path.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    from apaa_jax import plots
+
+    ax = plots.time_to_return_figure(json.loads(path.read_text())["results"], [1000]).axes[0]
+    runs = [line for line in ax.get_lines() if line.get_linestyle() == "-"]
+    assert [line.get_drawstyle() for line in runs] == ["steps-post", "steps-post"]
+    np.testing.assert_array_equal(runs[0].get_xdata(), [100.0, 200.0, 250.0])  # finite evaluations only
+    assert [line.get_color() for line in runs] == [plots.color("apaa"), plots.color("brax_sac")]
+    assert {t.get_text() for t in ax.texts} == {"APAA", "Brax SAC"}

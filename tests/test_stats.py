@@ -22,13 +22,16 @@ def student_t_sf_closed_form(t: float, df: int) -> float:
 # --------------------------------------------------------------------------- per-seed scores
 
 
-def test_final_return_is_the_mean_of_the_last_k_evaluations():
-    curves = np.array([[0.0, 1.0, 2.0, 3.0, 4.0], [10.0, 10.0, 10.0, 20.0, 30.0]])
-    np.testing.assert_array_equal(stats.final_return(curves, k=2), [3.5, 25.0])
-    np.testing.assert_array_equal(stats.final_return(curves, k=1), [4.0, 30.0])
-    np.testing.assert_array_equal(stats.final_return(curves, k=50), [2.0, 16.0])  # fewer than k: all of them
+def test_final_return_is_the_mean_of_the_last_k_evaluations_at_most_a_tenth_of_the_curve():
+    long = np.array([np.arange(40.0), 100.0 + np.arange(40.0)])  # 40 evaluations: a tenth is 4
+    np.testing.assert_array_equal(stats.final_return(long, k=2), [38.5, 138.5])
+    np.testing.assert_array_equal(stats.final_return(long, k=1), [39.0, 139.0])
+    np.testing.assert_array_equal(stats.final_return(long, k=10), [37.5, 137.5])  # capped at the last 4
+    short = np.array([[0.0, 1.0, 2.0, 3.0, 4.0], [10.0, 10.0, 10.0, 20.0, 30.0]])
+    np.testing.assert_array_equal(stats.final_return(short, k=10), [4.0, 30.0])  # a tenth of 5 < 1: the last one
+    assert [stats.final_window(n, 10) for n in (1, 9, 10, 25, 100, 2000)] == [1, 1, 1, 2, 10, 10]
     with pytest.raises(ValueError, match="k: must be at least 1"):
-        stats.final_return(curves, k=0)
+        stats.final_return(short, k=0)
 
 
 def test_auc_of_constant_and_linear_curves_is_exact_on_uneven_steps():
