@@ -9,13 +9,14 @@ exactly as the uninterrupted one would have.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import shutil
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import jax
 import numpy as np
@@ -28,7 +29,8 @@ from apaa_jax.logger import MetricsLogger, ProcessLog, ProgressLine
 from apaa_jax.sharding import local_seeds
 from apaa_jax.trainer import Trainer, TrainerState, check_memory
 
-__all__ = ["train", "TrainResult", "NonFiniteError", "prepare_run_dir", "default_run_dir"]
+__all__ = ["train", "train_cohort", "TrainResult", "NonFiniteError", "prepare_run_dir", "check_run_dir",
+           "default_run_dir"]
 
 # Per-seed training scalars averaged over seeds into each metrics row.
 _MEAN_KEYS = ("critic_loss", "actor_loss", "q", "gate", "lam", "k", "logp", "policy_scale", "alpha", "alpha_loss",
@@ -57,18 +59,25 @@ def default_run_dir(cfg: TrainConfig) -> Path:
     return Path("runs") / f"{cfg.env}-{cfg.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-def prepare_run_dir(cfg: TrainConfig) -> Path:
-    """Create the run directory and write the resolved config; refuse a used one unless ``overwrite``.
-
-    With several processes every one checks (so that all refuse together), then process 0
-    writes while the others wait.
-    """
+def check_run_dir(cfg: TrainConfig) -> tuple[Path, bool]:
+    """The run directory ``cfg`` would write and whether it already holds a run; ConfigError if it
+    cannot be used (not a directory, or used and ``overwrite`` is off). Reads only."""
     run_dir = Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
     if run_dir.exists() and not run_dir.is_dir():
         raise ConfigError(f"run_dir: {run_dir} exists and is not a directory")
     used = run_dir.is_dir() and any(run_dir.iterdir())
     if used and not cfg.overwrite:
         raise ConfigError(f"run_dir: {run_dir} already holds a run; pick another run_dir or pass overwrite=true")
+    return run_dir, used
+
+
+def prepare_run_dir(cfg: TrainConfig) -> Path:
+    """Create the run directory and write the resolved config; refuse a used one unless ``overwrite``.
+
+    With several processes every one checks (so that all refuse together), then process 0
+    writes while the others wait.
+    """
+    run_dir, used = check_run_dir(cfg)
     barrier("apaa_jax:run_dir_checked")
     if is_primary():
         if used:
@@ -172,6 +181,104 @@ def _row(cfg: TrainConfig, epoch: int, env_steps: int, wall: float, train_s: flo
     return row
 
 
+class _Run:
+    """One run's side of the epoch loop: its run directory, metrics rows, checkpoints and progress.
+
+    Built in two steps so that several runs trained together (``train_cohort``) are all checked
+    before any is written: the constructor only reads (a resume's checkpoint, the run directory's
+    state) and raises ``ConfigError``; ``begin`` writes the directory and opens the logs.
+    """
+
+    def __init__(self, cfg: TrainConfig, trainer: Trainer, *, run_dir: Path | str | None, write: bool,
+                 start: float):
+        if run_dir or (write and not cfg.run_dir and not cfg.resume):  # fixed now: the default is timestamped
+            cfg = dataclasses.replace(cfg, run_dir=str(run_dir or default_run_dir(cfg)))
+        self.cfg, self.trainer, self.write, self.start = cfg, trainer, write, start
+        self.path, self.rows, self.first_epoch, self.state, self.resumed = None, [], 0, None, None
+        if cfg.resume:
+            self.resumed = checkpoint.resume(cfg, trainer)  # refuses before anything is written
+            self.rows, self.first_epoch, self.state = (self.resumed.rows, self.resumed.meta["epoch"] + 1,
+                                                       self.resumed.state)
+            self.start -= (self.rows[-1].get("wall_s") or 0.0) if self.rows else 0.0
+        elif write:
+            check_run_dir(cfg)
+        self.logger = self.shard_log = self.saver = self.bar = None
+        self.warned_diverging = False
+
+    def begin(self, progress: bool, fresh: Callable[[], TrainerState]) -> None:
+        """Write the run directory (or cut a resumed one back to its checkpoint), fill in a state
+        that needs it from ``fresh()``, and open the metrics, checkpoints and progress line."""
+        cfg = self.cfg
+        if self.resumed is not None and self.write:
+            self.path = self.resumed.run_dir
+            barrier("apaa_jax:resume_checked")
+            if is_primary():
+                _truncate_metrics(self.path, len(self.rows))
+                _write_config(self.path, cfg)
+                checkpoint.set_aside_after(self.path, self.resumed.step)
+            barrier("apaa_jax:resume_ready")
+        elif self.write:
+            self.path = prepare_run_dir(cfg)
+        if self.state is None or self.state.buffer is None:
+            new = fresh()
+            if self.state is not None and self.first_epoch < cfg.num_epochs:
+                print("warning: the checkpoint holds no replay buffers (checkpoint_buffer=false); they restart "
+                      "empty, so this resume is not exact", file=sys.stderr)
+            self.state = new if self.state is None else self.state.replace(buffer=new.buffer)
+        path = self.path
+        self.logger = MetricsLogger(path, cfg.tensorboard) if path and is_primary() else None
+        self.shard_log = (ProcessLog(path / PROCESS_LOG_DIR, jax.process_index(),
+                                     local_seeds(self.trainer.mesh, cfg.num_seeds), self.first_epoch)
+                          if path and jax.process_count() > 1 else None)
+        self.saver = checkpoint.Checkpoints(path, cfg.keep_checkpoints) if path else None
+        self.bar = (ProgressLine(cfg.num_epochs * cfg.steps_per_epoch, first_steps=self.first_epoch * cfg.steps_per_epoch)
+                    if progress and is_primary() else None)
+
+    def record(self, epoch: int, summary: dict[str, Any], train_s: float) -> dict[str, Any]:
+        """After an epoch: the non-finite guard, the divergence warning, the evaluation and its row."""
+        cfg, trainer = self.cfg, self.trainer
+        summary = jax.device_get(summary)
+        env_steps = (epoch + 1) * cfg.steps_per_epoch
+        _check_finite(summary, env_steps)
+        if not self.warned_diverging:  # once per run
+            warning = _diverging_scale_warning(cfg, summary, env_steps)
+            self.warned_diverging = warning is not None
+            if warning and is_primary():
+                print(warning, file=sys.stderr, flush=True)
+        evaluation = jax.device_get(trainer.evaluate(self.state.agent, trainer.eval_keys(epoch)))
+        row = _row(cfg, epoch, env_steps, time.perf_counter() - self.start, train_s, summary, evaluation)
+        self.rows.append(row)
+        if self.logger:
+            self.logger.write(row)
+        if self.shard_log:
+            self.shard_log.write(row)
+        return row
+
+    def finish_epoch(self, epoch: int, row: dict[str, Any], stopping: bool,
+                     on_epoch: Callable[[dict[str, Any]], None] | None) -> None:
+        """After the row: a checkpoint's rows are all on disk. Saved synchronously (run_epoch donates the state)."""
+        if self.saver and ((epoch + 1) % _checkpoint_period(self.cfg) == 0 or epoch + 1 == self.cfg.num_epochs
+                           or stopping):
+            self.saver.save(self.trainer, self.state, epoch=epoch, rows=len(self.rows))
+        if self.bar:
+            self.bar.update(row["env_steps"], row["env_steps_per_s"], row["eval_return_mean"])
+        if on_epoch:
+            on_epoch(row)
+
+    def close(self) -> None:
+        for part in (self.bar, self.logger, self.saver):
+            if part:
+                part.close()
+
+
+def _out_of_time(time_limit_s: float | None, launched: float, epoch_started: float, epoch: int,
+                 num_epochs: int) -> bool:
+    """Would the next epoch, as long as this one, end past the limit? (All processes decide together.)"""
+    now = time.perf_counter()
+    return _agreed(time_limit_s is not None and epoch + 1 < num_epochs
+                   and now - launched + (now - epoch_started) > time_limit_s)
+
+
 def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = True, progress: bool = True,
           on_epoch: Callable[[dict[str, Any]], None] | None = None,
           time_limit_s: float | None = None) -> TrainResult:
@@ -191,78 +298,82 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
     The first epoch always runs, and the final save comes after the limit's check: leave
     a margin for one checkpoint save below a hard limit.
     """
-    start = launched = time.perf_counter()
+    launched = time.perf_counter()
     trainer = Trainer(cfg)
     check_memory(cfg, trainer.env.obs_size, trainer.env.action_size, num_devices=trainer.num_devices)
-    if run_dir:
-        cfg = dataclasses.replace(cfg, run_dir=str(run_dir))
-    path, rows, first_epoch, state = None, [], 0, None
-    if cfg.resume:
-        resumed = checkpoint.resume(cfg, trainer)  # refuses before anything is written
-        rows, first_epoch, state = resumed.rows, resumed.meta["epoch"] + 1, resumed.state
-        start -= (rows[-1].get("wall_s") or 0.0) if rows else 0.0
-        if write:
-            path = resumed.run_dir
-            barrier("apaa_jax:resume_checked")
-            if is_primary():
-                _truncate_metrics(path, len(rows))
-                _write_config(path, cfg)
-                checkpoint.set_aside_after(path, resumed.step)
-            barrier("apaa_jax:resume_ready")
-    elif write:
-        path = prepare_run_dir(cfg)
-    if state is None or state.buffer is None:
-        fresh = trainer.init()  # seed-sharded over the trainer's devices, as restored arrays are
-        if state is not None and first_epoch < cfg.num_epochs:
-            print("warning: the checkpoint holds no replay buffers (checkpoint_buffer=false); they restart "
-                  "empty, so this resume is not exact", file=sys.stderr)
-        state = fresh if state is None else state.replace(buffer=fresh.buffer)
-    logger = MetricsLogger(path, cfg.tensorboard) if path and is_primary() else None
-    shard_log = (ProcessLog(path / PROCESS_LOG_DIR, jax.process_index(), local_seeds(trainer.mesh, cfg.num_seeds),
-                            first_epoch) if path and jax.process_count() > 1 else None)
-    saver = checkpoint.Checkpoints(path, cfg.keep_checkpoints) if path else None
-    period = _checkpoint_period(cfg)
-    bar = (ProgressLine(cfg.num_epochs * cfg.steps_per_epoch, first_steps=first_epoch * cfg.steps_per_epoch)
-           if progress and is_primary() else None)
-    finished, warned_diverging = True, False
+    run = _Run(cfg, trainer, run_dir=run_dir, write=write, start=launched)
+    finished = True
     try:
-        for epoch in range(first_epoch, cfg.num_epochs):
+        run.begin(progress, trainer.init)  # seed-sharded over the trainer's devices, as restored arrays are
+        for epoch in range(run.first_epoch, cfg.num_epochs):
             t0 = time.perf_counter()
-            state, summary = trainer.run_epoch(state)
-            summary = jax.device_get(summary)
-            train_s = time.perf_counter() - t0
-            env_steps = (epoch + 1) * cfg.steps_per_epoch
-            _check_finite(summary, env_steps)
-            if not warned_diverging:  # once per run
-                warning = _diverging_scale_warning(cfg, summary, env_steps)
-                warned_diverging = warning is not None
-                if warning and is_primary():
-                    print(warning, file=sys.stderr, flush=True)
-            evaluation = jax.device_get(trainer.evaluate(state.agent, trainer.eval_keys(epoch)))
-            row = _row(cfg, epoch, env_steps, time.perf_counter() - start, train_s, summary, evaluation)
-            rows.append(row)
-            if logger:
-                logger.write(row)
-            if shard_log:
-                shard_log.write(row)
-            now = time.perf_counter()  # would the next epoch, as long as this one, end past the limit?
-            out_of_time = _agreed(time_limit_s is not None and epoch + 1 < cfg.num_epochs
-                                  and now - launched + (now - t0) > time_limit_s)
-            # After the row: a checkpoint's rows are all on disk. Saved synchronously (run_epoch donates the state).
-            if saver and ((epoch + 1) % period == 0 or epoch + 1 == cfg.num_epochs or out_of_time):
-                saver.save(trainer, state, epoch=epoch, rows=len(rows))
-            if bar:
-                bar.update(env_steps, row["env_steps_per_s"], row["eval_return_mean"])
-            if on_epoch:
-                on_epoch(row)
-            if out_of_time:
+            run.state, summary = trainer.run_epoch(run.state)
+            row = run.record(epoch, summary, time.perf_counter() - t0)
+            stopping = _out_of_time(time_limit_s, launched, t0, epoch, cfg.num_epochs)
+            run.finish_epoch(epoch, row, stopping, on_epoch)
+            if stopping:
                 finished = False
                 break
     finally:
-        if bar:
-            bar.close()
-        if logger:
-            logger.close()
-        if saver:
-            saver.close()
-    return TrainResult(state=state, rows=rows, run_dir=path, trainer=trainer, finished=finished)
+        run.close()
+    return TrainResult(state=run.state, rows=run.rows, run_dir=run.path, trainer=trainer, finished=finished)
+
+
+def train_cohort(cfgs: Sequence[TrainConfig], *, run_dirs: Sequence[Path | str | None] | None = None,
+                 write: bool = True, on_epoch: Sequence[Callable[[dict[str, Any]], None] | None] | None = None,
+                 time_limit_s: float | None = None) -> list[TrainResult]:
+    """Train several runs of one task together, their envs stepped as one batch (``apaa_jax.cohort``).
+
+    Each run keeps its own run directory, metrics, checkpoints and evaluation, exactly as
+    ``train`` would write them (its rows differ only in the wall-clock and speed fields); resumed
+    runs (``resume``) must all continue from the same epoch. Every run is checked before any
+    is written. ``time_limit_s`` stops all of them together, each at a checkpoint.
+    """
+    from apaa_jax.cohort import Cohort
+
+    cfgs = list(cfgs)
+    run_dirs = list(run_dirs) if run_dirs is not None else [None] * len(cfgs)
+    on_epoch = list(on_epoch) if on_epoch is not None else [None] * len(cfgs)
+    if not len(cfgs) == len(run_dirs) == len(on_epoch):
+        raise ConfigError(f"cohort: {len(cfgs)} configs, {len(run_dirs)} run directories and "
+                          f"{len(on_epoch)} callbacks; give one of each per run")
+    launched = time.perf_counter()
+    cohort = Cohort(cfgs)
+    for cfg, member in zip(cfgs, cohort.members):  # each its share of the device
+        check_memory(cfg, cohort.env.obs_size, cohort.env.action_size, fraction=0.8 / len(cfgs))
+    runs = [_Run(cfg, member, run_dir=d, write=write, start=launched)
+            for cfg, member, d in zip(cfgs, cohort.members, run_dirs)]
+    firsts = sorted({r.first_epoch for r in runs})
+    if len(firsts) > 1:
+        raise ConfigError(f"resume: the runs of a cohort must continue from one epoch; their checkpoints are at "
+                          f"epochs {[r.first_epoch for r in runs]}")
+    finished, fresh = True, []
+
+    def member_fresh(i: int) -> TrainerState:  # one init for all members, only if some run needs it
+        if not fresh:
+            fresh.extend(cohort.init())
+        return fresh[i]
+
+    try:
+        for i, run in enumerate(runs):
+            run.begin(False, functools.partial(member_fresh, i))
+        num_epochs = cfgs[0].num_epochs
+        for epoch in range(firsts[0], num_epochs):
+            t0 = time.perf_counter()
+            states, summaries = cohort.run_epoch(tuple(r.state for r in runs))
+            train_s = time.perf_counter() - t0
+            rows = []
+            for run, state, summary in zip(runs, states, summaries):
+                run.state = state
+                rows.append(run.record(epoch, summary, train_s))
+            stopping = _out_of_time(time_limit_s, launched, t0, epoch, num_epochs)
+            for run, row, callback in zip(runs, rows, on_epoch):
+                run.finish_epoch(epoch, row, stopping, callback)
+            if stopping:
+                finished = False
+                break
+    finally:
+        for run in runs:
+            run.close()
+    return [TrainResult(state=r.state, rows=r.rows, run_dir=r.path, trainer=r.trainer, finished=finished)
+            for r in runs]

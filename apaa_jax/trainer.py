@@ -151,7 +151,10 @@ class Trainer:
         agent, metrics = jax.lax.scan(one_update, agent, keys)
         return agent, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
 
-    def _iteration(self, state: TrainerState, _):
+    def act(self, state: TrainerState):
+        """The first half of an iteration: every seed's actions for its envs' current observations
+        (uniform random during warm-up). Returns (agent with the observations recorded, actions
+        [S, E, A], keys for ``absorb``)."""
         cfg, env = self.cfg, self.env
         keys = jax.vmap(lambda k: jax.random.split(k, 4))(state.key)
         k_next, k_act, k_random, k_update = (keys[:, i] for i in range(4))
@@ -162,9 +165,13 @@ class Trainer:
         random_action = jax.vmap(lambda k: jax.random.uniform(k, obs.shape[1:2] + (env.action_size,),
                                                                minval=-1.0, maxval=1.0))(k_random)
         warm = state.env_steps < cfg.warmup_steps
-        action = jnp.where(warm, random_action, policy_action)
+        return agent, jnp.where(warm, random_action, policy_action), (k_next, k_update)
 
-        env_state, transition, info = env.step(state.env, action)
+    def absorb(self, state: TrainerState, agent: AgentState, env_state: EnvState, transition, info, keys):
+        """The second half of an iteration, after the env step: store the transitions, then (once
+        warm-up is over) ``updates_per_step`` gradient iterations. Returns (state, per-iteration outputs)."""
+        cfg = self.cfg
+        k_next, k_update = keys
         buffer = jax.vmap(replay.add)(state.buffer, transition)
         env_steps = state.env_steps + cfg.num_envs
 
@@ -185,10 +192,13 @@ class Trainer:
         new_state = TrainerState(agent=agent, buffer=buffer, env=env_state, key=k_next, env_steps=env_steps)
         return new_state, out
 
-    def _run_epoch(self, state: TrainerState) -> tuple[TrainerState, dict[str, jax.Array]]:
-        """``iterations_per_epoch`` iterations; returns the state and per-seed epoch summaries."""
-        self.trace_counts["run_epoch"] += 1
-        state, out = jax.lax.scan(self._iteration, state, None, length=self.cfg.iterations_per_epoch)
+    def _iteration(self, state: TrainerState, _):
+        agent, action, keys = self.act(state)
+        env_state, transition, info = self.env.step(state.env, action)
+        return self.absorb(state, agent, env_state, transition, info, keys)
+
+    def summarise(self, state: TrainerState, out: dict[str, jax.Array]) -> dict[str, jax.Array]:
+        """Per-seed epoch summaries from the stacked per-iteration outputs of ``absorb``."""
         weight = out["learning"].astype(jnp.float32)
         n_learn = jnp.maximum(jnp.sum(weight), 1.0)
         summary = {name: jnp.einsum("t,t...->...", weight, m) / n_learn for name, m in out["metrics"].items()}
@@ -199,7 +209,13 @@ class Trainer:
         summary["params_finite"] = jax.vmap(
             lambda a: jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(
                 (a.actor_params, a.critic_params, a.extra_params))])))(state.agent)
-        return state, summary
+        return summary
+
+    def _run_epoch(self, state: TrainerState) -> tuple[TrainerState, dict[str, jax.Array]]:
+        """``iterations_per_epoch`` iterations; returns the state and per-seed epoch summaries."""
+        self.trace_counts["run_epoch"] += 1
+        state, out = jax.lax.scan(self._iteration, state, None, length=self.cfg.iterations_per_epoch)
+        return state, self.summarise(state, out)
 
     # ------------------------------------------------------------------ evaluation
 

@@ -1,0 +1,84 @@
+"""Several runs of one task stepped as one env batch: a grid's cells of an env in one program.
+
+At the paper protocol's 1 env per seed the MJX step, not the update, is most of an iteration
+(hopper on an H100: ~3.6 ms per iteration at 10 seeds, of which the step is ~2.7), and the step
+is latency-bound: 30 envs cost little more than 10 (BENCHMARKS §3). The cells of one env in the
+comparison grid differ only in the learner, so a ``Cohort`` steps all their envs together:
+each iteration, every member acts for its own envs (``Trainer.act``), the envs of all members
+take one vectorised step, and every member stores its transitions and learns
+(``Trainer.absorb``). A member's run is the same as alone — same keys, same envs, same updates —
+only the envs of the others ride in the same step (``tests/test_cohort.py`` checks the states
+are equal).
+
+Members must agree on what the shared step and epoch are made of (``SHARED_KEYS``); their
+learners, seeds and update settings may differ. One device: the members' states are not
+sharded over a mesh.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+
+from apaa_jax.config import ConfigError, TrainConfig
+from apaa_jax.envs import make_env
+from apaa_jax.trainer import Trainer, TrainerState
+
+__all__ = ["Cohort", "SHARED_KEYS"]
+
+# What the one env step and the one scanned epoch of all members are made of.
+SHARED_KEYS = ("env", "episode_length", "ls_iterations", "num_envs", "eval_every", "total_steps")
+
+
+def _check_shared(cfgs: Sequence[TrainConfig]) -> None:
+    if not cfgs:
+        raise ConfigError("cohort: needs at least one config")
+    for key in SHARED_KEYS:
+        values = [getattr(c, key) for c in cfgs]
+        if len(set(values)) > 1:
+            raise ConfigError(f"{key}: the runs of a cohort must share it (they step one env batch); got {values}")
+    for c in cfgs:
+        if len(c.devices) > 1 or (not c.devices and jax.local_device_count() > 1):
+            raise ConfigError(f"devices: a cohort runs on one device; set devices=<one id> (got {list(c.devices)})")
+
+
+class Cohort:
+    """The jitted ``init`` and ``run_epoch`` of several ``Trainer``s sharing one env batch.
+
+    ``members`` are the runs' own ``Trainer``s (for evaluation, checkpoints and the policy);
+    ``run_epoch`` takes and returns the tuple of their ``TrainerState``s, and returns the tuple
+    of their epoch summaries, each exactly what the member's own ``run_epoch`` would return.
+    """
+
+    def __init__(self, cfgs: Sequence[TrainConfig]):
+        cfgs = list(cfgs)
+        _check_shared(cfgs)
+        self.env = make_env(cfgs[0].env, cfgs[0].episode_length, cfgs[0].ls_iterations)
+        self.members = [Trainer(cfg, env=self.env) for cfg in cfgs]
+        self.iterations = cfgs[0].iterations_per_epoch
+        self.trace_counts = {"run_epoch": 0}
+        self.init = jax.jit(lambda: tuple(m._init() for m in self.members))
+        self.run_epoch = jax.jit(self._run_epoch, donate_argnums=0)
+
+    def _iteration(self, states: tuple[TrainerState, ...], _):
+        acted = [m.act(s) for m, s in zip(self.members, states)]
+        sizes = [a.shape[0] for _, a, _ in acted]
+        env_state = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), *[s.env for s in states])
+        action = jnp.concatenate([a for _, a, _ in acted], axis=0)
+        env_state, transition, info = self.env.step(env_state, action)
+        stepped = (env_state, transition, info)
+        bounds = [sum(sizes[:i]) for i in range(len(sizes) + 1)]
+        new_states, outs = [], []
+        for i, (member, state, (agent, _, keys)) in enumerate(zip(self.members, states, acted)):
+            part = jax.tree.map(lambda x: x[bounds[i]:bounds[i + 1]], stepped)
+            new_state, out = member.absorb(state, agent, *part, keys)
+            new_states.append(new_state)
+            outs.append(out)
+        return tuple(new_states), tuple(outs)
+
+    def _run_epoch(self, states: tuple[TrainerState, ...]):
+        self.trace_counts["run_epoch"] += 1
+        states, outs = jax.lax.scan(self._iteration, tuple(states), None, length=self.iterations)
+        return states, tuple(m.summarise(s, o) for m, s, o in zip(self.members, states, outs))
