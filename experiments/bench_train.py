@@ -14,6 +14,10 @@ Parts (run all by default, in one process, same card):
            env steps/s per seed and in total, and device memory in use; 200k-transition
            buffers (60 seeds x 1M humanoid transitions would not fit 80 GB; the buffer size
            does not change the step time).
+  cohort   the paper protocol's cells of one env for ``--cohort-algos`` (default APAA and SAC),
+           each alone and then all in one ``apaa_jax.cohort.Cohort`` (one env batch, one update
+           per algorithm): env steps/s per seed of each, and the cohort's speed-up over running
+           the cells one after the other.
   startup  a fresh subprocess: seconds from its launch to the end of the first gradient
            update, fast settings with 8,192 warm-up steps (Brax SAC's min replay); twice,
            with an empty and then a filled persistent compilation cache (what the CLI uses).
@@ -42,20 +46,26 @@ sys.path.insert(0, os.path.dirname(__file__))
 from bench_update import bench_update  # noqa: E402
 
 
-def time_epochs(cfg, epochs: int = 2, require_learning: bool = True) -> dict:
-    """First epoch (compile + warm-up) then ``epochs`` timed steady epochs; env steps/s per seed."""
-    trainer = Trainer(cfg)
-    state = trainer.init()
+def _timed(run_epoch, state, epochs: int):
+    """The first call of ``run_epoch`` (its compile included), then the best of ``epochs`` more;
+    returns (last summary, first seconds, best seconds)."""
     t0 = time.perf_counter()
-    state, summary = trainer.run_epoch(state)
+    state, summary = run_epoch(state)
     jax.block_until_ready(summary)
     first = time.perf_counter() - t0
     best = float("inf")
     for _ in range(epochs):
         t0 = time.perf_counter()
-        state, summary = trainer.run_epoch(state)
+        state, summary = run_epoch(state)
         jax.block_until_ready(summary)
         best = min(best, time.perf_counter() - t0)
+    return summary, first, best
+
+
+def time_epochs(cfg, epochs: int = 2, require_learning: bool = True) -> dict:
+    """First epoch (compile + warm-up) then ``epochs`` timed steady epochs; env steps/s per seed."""
+    trainer = Trainer(cfg)
+    summary, first, best = _timed(trainer.run_epoch, trainer.init(), epochs)
     assert trainer.trace_counts["run_epoch"] == 1, trainer.trace_counts
     if require_learning:
         assert int(summary["learning_iterations"]) == cfg.iterations_per_epoch, "timed epochs must all learn"
@@ -74,6 +84,31 @@ def part_paper(env: str, iterations: int) -> dict:
     bare = bench_update(10, iterations, obs_size=env_.obs_size, action_size=env_.action_size)
     return dict(part="paper", env=env, **train, bare_updates_per_s=bare["updates_per_s"],
                 ratio_to_bare=train["env_steps_per_s"] / bare["updates_per_s"])
+
+
+def _paper_cell(env: str, algo: str, iterations: int):
+    return build_config(dict(preset="paper", env=env, algo=algo, num_seeds=10, buffer_size=200_000,
+                             warmup_steps=256, eval_every=iterations, **{"agent.squash": True}))
+
+
+def part_cohort(env: str, iterations: int, algos: list[str]):
+    """Each cell alone, then all cells as one cohort; the cohort's epoch against the sum of theirs."""
+    from apaa_jax.cohort import Cohort
+
+    cfgs = [_paper_cell(env, algo, iterations) for algo in algos]
+    rows = []
+    for cfg in cfgs:
+        rows.append(dict(part="cohort", env=env, algo=cfg.algo, alone=True, **time_epochs(cfg)))
+        yield rows[-1]
+    gc.collect()
+    cohort = Cohort(cfgs)
+    summaries, first, best = _timed(cohort.run_epoch, cohort.init(), 2)
+    assert cohort.trace_counts["run_epoch"] == 1
+    assert all(int(s["learning_iterations"]) == iterations for s in summaries), "timed epochs must all learn"
+    sequential = sum(r["epoch_s"] for r in rows)
+    yield dict(part="cohort", env=env, algo="+".join(algos), alone=False, first_epoch_s=round(first, 2),
+               epoch_s=best, env_steps_per_s=iterations / best, sequential_epoch_s=sequential,
+               speedup_over_sequential=sequential / best)
 
 
 def part_collect(env: str, iterations: int) -> dict:
@@ -151,6 +186,7 @@ def main():
     parser.add_argument("--paper-iterations", type=int, default=2000)
     parser.add_argument("--fast-iterations", type=int, default=100)
     parser.add_argument("--fast-algos", nargs="+", default=["apaa", "sac"])
+    parser.add_argument("--cohort-algos", nargs="+", default=["apaa", "sac"])
     parser.add_argument("--seed-counts", type=int, nargs="+", default=[1, 10, 30, 60])
     parser.add_argument("--seeds-iterations", type=int, default=1000)
     parser.add_argument("--devices", default="", help="device ids for the seeds part (default: all visible)")
@@ -170,6 +206,7 @@ def main():
     jobs = {"paper": lambda: [part_paper(args.env, args.paper_iterations)],
             "collect": lambda: [part_collect(args.env, args.paper_iterations)],
             "fast": lambda: (part_fast(args.env, args.fast_iterations, a) for a in args.fast_algos),
+            "cohort": lambda: part_cohort(args.env, args.paper_iterations, args.cohort_algos),
             "seeds": lambda: (part_seeds(args.env, args.seeds_iterations, n, args.devices) for n in args.seed_counts)}
     for part in [p for p in args.parts if p != "startup"]:
         if part not in jobs:

@@ -24,6 +24,12 @@ number of cells.
 ``--parallel K`` trains up to K cells at once in worker processes (this script with ``--only``),
 each given 1/K of the device memory (``XLA_PYTHON_CLIENT_MEM_FRACTION``), each logging to
 ``RUNS_ROOT/NAME/logs/<env>-<algo>.log``.
+``--cohort`` trains the unfinished cells of each env together in one program
+(``apaa_jax.loop.train_cohort``): their envs take one vectorised step per iteration and each cell
+its own updates, so at 1 env per seed, where the MJX step is most of an iteration, a cell costs
+about its update instead of a whole iteration. Each cell's run directory, results and resume are
+as without it. Cells of one env are grouped only if all are new or all continue a checkpoint
+(a mixed group runs cell by cell); one device, so not with ``--parallel`` above 1.
 
 Exit codes: 0 every cell done, 2 bad input (nothing run or written), 3 a cell failed (a NaN/Inf,
 a crash; the others still ran), 75 cells left unfinished by the time limit (rerun to continue),
@@ -87,11 +93,15 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--only", action="append", default=[], metavar="ENV:ALGO",
                    help="run only these cells of the grid (repeatable)")
     p.add_argument("--status", action="store_true", help="print every cell's state and exit")
+    p.add_argument("--cohort", action="store_true",
+                   help="train the cells of each env together, one env step for all (apaa_jax.cohort)")
     # A worker's deadline: its parent's, as a time.time().
     p.add_argument("--deadline", type=float, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.parallel < 1:
         p.error(f"--parallel: must be at least 1; got {args.parallel}")
+    if args.cohort and args.parallel > 1:
+        p.error(f"--cohort: trains on one device in this process; use it with --parallel 1 (got {args.parallel})")
     if args.time_limit is not None and args.time_limit <= 0:
         p.error(f"--time-limit: must be positive; got {args.time_limit}")
     if not args.name or "/" in args.name or args.name.startswith("."):
@@ -229,6 +239,42 @@ def run_cell(cell: Cell, time_left: float | None, *, grid: str, device: str) -> 
     return status
 
 
+def run_cohort(cells: Sequence[Cell], time_left: float | None, *, grid: str, device: str) -> dict[str, str]:
+    """Train (or continue) the cells of one env together and export them; each cell's status as
+    ``run_cell`` gives it. The cells must all be new or all started."""
+    from apaa_jax.loop import NonFiniteError, train_cohort
+
+    started = cell_state(cells[0]) == "started"
+    cfgs = [dataclasses.replace(c.cfg, resume=str(c.run_dir)) if started else dataclasses.replace(c.cfg, overwrite=True)
+            for c in cells]
+    names = ", ".join(c.name for c in cells)
+    print(f"[{names}] {'continuing' if started else 'starting'} as one cohort", flush=True)
+    try:
+        done = train_cohort(cfgs, run_dirs=[None if started else c.run_dir for c in cells], time_limit_s=time_left,
+                            on_epoch=[_Progress(c) for c in cells])
+        statuses = {c.name: "done" if r.finished else "unfinished" for c, r in zip(cells, done)}
+    except (NonFiniteError, ConfigError) as err:
+        statuses = {c.name: f"failed: {err}" for c in cells}
+    finally:
+        for cell in cells:
+            export(cell, grid, device)
+    return statuses
+
+
+def cohort_groups(cells: Sequence[Cell]) -> list[list[Cell]]:
+    """The cells in groups to train together: per env, its unfinished cells if they are all new or
+    all started (and more than one); every other cell alone."""
+    groups: list[list[Cell]] = []
+    for env in dict.fromkeys(c.env for c in cells):
+        mine = [c for c in cells if c.env == env]
+        todo = [c for c in mine if cell_state(c) != "done"]
+        if len(todo) > 1 and len({cell_state(c) for c in todo}) == 1:
+            groups += [[c] for c in mine if c not in todo] + [todo]
+        else:
+            groups += [[c] for c in mine]
+    return groups
+
+
 # --------------------------------------------------------------------------- running the grid
 
 
@@ -237,21 +283,25 @@ def _time_left(deadline: float | None) -> float | None:
     return None if deadline is None else deadline - time.time()
 
 
-def run_here(cells: Sequence[Cell], deadline: float | None, grid: str) -> dict[str, str]:
-    """The cells one after the other in this process."""
+def run_here(cells: Sequence[Cell], deadline: float | None, grid: str, cohort: bool = False) -> dict[str, str]:
+    """The cells one after the other in this process (with ``cohort``, each env's cells together)."""
     device = _device()
     statuses = {}
-    for cell in cells:
+    for group in cohort_groups(cells) if cohort else [[c] for c in cells]:
         left = _time_left(deadline)
-        if left is not None and left <= 0 and cell_state(cell) != "done":
-            statuses[cell.name] = "not started (time limit)"
+        if left is not None and left <= 0 and any(cell_state(c) != "done" for c in group):
+            statuses.update({c.name: "not started (time limit)" for c in group})
             continue
         try:
-            statuses[cell.name] = run_cell(cell, left, grid=grid, device=device)
+            if len(group) > 1:
+                statuses.update(run_cohort(group, left, grid=grid, device=device))
+            else:
+                statuses[group[0].name] = run_cell(group[0], left, grid=grid, device=device)
         except Exception as err:  # a crash of one cell must not stop the grid; its checkpoints stay
             traceback.print_exc()
-            statuses[cell.name] = f"failed: {type(err).__name__}: {err}"
-        print(f"[{cell.name}] {statuses[cell.name]}", flush=True)
+            statuses.update({c.name: f"failed: {type(err).__name__}: {err}" for c in group})
+        for cell in group:
+            print(f"[{cell.name}] {statuses[cell.name]}", flush=True)
     return statuses
 
 
@@ -368,7 +418,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.parallel > 1 and len(cells) > 1:
             statuses = run_workers(cells, args, deadline)
         else:
-            statuses = run_here(cells, deadline, args.name)
+            statuses = run_here(cells, deadline, args.name, cohort=args.cohort)
     except KeyboardInterrupt:
         print("interrupted; rerun the same command to continue", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -143,6 +143,19 @@ def test_interrupted_grid_continues_to_the_same_results(env, reference, tmp_path
                                                                     if k != "grid.json"}
 
 
+def test_cohort_grid_stops_and_continues_as_one_to_the_same_results(reference, tmp_path, capsys):
+    cells = run_grid.plan(run_grid.parse_args([*ARGS, *roots(tmp_path), "--cohort"]))
+    assert run_grid.cohort_groups(cells) == [cells]  # both new: one group
+    statuses = run_grid.run_cohort(cells, 1e-9, grid="tiny", device="cpu:test")  # one epoch, then the limit
+    assert statuses == {c: "unfinished" for c in CELLS}
+    assert [run_grid.cell_state(c) for c in cells] == ["started", "started"]
+    capsys.readouterr()
+    assert run_grid.main([*ARGS, *roots(tmp_path), "--cohort"]) == 0
+    out = capsys.readouterr().out
+    assert f"[{', '.join(CELLS)}] continuing as one cohort" in out, out
+    assert_same_results(tmp_path, reference)  # the same numbers as the cells trained apart
+
+
 def test_time_limit_leaves_cells_for_the_next_run_with_exit_75(tmp_path, capsys):
     assert run_grid.main([*ARGS, *roots(tmp_path), "--time-limit", "0.01"]) == 75
     out = capsys.readouterr().out
@@ -169,6 +182,7 @@ def test_changed_config_is_refused_and_nothing_changes(reference, capsys):
     (["--only", "pendulum:sac"], "--only: pendulum:sac not in the grid; allowed: pendulum:apaa, pendulum:ddpg"),
     (["--parallel", "0"], "--parallel: must be at least 1"),
     (["--time-limit", "-5"], "--time-limit: must be positive"),
+    (["--cohort", "--parallel", "2"], "--cohort: trains on one device in this process; use it with --parallel 1"),
 ])
 def test_bad_input_exits_2_with_one_line(extra, message, tmp_path, capsys):
     try:
