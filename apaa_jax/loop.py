@@ -235,9 +235,9 @@ class _Run:
                     if progress and is_primary() else None)
 
     def record(self, epoch: int, summary: dict[str, Any], train_s: float) -> dict[str, Any]:
-        """After an epoch: the non-finite guard, the divergence warning, the evaluation and its row."""
+        """After an epoch (``summary`` on the host): the non-finite guard, the divergence warning,
+        the evaluation and its row."""
         cfg, trainer = self.cfg, self.trainer
-        summary = jax.device_get(summary)
         env_steps = (epoch + 1) * cfg.steps_per_epoch
         _check_finite(summary, env_steps)
         if not self.warned_diverging:  # once per run
@@ -279,6 +279,27 @@ def _out_of_time(time_limit_s: float | None, launched: float, epoch_started: flo
                    and now - launched + (now - epoch_started) > time_limit_s)
 
 
+def _epochs(runs: Sequence[_Run], run_epoch: Callable, num_epochs: int, launched: float,
+            time_limit_s: float | None, on_epoch: Sequence[Callable[[dict[str, Any]], None] | None]) -> bool:
+    """The epoch loop of ``runs`` trained by one jitted ``run_epoch`` (tuple of states -> tuple of
+    states and of summaries), from their common first epoch; False if the time limit stopped it."""
+    for epoch in range(runs[0].first_epoch, num_epochs):
+        t0 = time.perf_counter()
+        states, summaries = run_epoch(tuple(r.state for r in runs))
+        summaries = jax.device_get(summaries)  # waits for the epoch: train_s is its compute, not its dispatch
+        train_s = time.perf_counter() - t0
+        rows = []
+        for run, state, summary in zip(runs, states, summaries):
+            run.state = state
+            rows.append(run.record(epoch, summary, train_s))
+        stopping = _out_of_time(time_limit_s, launched, t0, epoch, num_epochs)
+        for run, row, callback in zip(runs, rows, on_epoch):
+            run.finish_epoch(epoch, row, stopping, callback)
+        if stopping:
+            return False
+    return True
+
+
 def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = True, progress: bool = True,
           on_epoch: Callable[[dict[str, Any]], None] | None = None,
           time_limit_s: float | None = None) -> TrainResult:
@@ -302,18 +323,14 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
     trainer = Trainer(cfg)
     check_memory(cfg, trainer.env.obs_size, trainer.env.action_size, num_devices=trainer.num_devices)
     run = _Run(cfg, trainer, run_dir=run_dir, write=write, start=launched)
-    finished = True
+
+    def run_epoch(states):
+        state, summary = trainer.run_epoch(states[0])
+        return (state,), (summary,)
+
     try:
         run.begin(progress, trainer.init)  # seed-sharded over the trainer's devices, as restored arrays are
-        for epoch in range(run.first_epoch, cfg.num_epochs):
-            t0 = time.perf_counter()
-            run.state, summary = trainer.run_epoch(run.state)
-            row = run.record(epoch, summary, time.perf_counter() - t0)
-            stopping = _out_of_time(time_limit_s, launched, t0, epoch, cfg.num_epochs)
-            run.finish_epoch(epoch, row, stopping, on_epoch)
-            if stopping:
-                finished = False
-                break
+        finished = _epochs([run], run_epoch, cfg.num_epochs, launched, time_limit_s, [on_epoch])
     finally:
         run.close()
     return TrainResult(state=run.state, rows=run.rows, run_dir=run.path, trainer=trainer, finished=finished)
@@ -343,11 +360,10 @@ def train_cohort(cfgs: Sequence[TrainConfig], *, run_dirs: Sequence[Path | str |
         check_memory(cfg, cohort.env.obs_size, cohort.env.action_size, fraction=0.8 / len(cfgs))
     runs = [_Run(cfg, member, run_dir=d, write=write, start=launched)
             for cfg, member, d in zip(cfgs, cohort.members, run_dirs)]
-    firsts = sorted({r.first_epoch for r in runs})
-    if len(firsts) > 1:
+    if len({r.first_epoch for r in runs}) > 1:
         raise ConfigError(f"resume: the runs of a cohort must continue from one epoch; their checkpoints are at "
                           f"epochs {[r.first_epoch for r in runs]}")
-    finished, fresh = True, []
+    fresh: list[TrainerState] = []
 
     def member_fresh(i: int) -> TrainerState:  # one init for all members, only if some run needs it
         if not fresh:
@@ -357,21 +373,7 @@ def train_cohort(cfgs: Sequence[TrainConfig], *, run_dirs: Sequence[Path | str |
     try:
         for i, run in enumerate(runs):
             run.begin(False, functools.partial(member_fresh, i))
-        num_epochs = cfgs[0].num_epochs
-        for epoch in range(firsts[0], num_epochs):
-            t0 = time.perf_counter()
-            states, summaries = cohort.run_epoch(tuple(r.state for r in runs))
-            train_s = time.perf_counter() - t0
-            rows = []
-            for run, state, summary in zip(runs, states, summaries):
-                run.state = state
-                rows.append(run.record(epoch, summary, train_s))
-            stopping = _out_of_time(time_limit_s, launched, t0, epoch, num_epochs)
-            for run, row, callback in zip(runs, rows, on_epoch):
-                run.finish_epoch(epoch, row, stopping, callback)
-            if stopping:
-                finished = False
-                break
+        finished = _epochs(runs, cohort.run_epoch, cfgs[0].num_epochs, launched, time_limit_s, on_epoch)
     finally:
         for run in runs:
             run.close()

@@ -61,6 +61,16 @@ def test_rows_carry_the_documented_metrics(learned):
     assert row["value_bias"] == [None] or np.isnan(row["value_bias"][0])
 
 
+def test_env_steps_per_s_times_the_epoch_itself_not_its_dispatch(learned):
+    """The epoch's training seconds (steps / env_steps_per_s) are most of the wall-clock between two
+    rows (the rest is evaluation and logging): timing only the asynchronous dispatch would make
+    them a tiny fraction."""
+    cfg = learned.trainer.cfg
+    for before, row in zip(learned.rows[1:], learned.rows[2:]):  # steady epochs: learning, no compile
+        train_s = cfg.steps_per_epoch / row["env_steps_per_s"]
+        assert 0.3 * (row["wall_s"] - before["wall_s"]) < train_s <= row["wall_s"] - before["wall_s"], (train_s, row)
+
+
 def test_warmup_steps_do_no_update():
     cfg = build_config(dict(TINY, total_steps=300, warmup_steps=200, eval_every=100))
     rows = train(cfg, write=False, progress=False).rows
