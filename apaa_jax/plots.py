@@ -43,17 +43,18 @@ ALGO_STYLE = {
 }
 # Brax's own learners, beside ours in experiments/time_to_return.py.
 PEER_STYLE = {"brax_sac": ("Brax SAC", "#000000"), "brax_ppo": ("Brax PPO", "#8c564b")}
+_STYLE = {**ALGO_STYLE, **PEER_STYLE}
 _UNKNOWN_COLOR = "#7f7f7f"
 _FEW_SEEDS = 5  # below this the table warns that the percentile bootstrap is unreliable
 _FIELD_LABEL = {"eval_return": "evaluation return", "value_bias": "value bias: mean Q − discounted return-to-go"}
 
 
 def label(algo: str) -> str:
-    return {**ALGO_STYLE, **PEER_STYLE}.get(algo, (algo, None))[0]
+    return _STYLE.get(algo, (algo, None))[0]
 
 
 def color(algo: str) -> str:
-    return {**ALGO_STYLE, **PEER_STYLE}.get(algo, (None, _UNKNOWN_COLOR))[1]
+    return _STYLE.get(algo, (None, _UNKNOWN_COLOR))[1]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -264,11 +264,12 @@ def run_cohort(cells: Sequence[Cell], time_left: float | None, *, grid: str, dev
 def cohort_groups(cells: Sequence[Cell]) -> list[list[Cell]]:
     """The cells in groups to train together: per env, its unfinished cells if they are all new or
     all started (and more than one); every other cell alone."""
+    states = {c.name: cell_state(c) for c in cells}  # each reads its run directory: once
     groups: list[list[Cell]] = []
     for env in dict.fromkeys(c.env for c in cells):
         mine = [c for c in cells if c.env == env]
-        todo = [c for c in mine if cell_state(c) != "done"]
-        if len(todo) > 1 and len({cell_state(c) for c in todo}) == 1:
+        todo = [c for c in mine if states[c.name] != "done"]
+        if len(todo) > 1 and len({states[c.name] for c in todo}) == 1:
             groups += [[c] for c in mine if c not in todo] + [todo]
         else:
             groups += [[c] for c in mine]
