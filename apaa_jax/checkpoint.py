@@ -46,7 +46,7 @@ from apaa_jax.sharding import host_value
 from apaa_jax.trainer import Trainer, TrainerState
 
 __all__ = ["Checkpoints", "Resumed", "CorruptCheckpoint", "COSMETIC_FIELDS", "load_run_config",
-           "resume_config", "config_differences", "resume", "read_rows", "set_aside_after"]
+           "resume_config", "config_differences", "resume", "read_rows", "set_aside_after", "has_checkpoint"]
 
 CHECKPOINT_DIR = "checkpoints"
 SET_ASIDE_DIR = "corrupt_checkpoints"
@@ -264,6 +264,17 @@ class Checkpoints:
                 print(f"warning: checkpoint {self.directory / str(step)} is damaged: {err}; "
                       f"trying an older one", file=sys.stderr)
         raise ConfigError(f"resume: none of the {len(steps)} checkpoints in {self.directory} can be restored")
+
+
+def has_checkpoint(run_dir: Path | str) -> bool:
+    """Whether ``run_dir`` holds a finalized checkpoint to resume from (changes nothing)."""
+    if not (Path(run_dir) / CHECKPOINT_DIR).is_dir():
+        return False
+    reader = Checkpoints(run_dir, write=False)
+    try:
+        return bool(reader.steps())
+    finally:
+        reader.close()
 
 
 def set_aside_after(run_dir: Path | str, step: int) -> None:

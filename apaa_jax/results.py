@@ -35,7 +35,7 @@ import yaml
 
 __all__ = ["CellResult", "FORMAT", "read_metrics", "read_run", "final_env_steps", "export_run", "write_cell",
            "read_cell", "load_results", "cell_path", "write_csv", "package_versions", "git_info",
-           "synthetic_cells", "write_synthetic_results", "newest_grid", "find_results", "overview",
+           "synthetic_cells", "write_synthetic_results", "newest_grid", "find_results", "overview", "device_name",
            "DEFAULT_RESULTS_ROOT"]
 
 FORMAT = 1
@@ -289,6 +289,15 @@ def package_versions() -> dict[str, str | None]:
         except metadata.PackageNotFoundError:
             versions[name] = None
     return versions
+
+
+def device_name() -> str:
+    """The first device and the count, e.g. ``gpu:NVIDIA H100 80GB HBM3 x1`` (``cpu x1`` on a CPU)."""
+    import jax
+
+    d = jax.devices()[0]
+    kind = d.platform if d.device_kind.lower() == d.platform else f"{d.platform}:{d.device_kind}"
+    return f"{kind} x{jax.device_count()}"
 
 
 def git_info(path: Path | str) -> dict[str, Any] | None:

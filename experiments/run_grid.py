@@ -150,25 +150,15 @@ def plan(args: argparse.Namespace) -> list[Cell]:
     return cells
 
 
-def _has_checkpoint(run_dir: Path) -> bool:
-    from apaa_jax.checkpoint import CHECKPOINT_DIR, Checkpoints
-
-    if not (run_dir / CHECKPOINT_DIR).is_dir():
-        return False
-    reader = Checkpoints(run_dir, write=False)
-    try:
-        return bool(reader.steps())
-    finally:
-        reader.close()
-
-
 def cell_state(cell: Cell) -> str:
     """``done`` (last metrics row at the final env step), ``started`` (a complete checkpoint to
     resume from) or ``new``."""
     rows = results.read_metrics(cell.run_dir)
     if rows and rows[-1]["env_steps"] >= results.final_env_steps(cell.cfg):
         return "done"
-    return "started" if _has_checkpoint(cell.run_dir) else "new"
+    from apaa_jax.checkpoint import has_checkpoint
+
+    return "started" if has_checkpoint(cell.run_dir) else "new"
 
 
 def check_same_config(cell: Cell) -> None:
@@ -191,14 +181,6 @@ def export(cell: Cell, grid: str, device: str) -> None:
     """Write the cell's results if its run has logged any evaluation."""
     if results.read_metrics(cell.run_dir):
         results.export_run(cell.run_dir, cell.results_dir, grid=grid, device=device)
-
-
-def _device() -> str:
-    import jax
-
-    d = jax.devices()[0]
-    kind = d.platform if d.device_kind.lower() == d.platform else f"{d.platform}:{d.device_kind}"
-    return f"{kind} x{jax.device_count()}"
 
 
 class _Progress:
@@ -286,7 +268,7 @@ def _time_left(deadline: float | None) -> float | None:
 
 def run_here(cells: Sequence[Cell], deadline: float | None, grid: str, cohort: bool = False) -> dict[str, str]:
     """The cells one after the other in this process (with ``cohort``, each env's cells together)."""
-    device = _device()
+    device = results.device_name()
     statuses = {}
     for group in cohort_groups(cells) if cohort else [[c] for c in cells]:
         left = _time_left(deadline)
