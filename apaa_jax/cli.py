@@ -1,12 +1,14 @@
-"""What the command lines (``train``, ``evaluate``, ``render``) share: their arguments, the help
-request and the one-line error that names the problem (exit 2 for bad input, 3 for a failed run)."""
+"""What the command lines (``train``, ``evaluate``, ``render`` and the ``experiments/`` scripts) share:
+their arguments, the help request and the one-line error that names the problem (exit 2 for bad
+input, 3 for a failed run)."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 from typing import Sequence
 
-__all__ = ["arguments", "asks_for_help", "fail"]
+__all__ = ["arguments", "asks_for_help", "fail", "OneLineParser"]
 
 HELP_WORDS = ("-h", "--help", "help")
 
@@ -24,3 +26,11 @@ def fail(err: BaseException | str, code: int) -> int:
     """Print ``error: ERR`` on stderr and return ``code``, the process's exit status."""
     print(f"error: {err}", file=sys.stderr)
     return code
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with its errors as one ``error: ... (see --help)`` line on stderr and exit code 2."""
+
+    def error(self, message: str):
+        print(f"error: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(2)

@@ -30,19 +30,14 @@ from pathlib import Path
 from typing import Sequence
 
 from apaa_jax import results
+from apaa_jax.cli import OneLineParser
 from apaa_jax.config import ConfigError, build_config, config_to_dict, parse_overrides
 
 LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str):
-        print(f"error: {message} (see --help)", file=sys.stderr)
-        raise SystemExit(2)
-
-
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
-    p = _OneLineParser(prog="compare_variants.py", description=__doc__.split("\n\n")[0],
+    p = OneLineParser(prog="compare_variants.py", description=__doc__.split("\n\n")[0],
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", required=True, help="the task all variants train on")
     p.add_argument("--preset", default=None, help="preset of every variant, e.g. fast")

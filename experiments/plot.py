@@ -18,16 +18,11 @@ from pathlib import Path
 from typing import Sequence
 
 from apaa_jax import plots, results
-
-
-class _OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str):
-        print(f"error: {message} (see --help)", file=sys.stderr)
-        raise SystemExit(2)
+from apaa_jax.cli import OneLineParser
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
-    p = _OneLineParser(prog="plot.py", description=__doc__.split("\n\n")[0],
+    p = OneLineParser(prog="plot.py", description=__doc__.split("\n\n")[0],
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("results_dir", type=Path, help="a results folder written by experiments/run_grid.py")
     p.add_argument("--out", type=Path, default=None, help="where to write (default: the results folder)")

@@ -52,6 +52,7 @@ from typing import Iterable, Sequence
 
 from apaa_jax import results
 from apaa_jax.agents import ALGORITHMS
+from apaa_jax.cli import OneLineParser
 from apaa_jax.config import ConfigError, TrainConfig, build_config, config_to_dict, parse_overrides
 
 EXIT_DONE, EXIT_CONFIG, EXIT_FAILED, EXIT_UNFINISHED, EXIT_INTERRUPTED = 0, 2, 3, 75, 130
@@ -59,14 +60,6 @@ EXIT_DONE, EXIT_CONFIG, EXIT_FAILED, EXIT_UNFINISHED, EXIT_INTERRUPTED = 0, 2, 3
 GRID_KEYS = {"env": "--envs", "algo": "--algos", "num_seeds": "--seeds", "preset": "--preset",
              "run_dir": "--runs-root", "resume": "(automatic)", "overwrite": "(automatic)"}
 PROGRESS_EVERY_S = 60.0
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """argparse with its errors as one ``error: ...`` line and exit code 2."""
-
-    def error(self, message: str):
-        print(f"error: {message} (see --help)", file=sys.stderr)
-        raise SystemExit(EXIT_CONFIG)
 
 
 def _names(text: str) -> list[str]:
