@@ -17,7 +17,9 @@ an interrupted grid where it was:
 ``--time-limit S`` bounds the whole invocation (from the start of ``main``, compiles included):
 each cell gets what is left, starts no epoch that its last epoch's duration says would end past
 it, saves a checkpoint and stops, so leave a margin of one checkpoint save (and the imports, ~5 s)
-below a hard limit; a first epoch (compile included) longer than the limit still runs to its end.
+below a hard limit; a first epoch (compile included) longer than the limit still runs to its end,
+so a cell (or cohort) is not started once the time left is shorter than the longest first epoch
+of the cells this invocation ran before it.
 Cells start in order as workers free up, so with fewer workers than cells the first ones spend the
 limit and the rest may get none: to advance every cell in one invocation, give ``--parallel`` the
 number of cells.
@@ -48,7 +50,7 @@ import sys
 import time
 import traceback
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Callable, Iterable, Sequence
 
 from apaa_jax import results
 from apaa_jax.agents import ALGORITHMS
@@ -177,19 +179,25 @@ def export(cell: Cell, grid: str, device: str) -> None:
 
 
 class _Progress:
-    """A line per cell at its first evaluation and then at most every PROGRESS_EVERY_S seconds."""
+    """A line per cell at its first evaluation and then at most every PROGRESS_EVERY_S seconds;
+    ``on_first_epoch`` gets the seconds from this object's creation to the first epoch's row."""
 
-    def __init__(self, cell: Cell):
+    def __init__(self, cell: Cell, on_first_epoch: Callable[[float], None] | None = None):
         self.cell, self.last = cell, -float("inf")
+        self.created, self.on_first_epoch = time.monotonic(), on_first_epoch
 
     def __call__(self, row: dict) -> None:
+        if self.on_first_epoch is not None:
+            self.on_first_epoch(time.monotonic() - self.created)
+            self.on_first_epoch = None
         if time.monotonic() - self.last >= PROGRESS_EVERY_S:
             self.last = time.monotonic()
             print(f"[{self.cell.name}] {row['env_steps']:,}/{results.final_env_steps(self.cell.cfg):,} env steps, "
                   f"eval return {row['eval_return_mean']:,.1f}, {row['wall_s']:,.0f} s", flush=True)
 
 
-def run_cell(cell: Cell, time_left: float | None, *, grid: str, device: str) -> str:
+def run_cell(cell: Cell, time_left: float | None, *, grid: str, device: str,
+             on_first_epoch: Callable[[float], None] | None = None) -> str:
     """Train (or continue) one cell in this process and export it; returns ``done``, ``unfinished``
     or ``failed: ...``."""
     from apaa_jax.loop import NonFiniteError, train
@@ -205,7 +213,8 @@ def run_cell(cell: Cell, time_left: float | None, *, grid: str, device: str) -> 
         cfg, run_dir = dataclasses.replace(cell.cfg, overwrite=True), cell.run_dir
     print(f"[{cell.name}] {'continuing' if state == 'started' else 'starting'} in {cell.run_dir}", flush=True)
     try:
-        result = train(cfg, run_dir=run_dir, progress=False, time_limit_s=time_left, on_epoch=_Progress(cell))
+        result = train(cfg, run_dir=run_dir, progress=False, time_limit_s=time_left,
+                       on_epoch=_Progress(cell, on_first_epoch))
         status = "done" if result.finished else "unfinished"
     except (NonFiniteError, ConfigError) as err:
         status = f"failed: {err}"
@@ -214,7 +223,8 @@ def run_cell(cell: Cell, time_left: float | None, *, grid: str, device: str) -> 
     return status
 
 
-def run_cohort(cells: Sequence[Cell], time_left: float | None, *, grid: str, device: str) -> dict[str, str]:
+def run_cohort(cells: Sequence[Cell], time_left: float | None, *, grid: str, device: str,
+               on_first_epoch: Callable[[float], None] | None = None) -> dict[str, str]:
     """Train (or continue) the cells of one env together and export them; each cell's status as
     ``run_cell`` gives it. The cells must all be new or all started."""
     from apaa_jax.loop import NonFiniteError, train_cohort
@@ -226,7 +236,7 @@ def run_cohort(cells: Sequence[Cell], time_left: float | None, *, grid: str, dev
     print(f"[{names}] {'continuing' if started else 'starting'} as one cohort", flush=True)
     try:
         done = train_cohort(cfgs, run_dirs=[None if started else c.run_dir for c in cells], time_limit_s=time_left,
-                            on_epoch=[_Progress(c) for c in cells])
+                            on_epoch=[_Progress(c, on_first_epoch if i == 0 else None) for i, c in enumerate(cells)])
         statuses = {c.name: "done" if r.finished else "unfinished" for c, r in zip(cells, done)}
     except (NonFiniteError, ConfigError) as err:
         statuses = {c.name: f"failed: {err}" for c in cells}
@@ -260,19 +270,26 @@ def _time_left(deadline: float | None) -> float | None:
 
 
 def run_here(cells: Sequence[Cell], deadline: float | None, grid: str, cohort: bool = False) -> dict[str, str]:
-    """The cells one after the other in this process (with ``cohort``, each env's cells together)."""
+    """The cells one after the other in this process (with ``cohort``, each env's cells together).
+
+    With a ``deadline``, a group is not started once the time left is shorter than the longest
+    first epoch (compiles included) of the groups before it: that epoch would run to its end
+    past the deadline, and a hard limit around the command would cut it off with nothing saved.
+    """
     device = results.device_name()
     statuses = {}
+    first_epochs: list[float] = []
     for group in cohort_groups(cells) if cohort else [[c] for c in cells]:
         left = _time_left(deadline)
-        if left is not None and left <= 0 and any(cell_state(c) != "done" for c in group):
+        if left is not None and left <= max(first_epochs, default=0.0) and any(cell_state(c) != "done" for c in group):
             statuses.update({c.name: "not started (time limit)" for c in group})
             continue
         try:
             if len(group) > 1:
-                statuses.update(run_cohort(group, left, grid=grid, device=device))
+                statuses.update(run_cohort(group, left, grid=grid, device=device, on_first_epoch=first_epochs.append))
             else:
-                statuses[group[0].name] = run_cell(group[0], left, grid=grid, device=device)
+                statuses[group[0].name] = run_cell(group[0], left, grid=grid, device=device,
+                                                   on_first_epoch=first_epochs.append)
         except Exception as err:  # a crash of one cell must not stop the grid; its checkpoints stay
             traceback.print_exc()
             statuses.update({c.name: f"failed: {type(err).__name__}: {err}" for c in group})

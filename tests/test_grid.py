@@ -165,6 +165,30 @@ def test_time_limit_leaves_cells_for_the_next_run_with_exit_75(tmp_path, capsys)
     assert set(states) == set(CELLS) and states[CELLS[1]] == "new" and states[CELLS[0]] in ("new", "started")
 
 
+@pytest.mark.parametrize("left_after_first, second_starts", [(50.0, False), (500.0, True)])
+def test_no_cell_starts_with_less_time_left_than_a_first_epoch_took(tmp_path, monkeypatch, left_after_first,
+                                                                    second_starts):
+    """A first epoch runs to its end past the limit, so run_here starts no cell once the time left
+    is shorter than the first epoch (100 s here, reported by the cell before) took."""
+    cells = run_grid.plan(run_grid.parse_args([*ARGS, *roots(tmp_path)]))
+    clock = {"now": 1000.0}
+    started = []
+
+    def fake_run_cell(cell, time_left, *, grid, device, on_first_epoch=None):
+        started.append(cell.name)
+        on_first_epoch(100.0)
+        clock["now"] = deadline - left_after_first  # the cell used the rest of its time
+        return "unfinished"
+
+    deadline = clock["now"] + 1000.0
+    monkeypatch.setattr(run_grid, "run_cell", fake_run_cell)
+    monkeypatch.setattr(run_grid, "_time_left", lambda d: d - clock["now"])
+    monkeypatch.setattr(run_grid.results, "device_name", lambda: "cpu:test")
+    statuses = run_grid.run_here(cells, deadline, "tiny")
+    assert started == (list(CELLS) if second_starts else [CELLS[0]])
+    assert statuses[CELLS[1]] == ("unfinished" if second_starts else "not started (time limit)")
+
+
 def test_changed_config_is_refused_and_nothing_changes(reference, capsys):
     before = snapshot(reference)
     assert run_grid.main([*ARGS, *roots(reference), "--set", "batch_size=32"]) == 2
