@@ -46,7 +46,8 @@ from apaa_jax.sharding import host_value
 from apaa_jax.trainer import Trainer, TrainerState
 
 __all__ = ["Checkpoints", "Resumed", "CorruptCheckpoint", "COSMETIC_FIELDS", "load_run_config",
-           "resume_config", "config_differences", "resume", "read_rows", "set_aside_after", "has_checkpoint"]
+           "resume_config", "config_differences", "resume", "read_rows", "set_aside_after", "has_checkpoint",
+           "check_same_config"]
 
 CHECKPOINT_DIR = "checkpoints"
 SET_ASIDE_DIR = "corrupt_checkpoints"
@@ -104,6 +105,14 @@ def config_differences(saved: Mapping[str, Any], asked: Mapping[str, Any]) -> li
     asked = _flat(asked)
     return [f"{key} (saved {saved[key]!r}, asked {asked.get(key)!r})" for key in saved
             if key not in COSMETIC_FIELDS and saved[key] != asked.get(key)]
+
+
+def check_same_config(run_dir: Path | str, cfg: TrainConfig, name: str) -> None:
+    """ConfigError naming ``name`` if ``run_dir`` was run with a config that computes otherwise than ``cfg``."""
+    differ = config_differences(load_run_config(run_dir), config_to_dict(cfg))
+    if differ:
+        raise ConfigError(f"{name}: {run_dir} was run with another config ({'; '.join(differ)}); "
+                          f"use another --name or the same settings")
 
 
 def _describe(cfg: TrainConfig, trainer: Trainer) -> str:

@@ -30,8 +30,8 @@ from pathlib import Path
 from typing import Sequence
 
 from apaa_jax import results
-from apaa_jax.cli import OneLineParser
-from apaa_jax.config import ConfigError, build_config, config_to_dict, parse_overrides
+from apaa_jax.cli import OneLineParser, fail
+from apaa_jax.config import ConfigError, build_config, parse_overrides
 
 LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 
@@ -94,24 +94,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfgs = variant_configs(args)
     except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    from apaa_jax.checkpoint import config_differences, has_checkpoint, load_run_config
+        return fail(err, 2)
+    from apaa_jax.checkpoint import check_same_config, has_checkpoint
     from apaa_jax.loop import NonFiniteError, train_cohort
 
     labels = [v[0] for v in args.variant]
     run_dirs = [args.runs_root / args.name / label for label in labels]
     resume = [has_checkpoint(d) for d in run_dirs]
     if any(resume) and not all(resume):
-        print(f"error: --variant: all variants or none continue a checkpoint; these have one: "
-              f"{[label for label, r in zip(labels, resume) if r]} (use another --name)", file=sys.stderr)
-        return 2
-    for label, cfg, d, r in zip(labels, cfgs, run_dirs, resume):
-        differ = config_differences(load_run_config(d), config_to_dict(cfg)) if r else []
-        if differ:
-            print(f"error: --variant {label}: {d} was run with another config ({'; '.join(differ)}); "
-                  f"use another --name or the same settings", file=sys.stderr)
-            return 2
+        return fail(f"--variant: all variants or none continue a checkpoint; these have one: "
+                    f"{[label for label, r in zip(labels, resume) if r]} (use another --name)", 2)
+    try:
+        for label, cfg, d, r in zip(labels, cfgs, run_dirs, resume):
+            if r:
+                check_same_config(d, cfg, f"--variant {label}")
+    except ConfigError as err:
+        return fail(err, 2)
     if all(resume):
         cfgs = [dataclasses.replace(c, resume=str(d)) for c, d in zip(cfgs, run_dirs)]
     else:
@@ -122,11 +120,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                             time_limit_s=args.time_limit)
         code = 0 if all(r.finished for r in done) else 75
     except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err, 2)
     except NonFiniteError as err:
-        print(f"error: {err}", file=sys.stderr)
-        code = 3
+        code = fail(err, 3)
     device = results.device_name()
     cells = {}
     for label, run_dir in zip(labels, run_dirs):
@@ -136,10 +132,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(table(cells))
     summary = dict(env=args.env, preset=args.preset, sets=args.sets, device=device, versions=results.package_versions(),
                    seconds=round(time.perf_counter() - started, 1),
-                   variants={label: dict(overrides=sets, env_steps=c.env_steps.tolist(),
-                                         eval_return_mean=c.eval_return.mean(axis=0).round(1).tolist(),
-                                         wall_s=c.wall_s.round(1).tolist())
-                             for (label, *sets), c in ((v, cells[v[0]]) for v in args.variant if v[0] in cells)})
+                   variants={label: dict(overrides=sets, env_steps=cells[label].env_steps.tolist(),
+                                         eval_return_mean=cells[label].eval_return.mean(axis=0).round(1).tolist(),
+                                         wall_s=cells[label].wall_s.round(1).tolist())
+                             for label, *sets in args.variant if label in cells})
     path = args.results_root / args.name / "summary.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(summary, indent=1))

@@ -55,7 +55,7 @@ from typing import Callable, Iterable, Sequence
 from apaa_jax import results
 from apaa_jax.agents import ALGORITHMS
 from apaa_jax.cli import OneLineParser
-from apaa_jax.config import ConfigError, TrainConfig, build_config, config_to_dict, parse_overrides
+from apaa_jax.config import ConfigError, TrainConfig, build_config, parse_overrides
 
 EXIT_DONE, EXIT_CONFIG, EXIT_FAILED, EXIT_UNFINISHED, EXIT_INTERRUPTED = 0, 2, 3, 75, 130
 # Keys the grid sets itself: they are not --set's to give.
@@ -158,12 +158,9 @@ def cell_state(cell: Cell) -> str:
 
 def check_same_config(cell: Cell) -> None:
     """ConfigError if a done or started cell's run was made with a config that computes otherwise."""
-    from apaa_jax.checkpoint import config_differences, load_run_config
+    from apaa_jax.checkpoint import check_same_config as check
 
-    differ = config_differences(load_run_config(cell.run_dir), config_to_dict(cell.cfg))
-    if differ:
-        raise ConfigError(f"{cell.name}: {cell.run_dir} was run with another config ({'; '.join(differ)}); "
-                          f"use another --name or the same settings")
+    check(cell.run_dir, cell.cfg, cell.name)
 
 
 def _results_stale(cell: Cell) -> bool:
