@@ -33,8 +33,8 @@ __all__ = ["train", "train_cohort", "TrainResult", "NonFiniteError", "prepare_ru
            "default_run_dir"]
 
 # Per-seed training scalars averaged over seeds into each metrics row.
-_MEAN_KEYS = ("critic_loss", "actor_loss", "q", "gate", "lam", "k", "logp", "policy_scale", "alpha", "alpha_loss",
-              "kl", "train_return")
+_MEAN_KEYS = ("critic_loss", "actor_loss", "q", "critic_gap", "gate", "lam", "k", "logp", "policy_scale", "alpha",
+              "alpha_loss", "kl", "train_return")
 
 
 class NonFiniteError(RuntimeError):

@@ -1,4 +1,4 @@
-"""Wall-clock to reach evaluation returns: APAA and SAC with the ``fast`` preset beside Brax's SAC and PPO.
+"""Wall-clock to reach evaluation returns: APAA, SAC and SAC-t with the ``fast`` preset beside Brax's SAC and PPO.
 
 Each run is a fresh subprocess given ``--budget-s`` seconds from its launch (imports, env
 build and compiles included); every evaluation is recorded as (wall seconds, env steps,
@@ -28,7 +28,8 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).parent
-RUNS = ("apaa", "sac", "brax_sac", "brax_ppo")
+OURS = ("apaa", "sac", "sac_t")  # trained by apaa_jax with preset=fast
+RUNS = (*OURS, "brax_sac", "brax_ppo")
 
 
 class _OutOfTime(Exception):
@@ -98,7 +99,7 @@ def brax(env: str, which: str, budget_s: float, launched: float, overrides: list
 
 def child(args) -> None:
     launched = args.launched
-    if args.child in ("apaa", "sac"):
+    if args.child in OURS:
         points = ours(args.envs[0], args.child, args.budget_s, launched, args.set)
     else:
         points = brax(args.envs[0], args.child, args.budget_s, launched, args.set)

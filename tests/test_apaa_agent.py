@@ -51,10 +51,19 @@ def test_every_leaf_and_metric_is_finite(one_update):
     _, new, metrics = one_update
     for leaf in jax.tree.leaves(new):
         assert np.all(np.isfinite(leaf))
-    assert set(metrics) == {"critic_loss", "actor_loss", "q", "gate", "lam", "k", "logp", "policy_scale"}
+    assert set(metrics) == {"critic_loss", "actor_loss", "q", "critic_gap", "gate", "lam", "k", "logp", "policy_scale"}
     for name, value in metrics.items():
         assert np.isfinite(value), name
     assert float(metrics["k"]) == 0.0  # t = 0 at the first update: k_0 = 1 - β^0
+
+
+def test_critic_gap_is_the_mean_of_q2_minus_q1_before_the_critic_step(one_update):
+    old, _, metrics = one_update
+    batch = random_batch(jax.random.PRNGKey(1))
+    _, critic = apaa._nets(CFG, ACT)
+    q1, q2 = critic.apply(old.critic_params, batch.obs, batch.action)
+    np.testing.assert_allclose(metrics["critic_gap"], jnp.mean(q2 - q1), rtol=1e-5, atol=1e-7)
+    assert float(metrics["critic_gap"]) != 0.0  # two independently initialised critics
 
 
 def test_critic_targets_move_by_exactly_tau(one_update):

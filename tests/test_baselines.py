@@ -22,7 +22,7 @@ OBS, ACT, B = 5, 2, 32
 # this one config: each other config is another compile of every function it touches.
 CFG = AgentConfig(hidden_sizes=(32, 32), tau_actor=0.5)
 ALGOS = ("ddpg", "td3", "sac", "sac_t", "brac")
-SAC_KEYS = {"critic_loss", "actor_loss", "q", "logp", "policy_scale", "alpha"}
+SAC_KEYS = {"critic_loss", "actor_loss", "q", "critic_gap", "logp", "policy_scale", "alpha"}
 METRIC_KEYS = {
     "ddpg": {"critic_loss", "actor_loss", "q"},
     "td3": {"critic_loss", "actor_loss", "q"},

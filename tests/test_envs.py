@@ -91,6 +91,18 @@ def test_carried_state_keeps_its_dtypes_and_has_no_weak_types():
         assert not getattr(a, "weak_type", False) and not getattr(b, "weak_type", False)
 
 
+def test_fast_preset_gives_sac_t_brax_target_entropy_minus_half_the_action_size():
+    """The fast preset follows Brax SAC: H̄ = −|A|/2 for each task (the paper's 0.5 is for its
+    unsquashed head), lr 6e-4, no noise added to the stochastic policy's actions."""
+    from apaa_jax.config import build_config
+    from apaa_jax.envs import ENV_NAMES, make_env
+
+    for name in ENV_NAMES:
+        agent = build_config(["preset=fast", f"env={name}"]).agent
+        assert agent.target_entropy == -make_env(name).action_size / 2, name
+        assert (agent.actor_lr, agent.critic_lr, agent.exploration_noise_std) == (6e-4, 6e-4, 0.0), name
+
+
 def test_hopper_line_search_cap_of_the_presets_leaves_its_physics_unchanged():
     """The paper and fast presets cap hopper's MJX line search at 4 steps (``ls_iterations``) because
     the cap, not the steps a line search needs, sets the step's cost. That is only sound while the

@@ -69,9 +69,10 @@ def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentS
 
     def critic_loss_fn(critic_params):
         q1, q2 = critic.apply(critic_params, batch.obs, batch.action)
-        return losses.apaa_critic_loss(q1, q2, gate, target, cfg.critic_loss), losses.pairwise_q(q1, q2, gate)
+        return losses.apaa_critic_loss(q1, q2, gate, target, cfg.critic_loss), (losses.pairwise_q(q1, q2, gate),
+                                                                                 q2 - q1)
 
-    critic_params, critic_opt_state, critic_loss, q = apply_adam(
+    critic_params, critic_opt_state, critic_loss, (q, critic_gap) = apply_adam(
         cfg.critic_lr, critic_loss_fn, state.critic_params, state.critic_opt_state)
 
     def actor_loss_fn(outputs):
@@ -93,6 +94,7 @@ def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentS
         critic_loss=critic_loss,
         actor_loss=actor_loss,
         q=jnp.mean(q),
+        critic_gap=jnp.mean(critic_gap),
         gate=jnp.mean(gate),
         lam=jnp.mean(lam),
         k=k,

@@ -124,9 +124,9 @@ def family_update(variant: SacVariant, state: AgentState, batch: Transition,
 
     def critic_loss_fn(critic_params):
         q1, q2 = critic.apply(critic_params, batch.obs, batch.action)
-        return losses.twin_critic_loss(q1, q2, target), jnp.minimum(q1, q2)
+        return losses.twin_critic_loss(q1, q2, target), (jnp.minimum(q1, q2), q2 - q1)
 
-    critic_params, critic_opt_state, critic_loss, q = apply_adam(
+    critic_params, critic_opt_state, critic_loss, (q, critic_gap) = apply_adam(
         cfg.critic_lr, critic_loss_fn, state.critic_params, state.critic_opt_state)
 
     # π_θ_old(·|s), the actor before this update (BRAC's KL); dead code, removed by XLA, for the others.
@@ -150,6 +150,7 @@ def family_update(variant: SacVariant, state: AgentState, batch: Transition,
         critic_loss=critic_loss,
         actor_loss=actor_loss,
         q=jnp.mean(q),
+        critic_gap=jnp.mean(critic_gap),
         logp=jnp.mean(logp),
         policy_scale=jnp.mean(scale),
         alpha=alpha,

@@ -13,6 +13,12 @@ description: >
   steps at 128 envs): a humanoid evaluation is 1,000 sequential steps (~1.7 s on an H200 at
   10 envs, BENCHMARKS §7), about as long as the 16,384 env steps of training between two
   evaluations at the previous setting (~1.8 s at BENCHMARKS §2's 9,269 env steps/s).
+  Learning rate 6e-4 for every network and no added exploration noise (the stochastic policy
+  explores), as Brax SAC's humanoid settings; SAC-t's target entropy −|A|/2 per task, Brax's
+  (the paper's 0.5 is for its unsquashed head). Until 2026-12-14 this preset kept the paper's
+  lr 3e-4 and N(0, 0.2²) noise added to every collected action; on humanoid (one seed, H100,
+  BENCHMARKS §9) APAA without the noise and at 6e-4 averaged 671 over nine evaluations to
+  590k env steps against 572 with them.
 defaults:
   num_seeds: 1
   num_envs: 128
@@ -26,8 +32,27 @@ defaults:
   agent:
     normalize_observations: true
     squash: true
+    actor_lr: 6.0e-4
+    critic_lr: 6.0e-4
+    exploration_noise_std: 0.0
 envs:
+  ant:
+    agent:
+      target_entropy: -4.0
+  halfcheetah:
+    agent:
+      target_entropy: -3.0
   hopper:
     ls_iterations: 4
+    agent:
+      target_entropy: -1.5
   walker2d:
     ls_iterations: 4
+    agent:
+      target_entropy: -3.0
+  humanoid:
+    agent:
+      target_entropy: -8.5
+  pendulum:
+    agent:
+      target_entropy: -0.5
