@@ -32,7 +32,7 @@ from apaa_jax.trainer import Trainer, TrainerState, check_memory
 __all__ = ["train", "train_cohort", "TrainResult", "NonFiniteError", "prepare_run_dir", "check_run_dir",
            "default_run_dir"]
 
-# Per-seed training scalars averaged over seeds into each metrics row.
+# Per-seed training scalars averaged over seeds into each metrics row (and kept per seed in its ``per_seed``).
 _MEAN_KEYS = ("critic_loss", "actor_loss", "q", "critic_gap", "gate", "lam", "k", "logp", "policy_scale", "alpha",
               "alpha_loss", "kl", "train_return")
 
@@ -174,9 +174,11 @@ def _row(cfg: TrainConfig, epoch: int, env_steps: int, wall: float, train_s: flo
         total_env_steps_per_s=cfg.steps_per_epoch * cfg.num_seeds / train_s,
         learning_iterations=int(summary["learning_iterations"]),
     )
-    for key in _MEAN_KEYS:
-        if key in summary:
-            row[key] = float(np.mean(summary[key]))
+    present = [key for key in _MEAN_KEYS if key in summary]
+    for key in present:
+        row[key] = float(np.mean(summary[key]))
+    # The same scalars seed by seed: a mean over seeds hides switches (Γ, Λ) saturated at different bounds.
+    row["per_seed"] = {key: np.asarray(summary[key], dtype=float).reshape(-1).tolist() for key in present}
     row["train_episodes"] = int(np.sum(summary["train_episodes"]))
     return row
 

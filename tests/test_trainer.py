@@ -79,12 +79,19 @@ def test_warmup_steps_do_no_update():
 
 def test_seed_i_of_a_multi_seed_run_equals_a_run_with_seed_plus_i():
     base = dict(TINY, total_steps=150, warmup_steps=50, eval_every=150)
-    together = train(build_config(dict(base, seed=0, num_seeds=2)), write=False, progress=False).state.agent
-    alone = train(build_config(dict(base, seed=1, num_seeds=1)), write=False, progress=False).state.agent
+    together_run = train(build_config(dict(base, seed=0, num_seeds=2)), write=False, progress=False)
+    alone_run = train(build_config(dict(base, seed=1, num_seeds=1)), write=False, progress=False)
+    together, alone = together_run.state.agent, alone_run.state.agent
     for a, b in zip(jax.tree.leaves(together.actor_params), jax.tree.leaves(alone.actor_params)):
         np.testing.assert_allclose(a[1], b[0], rtol=1e-4, atol=1e-5)
     differs = [not np.allclose(a[0], a[1]) for a in jax.tree.leaves(together.actor_params)]
     assert all(differs)  # the two seeds do not share a key
+    # The metrics row keeps each seed's learner scalars: seed 1's are the lone run's, and their mean is the row's.
+    row, lone = together_run.rows[-1], alone_run.rows[-1]
+    for key in ("gate", "lam", "q", "critic_gap", "logp"):
+        assert len(row["per_seed"][key]) == 2, key
+        np.testing.assert_allclose(row["per_seed"][key][1], lone[key], rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(np.mean(row["per_seed"][key]), row[key], rtol=1e-6)
 
 
 def test_num_envs_fills_the_buffer_per_env():
