@@ -156,13 +156,6 @@ def cell_state(cell: Cell) -> str:
     return "started" if has_checkpoint(cell.run_dir) else "new"
 
 
-def check_same_config(cell: Cell) -> None:
-    """ConfigError if a done or started cell's run was made with a config that computes otherwise."""
-    from apaa_jax.checkpoint import check_same_config as check
-
-    check(cell.run_dir, cell.cfg, cell.name)
-
-
 def _results_stale(cell: Cell) -> bool:
     path = results.cell_path(cell.results_dir, cell.env, cell.algo)
     metrics = cell.run_dir / "metrics.jsonl"
@@ -390,9 +383,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cells = plan(args)
         states = {c.name: cell_state(c) for c in cells}
-        for c in cells:
+        from apaa_jax.checkpoint import check_same_config
+
+        for c in cells:  # a done or started cell's run must have been made with a config that computes the same
             if states[c.name] != "new":
-                check_same_config(c)
+                check_same_config(c.run_dir, c.cfg, c.name)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_CONFIG
