@@ -136,19 +136,31 @@ class Trainer:
         _, metrics = jax.eval_shape(jax.vmap(self.agent.update), state.agent, batch, state.key)
         return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metrics)
 
-    def _learn(self, agent: AgentState, buffer: replay.ReplayBuffer, key: jax.Array):
-        """``updates_per_step`` gradient iterations for every seed; returns (agent, mean metrics)."""
-        cfg = self.cfg
-        keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, cfg.updates_per_step))(key), 0, 1)
+    def draw_batch(self, agent: AgentState, buffer: replay.ReplayBuffer, keys: jax.Array):
+        """One gradient iteration's batch [S, B] for every seed (``keys`` [S], that iteration's),
+        observations as the learner sees them (``observe``)."""
+        k_sample = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
+        batch = jax.vmap(lambda b, k: replay.sample(b, k, self.cfg.batch_size))(buffer, k_sample)
+        return jax.vmap(lambda a, b: b.replace(obs=observe(a, b.obs), next_obs=observe(a, b.next_obs)))(agent, batch)
 
-        def one_update(agent, keys):
-            k_sample = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
-            batch = jax.vmap(lambda b, k: replay.sample(b, k, cfg.batch_size))(buffer, k_sample)
-            batch = jax.vmap(lambda a, b: b.replace(obs=observe(a, b.obs), next_obs=observe(a, b.next_obs)))(
-                agent, batch)
+    def _learn(self, agent: AgentState, buffer: replay.ReplayBuffer, key: jax.Array):
+        """``updates_per_step`` gradient iterations for every seed; returns (agent, mean metrics).
+
+        The iterations' batches are drawn and normalised before the iterations run, as one
+        gather per leaf for all of them (Brax SAC's way): neither the buffer nor the observation
+        statistics change during them, so this is the same as drawing each batch in its own
+        iteration, with ``updates_per_step`` times fewer small kernels on the device. It holds
+        ``updates_per_step x num_seeds x batch_size`` transitions at once.
+        """
+        cfg = self.cfg
+        keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, cfg.updates_per_step))(key), 0, 1)  # [U, S]
+        batches = jax.vmap(lambda k: self.draw_batch(agent, buffer, k))(keys)  # [U, S, B]
+
+        def one_update(agent, inputs):
+            batch, keys = inputs
             return jax.vmap(self.agent.update)(agent, batch, keys)
 
-        agent, metrics = jax.lax.scan(one_update, agent, keys)
+        agent, metrics = jax.lax.scan(one_update, agent, (batches, keys))
         return agent, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
 
     def act(self, state: TrainerState):

@@ -18,6 +18,12 @@ Parts (run all by default, in one process, same card):
            each alone and then all in one ``apaa_jax.cohort.Cohort`` (one env batch, one update
            per algorithm): env steps/s per seed of each, and the cohort's speed-up over running
            the cells one after the other.
+  profile  where a vectorised step of the ``fast`` loop goes, for each of ``--fast-algos``
+           (issue 9's profile): the whole step; the collection alone (act, env step, store);
+           learning alone (draw the batches + ``updates_per_step`` updates, on the filled
+           buffer); the updates alone on one fixed batch; sampling is learning minus updates.
+           Also one evaluation's seconds and the device kernels one update compiles to (the
+           HLO instructions that launch work), which says whether an update is launch-bound.
   startup  a fresh subprocess: seconds from its launch to the end of the first gradient
            update, fast settings with 8,192 warm-up steps (Brax SAC's min replay); twice,
            with an empty and then a filled persistent compilation cache (what the CLI uses).
@@ -32,6 +38,7 @@ import dataclasses
 import gc
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -48,7 +55,7 @@ from bench_update import bench_update  # noqa: E402
 
 def _timed(run_epoch, state, epochs: int):
     """The first call of ``run_epoch`` (its compile included), then the best of ``epochs`` more;
-    returns (last summary, first seconds, best seconds)."""
+    returns (last state, last summary, first seconds, best seconds)."""
     t0 = time.perf_counter()
     state, summary = run_epoch(state)
     jax.block_until_ready(summary)
@@ -59,13 +66,13 @@ def _timed(run_epoch, state, epochs: int):
         state, summary = run_epoch(state)
         jax.block_until_ready(summary)
         best = min(best, time.perf_counter() - t0)
-    return summary, first, best
+    return state, summary, first, best
 
 
 def time_epochs(cfg, epochs: int = 2, require_learning: bool = True) -> dict:
     """First epoch (compile + warm-up) then ``epochs`` timed steady epochs; env steps/s per seed."""
     trainer = Trainer(cfg)
-    summary, first, best = _timed(trainer.run_epoch, trainer.init(), epochs)
+    state, summary, first, best = _timed(trainer.run_epoch, trainer.init(), epochs)
     assert trainer.trace_counts["run_epoch"] == 1, trainer.trace_counts
     if require_learning:
         assert int(summary["learning_iterations"]) == cfg.iterations_per_epoch, "timed epochs must all learn"
@@ -102,7 +109,7 @@ def part_cohort(env: str, iterations: int, algos: list[str]):
         yield rows[-1]
     gc.collect()
     cohort = Cohort(cfgs)
-    summaries, first, best = _timed(cohort.run_epoch, cohort.init(), 2)
+    _, summaries, first, best = _timed(cohort.run_epoch, cohort.init(), 2)
     assert cohort.trace_counts["run_epoch"] == 1
     assert all(int(s["learning_iterations"]) == iterations for s in summaries), "timed epochs must all learn"
     sequential = sum(r["epoch_s"] for r in rows)
@@ -126,6 +133,74 @@ def fast_config(env: str, iterations: int, warmup: int = 8192):
 def part_fast(env: str, iterations: int, algo: str = "apaa") -> dict:
     cfg = dataclasses.replace(fast_config(env, iterations, warmup=128), algo=algo)
     return dict(part="fast", env=env, algo=algo, **time_epochs(cfg))
+
+
+_NON_KERNEL_OPS = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast", "copy-start", "copy-done",
+                   "after-all", "partition-id", "replica-id"}
+
+
+def kernel_count(hlo_text: str) -> int:
+    """Instructions of a compiled module's entry computation that launch device work (fusions,
+    library calls such as cuBLAS matmuls, loops), i.e. an estimate of the kernels one call runs."""
+    entry = hlo_text[hlo_text.index("\nENTRY "):]
+    entry = entry[:entry.index("\n}")]
+    ops = [re.search(r"\s([a-z][a-z0-9-]*)\(", line.split("=", 1)[1]) for line in entry.splitlines()[1:]
+           if "=" in line]
+    return sum(1 for op in ops if op and op.group(1) not in _NON_KERNEL_OPS)
+
+
+def _per_call_s(fn, *args, repeats: int = 3) -> float:
+    """Best seconds of ``fn(*args)`` after one compiling call."""
+    jax.block_until_ready(fn(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def part_profile(env: str, iterations: int, algo: str = "apaa", hlo_dir: str = "") -> dict:
+    """Milliseconds per vectorised step of the fast loop, split into collection, sampling and updates;
+    with ``hlo_dir`` the compiled update's HLO is written there (``update_<algo>.hlo.txt``)."""
+    cfg = dataclasses.replace(fast_config(env, iterations, warmup=128), algo=algo)
+    trainer = Trainer(cfg)
+    state, summary, _, step_s = _timed(trainer.run_epoch, trainer.init(), 2)  # leaves a filled buffer
+    assert int(summary["learning_iterations"]) == iterations, "timed epochs must all learn"
+    collect = time_epochs(dataclasses.replace(cfg, warmup_steps=10**9), require_learning=False)
+
+    @jax.jit
+    def learn(agent, buffer, key):
+        def body(agent, k):
+            agent, metrics = trainer._learn(agent, buffer, k)
+            return agent, metrics["critic_loss"]
+        return jax.lax.scan(body, agent, jax.vmap(lambda k: jax.random.split(k, iterations), out_axes=1)(key))
+
+    batch = trainer.draw_batch(state.agent, state.buffer, state.key)  # one fixed batch per seed
+    update = jax.vmap(trainer.agent.update)
+    n_updates = iterations * cfg.updates_per_step
+
+    @jax.jit
+    def updates(agent, key):
+        def body(agent, k):
+            agent, metrics = update(agent, batch, k)
+            return agent, metrics["critic_loss"]
+        return jax.lax.scan(body, agent, jax.vmap(lambda k: jax.random.split(k, n_updates), out_axes=1)(key))
+
+    learn_s = _per_call_s(learn, state.agent, state.buffer, state.key)
+    updates_s = _per_call_s(updates, state.agent, state.key)
+    eval_s = _per_call_s(trainer.evaluate, state.agent, trainer.eval_keys(0))
+    one_update = jax.jit(update).lower(state.agent, batch, state.key).compile()
+    if hlo_dir:
+        with open(os.path.join(hlo_dir, f"update_{algo}.hlo.txt"), "w") as fh:
+            fh.write(one_update.as_text())
+    ms = 1e3 / iterations
+    return dict(part="profile", env=env, algo=algo, num_envs=cfg.num_envs, updates_per_step=cfg.updates_per_step,
+                batch_size=cfg.batch_size,
+                step_ms=step_s * ms, collect_ms=collect["epoch_s"] * ms, learn_ms=learn_s * ms,
+                updates_ms=updates_s * ms, sampling_ms=(learn_s - updates_s) * ms,
+                update_us=updates_s / n_updates * 1e6, kernels_per_update=kernel_count(one_update.as_text()),
+                eval_s=eval_s, eval_episodes=cfg.eval_episodes, env_steps_per_s=cfg.steps_per_epoch / step_s)
 
 
 def _memory_gib() -> dict:
@@ -191,6 +266,7 @@ def main():
     parser.add_argument("--seeds-iterations", type=int, default=1000)
     parser.add_argument("--devices", default="", help="device ids for the seeds part (default: all visible)")
     parser.add_argument("--startup-child", type=float, default=0.0, help=argparse.SUPPRESS)
+    parser.add_argument("--hlo-dir", default="", help="profile: write each compiled update's HLO text here")
     parser.add_argument("--out", default="")
     args = parser.parse_args()
     if args.startup_child:
@@ -206,6 +282,7 @@ def main():
     jobs = {"paper": lambda: [part_paper(args.env, args.paper_iterations)],
             "collect": lambda: [part_collect(args.env, args.paper_iterations)],
             "fast": lambda: (part_fast(args.env, args.fast_iterations, a) for a in args.fast_algos),
+            "profile": lambda: (part_profile(args.env, args.fast_iterations, a, args.hlo_dir) for a in args.fast_algos),
             "cohort": lambda: part_cohort(args.env, args.paper_iterations, args.cohort_algos),
             "seeds": lambda: (part_seeds(args.env, args.seeds_iterations, n, args.devices) for n in args.seed_counts)}
     for part in [p for p in args.parts if p != "startup"]:

@@ -9,6 +9,9 @@ import pytest
 from conftest import LEARN, LEARNED_RETURN, TINY
 
 from apaa_jax import envs as envs_module
+from apaa_jax import replay
+from apaa_jax.agents import get_agent
+from apaa_jax.agents.common import observe
 from apaa_jax.config import ConfigError, build_config
 from apaa_jax.envs import Pendulum, VectorEnv
 from apaa_jax.loop import NonFiniteError, train
@@ -154,3 +157,33 @@ def test_a_runaway_policy_scale_is_named_with_the_seeds_and_the_fix():
     assert "agent.squash=true" in message
     squashed = build_config(dict(TINY, num_seeds=3, **{"agent.squash": True}))
     assert "agent.squash" not in _diverging_scale_warning(squashed, dict(policy_scale=np.array([1e3, 0, 0])), 1)
+
+
+def test_batches_drawn_up_front_equal_drawing_each_in_its_own_update():
+    """``_learn`` draws all ``updates_per_step`` batches before the updates run; the result must be
+    the updates one after the other, each drawing (and normalising) its own batch."""
+    cfg = build_config(dict(TINY, algo="apaa", num_seeds=2, num_envs=4, updates_per_step=3, warmup_steps=10**6,
+                            **{"agent.normalize_observations": True}))
+    trainer = Trainer(cfg)
+    state = trainer.init()
+    for _ in range(4):  # 64 warm-up transitions per seed in the buffers, statistics recorded
+        state, _ = jax.jit(trainer._iteration)(state, None)
+    key = jax.vmap(lambda k: jax.random.fold_in(k, 7))(state.key)
+    agent, metrics = jax.jit(trainer._learn)(state.agent, state.buffer, key)
+
+    update = jax.jit(jax.vmap(get_agent("apaa").update))
+    expected, losses = state.agent, []
+    keys = jax.vmap(lambda k: jax.random.split(k, 3))(key)  # [S, U]
+    for u in range(3):
+        k = keys[:, u]
+        batch = jax.vmap(lambda b, k: replay.sample(b, jax.random.fold_in(k, 1), cfg.batch_size))(state.buffer, k)
+        batch = jax.vmap(lambda a, b: b.replace(obs=observe(a, b.obs), next_obs=observe(a, b.next_obs)))(
+            expected, batch)
+        expected, m = update(expected, batch, k)
+        losses.append(m["critic_loss"])
+    assert int(expected.steps[0]) == int(agent.steps[0]) == 3
+    for got, want in zip(jax.tree.leaves(agent.critic_params), jax.tree.leaves(expected.critic_params)):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    for got, want in zip(jax.tree.leaves(agent.actor_params), jax.tree.leaves(expected.actor_params)):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(metrics["critic_loss"], np.mean(losses, axis=0), rtol=1e-5)
