@@ -146,21 +146,18 @@ class Trainer:
     def _learn(self, agent: AgentState, buffer: replay.ReplayBuffer, key: jax.Array):
         """``updates_per_step`` gradient iterations for every seed; returns (agent, mean metrics).
 
-        The iterations' batches are drawn and normalised before the iterations run, as one
-        gather per leaf for all of them (Brax SAC's way): neither the buffer nor the observation
-        statistics change during them, so this is the same as drawing each batch in its own
-        iteration, with ``updates_per_step`` times fewer small kernels on the device. It holds
-        ``updates_per_step x num_seeds x batch_size`` transitions at once.
+        Each iteration draws its own batch inside the scan. Drawing all of them before the scan
+        (Brax SAC's way, one gather per leaf) gives the same results but was 2.6 % slower on an
+        H100 (BENCHMARKS §10): it writes the batches out, where a gather in the iteration feeds
+        the first layer directly.
         """
         cfg = self.cfg
         keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, cfg.updates_per_step))(key), 0, 1)  # [U, S]
-        batches = jax.vmap(lambda k: self.draw_batch(agent, buffer, k))(keys)  # [U, S, B]
 
-        def one_update(agent, inputs):
-            batch, keys = inputs
-            return jax.vmap(self.agent.update)(agent, batch, keys)
+        def one_update(agent, keys):
+            return jax.vmap(self.agent.update)(agent, self.draw_batch(agent, buffer, keys), keys)
 
-        agent, metrics = jax.lax.scan(one_update, agent, (batches, keys))
+        agent, metrics = jax.lax.scan(one_update, agent, keys)
         return agent, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
 
     def act(self, state: TrainerState):

@@ -159,9 +159,9 @@ def test_a_runaway_policy_scale_is_named_with_the_seeds_and_the_fix():
     assert "agent.squash" not in _diverging_scale_warning(squashed, dict(policy_scale=np.array([1e3, 0, 0])), 1)
 
 
-def test_batches_drawn_up_front_equal_drawing_each_in_its_own_update():
-    """``_learn`` draws all ``updates_per_step`` batches before the updates run; the result must be
-    the updates one after the other, each drawing (and normalising) its own batch."""
+def test_learning_is_the_updates_one_after_the_other_each_on_its_own_normalised_batch():
+    """``_learn`` for every seed: ``updates_per_step`` updates, update u on a batch drawn with the
+    u-th key split from the step's key (folded with 1) and normalised by the seed's statistics."""
     cfg = build_config(dict(TINY, algo="apaa", num_seeds=2, num_envs=4, updates_per_step=3, warmup_steps=10**6,
                             **{"agent.normalize_observations": True}))
     trainer = Trainer(cfg)
