@@ -24,6 +24,8 @@ Parts (run all by default, in one process, same card):
            buffer); the updates alone on one fixed batch; sampling is learning minus updates.
            Also one evaluation's seconds and the device kernels one update compiles to (the
            HLO instructions that launch work), which says whether an update is launch-bound.
+           It compiles five programs per algorithm: give it ~4 minutes per algorithm on a GPU
+           (on an H100 APAA's part alone took over 3), or run one algorithm per call.
   startup  a fresh subprocess: seconds from its launch to the end of the first gradient
            update, fast settings with 8,192 warm-up steps (Brax SAC's min replay); twice,
            with an empty and then a filled persistent compilation cache (what the CLI uses).
