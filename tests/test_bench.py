@@ -1,0 +1,57 @@
+"""experiments/bench_train.py's ``kernel_count``: what BENCHMARKS' 'device operations per update' counts."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "bench_train.py"
+
+HLO = """HloModule jit_f, entry_computation_layout={(f32[4,4]{1,0}, f32[4,4]{1,0})->(f32[], f32[4,4]{1,0})}
+
+%fused_computation (param_0: f32[4,4]) -> f32[4,4] {
+  %param_0 = f32[4,4]{1,0} parameter(0)
+  %constant_1 = f32[] constant(2)
+  ROOT %multiply.1 = f32[4,4]{1,0} multiply(%param_0, %param_0)
+}
+
+ENTRY %main.2 (x.1: f32[4,4], y.1: f32[4,4]) -> (f32[], f32[4,4]) {
+  %x.1 = f32[4,4]{1,0} parameter(0), metadata={op_name="x"}
+  %y.1 = f32[4,4]{1,0} parameter(1), metadata={op_name="y"}
+  %broadcast_multiply_fusion = f32[4,4]{1,0} fusion(%x.1), kind=kLoop, calls=%fused_computation
+  %custom-call.3 = (f32[4,4]{1,0}, s8[0]{0}) custom-call(%x.1, %y.1), custom_call_target="__cublas$gemm"
+  %get-tuple-element.4 = f32[4,4]{1,0} get-tuple-element(%custom-call.3), index=0
+  %tanh_reduce_fusion = f32[] fusion(%get-tuple-element.4), kind=kLoop, calls=%fused_computation
+  ROOT %tuple.1 = (f32[], f32[4,4]{1,0}) tuple(%tanh_reduce_fusion, %broadcast_multiply_fusion)
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("bench_train", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_counts_the_entry_computations_fusions_and_library_calls_only(bench):
+    # two fusions and one cuBLAS call; parameters, the tuple element and the tuple are plumbing,
+    # and the fused computation's own instructions run inside its fusion
+    assert bench.kernel_count(HLO) == 3
+
+
+def test_a_program_with_more_work_compiles_to_more_operations(bench):
+    x = jnp.ones((8, 8))
+
+    def count(fn):
+        return bench.kernel_count(jax.jit(fn).lower(x).compile().as_text())
+
+    assert count(lambda x: x) <= 1  # at most the copy of the input that a non-donated output needs
+    one = count(lambda x: jnp.tanh(x @ x).sum())
+    assert one >= 1
+    assert count(lambda x: (jnp.tanh(x @ x).sum(), jnp.exp(x.T @ (x + 1)).max())) > one
