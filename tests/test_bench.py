@@ -1,14 +1,9 @@
 """experiments/bench_train.py's ``kernel_count``: what BENCHMARKS' 'device operations per update' counts."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import jax
 import jax.numpy as jnp
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "bench_train.py"
+from conftest import load_experiment
 
 HLO = """HloModule jit_f, entry_computation_layout={(f32[4,4]{1,0}, f32[4,4]{1,0})->(f32[], f32[4,4]{1,0})}
 
@@ -32,11 +27,7 @@ ENTRY %main.2 (x.1: f32[4,4], y.1: f32[4,4]) -> (f32[], f32[4,4]) {
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_train", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_experiment("bench_train")
 
 
 def test_counts_the_entry_computations_fusions_and_library_calls_only(bench):

@@ -1,25 +1,16 @@
 """experiments/compare_variants.py: its input checks (before anything is compiled or written) and its
 table. Training a cohort is tests/test_cohort.py's; the script only builds its configs and reports."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
+from conftest import load_experiment
 
 from apaa_jax.results import CellResult
-
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "compare_variants.py"
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("compare_variants", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_experiment("compare_variants")
 
 
 def _args(tmp_path, *extra):

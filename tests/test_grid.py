@@ -9,7 +9,6 @@ The subprocesses and this process share the session's persistent XLA cache (conf
 the reference pays the compiles; what needs no subprocess runs ``main`` in this process.
 """
 
-import importlib.util
 import json
 import os
 import signal
@@ -21,6 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+
+from conftest import load_experiment
 
 from apaa_jax import results, stats
 from apaa_jax.checkpoint import config_differences
@@ -34,15 +35,7 @@ ARGS = ["--envs", "pendulum", "--algos", "apaa,ddpg", "--seeds", "2", "--name", 
         "eval_every=200", "eval_episodes=2", "warmup_steps=200", "checkpoint_every=200", "tensorboard=false"]
 
 
-def load_script():
-    spec = importlib.util.spec_from_file_location("run_grid", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
-
-
-run_grid = load_script()
+run_grid = load_experiment("run_grid")
 
 
 @pytest.fixture(scope="module")
