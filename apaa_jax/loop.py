@@ -29,7 +29,7 @@ from apaa_jax.logger import MetricsLogger, ProcessLog, ProgressLine
 from apaa_jax.sharding import local_seeds
 from apaa_jax.trainer import Trainer, TrainerState, check_memory
 
-__all__ = ["train", "train_cohort", "TrainResult", "NonFiniteError", "prepare_run_dir", "check_run_dir",
+__all__ = ["train", "train_cohort", "runs_in_dirs", "TrainResult", "NonFiniteError", "prepare_run_dir", "check_run_dir",
            "default_run_dir"]
 
 # Per-seed training scalars averaged over seeds into each metrics row (and kept per seed in its ``per_seed``).
@@ -336,6 +336,16 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
     finally:
         run.close()
     return TrainResult(state=run.state, rows=run.rows, run_dir=run.path, trainer=trainer, finished=finished)
+
+
+def runs_in_dirs(cfgs: Sequence[TrainConfig], run_dirs: Sequence[Path | str], *, resume: bool
+                   ) -> tuple[list[TrainConfig], list[Path | str | None]]:
+    """The configs and run directories to give ``train`` / ``train_cohort`` for runs that live in
+    ``run_dirs``: each continues from its directory's checkpoint (``resume``; the directory comes
+    from the checkpoint, so None) or starts afresh there, replacing what it holds."""
+    if resume:
+        return [dataclasses.replace(c, resume=str(d)) for c, d in zip(cfgs, run_dirs)], [None] * len(cfgs)
+    return [dataclasses.replace(c, overwrite=True) for c in cfgs], list(run_dirs)
 
 
 def train_cohort(cfgs: Sequence[TrainConfig], *, run_dirs: Sequence[Path | str | None] | None = None,

@@ -21,7 +21,6 @@ Exit codes: 0 all done, 2 bad input (nothing run or written), 3 a non-finite val
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import re
 import sys
@@ -96,7 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as err:
         return fail(err, 2)
     from apaa_jax.checkpoint import check_same_config, has_checkpoint
-    from apaa_jax.loop import NonFiniteError, train_cohort
+    from apaa_jax.loop import NonFiniteError, runs_in_dirs, train_cohort
 
     labels = [v[0] for v in args.variant]
     run_dirs = [args.runs_root / args.name / label for label in labels]
@@ -110,14 +109,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 check_same_config(d, cfg, f"--variant {label}")
     except ConfigError as err:
         return fail(err, 2)
-    if all(resume):
-        cfgs = [dataclasses.replace(c, resume=str(d)) for c, d in zip(cfgs, run_dirs)]
-    else:
-        cfgs = [dataclasses.replace(c, overwrite=True) for c in cfgs]
+    cohort_cfgs, cohort_dirs = runs_in_dirs(cfgs, run_dirs, resume=all(resume))
     started, code = time.perf_counter(), 0
     try:
-        done = train_cohort(cfgs, run_dirs=[None if r else d for r, d in zip(resume, run_dirs)],
-                            time_limit_s=args.time_limit)
+        done = train_cohort(cohort_cfgs, run_dirs=cohort_dirs, time_limit_s=args.time_limit)
         code = 0 if all(r.finished for r in done) else 75
     except ConfigError as err:
         return fail(err, 2)

@@ -190,17 +190,14 @@ def run_cell(cell: Cell, time_left: float | None, *, grid: str, device: str,
              on_first_epoch: Callable[[float], None] | None = None) -> str:
     """Train (or continue) one cell in this process and export it; returns ``done``, ``unfinished``
     or ``failed: ...``."""
-    from apaa_jax.loop import NonFiniteError, train
+    from apaa_jax.loop import NonFiniteError, runs_in_dirs, train
 
     state = cell_state(cell)
     if state == "done":
         if _results_stale(cell):
             export(cell, grid, device)
         return "done"
-    if state == "started":
-        cfg, run_dir = dataclasses.replace(cell.cfg, resume=str(cell.run_dir)), None
-    else:
-        cfg, run_dir = dataclasses.replace(cell.cfg, overwrite=True), cell.run_dir
+    (cfg,), (run_dir,) = runs_in_dirs([cell.cfg], [cell.run_dir], resume=state == "started")
     print(f"[{cell.name}] {'continuing' if state == 'started' else 'starting'} in {cell.run_dir}", flush=True)
     try:
         result = train(cfg, run_dir=run_dir, progress=False, time_limit_s=time_left,
@@ -217,15 +214,14 @@ def run_cohort(cells: Sequence[Cell], time_left: float | None, *, grid: str, dev
                on_first_epoch: Callable[[float], None] | None = None) -> dict[str, str]:
     """Train (or continue) the cells of one env together and export them; each cell's status as
     ``run_cell`` gives it. The cells must all be new or all started."""
-    from apaa_jax.loop import NonFiniteError, train_cohort
+    from apaa_jax.loop import NonFiniteError, runs_in_dirs, train_cohort
 
     started = cell_state(cells[0]) == "started"
-    cfgs = [dataclasses.replace(c.cfg, resume=str(c.run_dir)) if started else dataclasses.replace(c.cfg, overwrite=True)
-            for c in cells]
+    cfgs, run_dirs = runs_in_dirs([c.cfg for c in cells], [c.run_dir for c in cells], resume=started)
     names = ", ".join(c.name for c in cells)
     print(f"[{names}] {'continuing' if started else 'starting'} as one cohort", flush=True)
     try:
-        done = train_cohort(cfgs, run_dirs=[None if started else c.run_dir for c in cells], time_limit_s=time_left,
+        done = train_cohort(cfgs, run_dirs=run_dirs, time_limit_s=time_left,
                             on_epoch=[_Progress(c, on_first_epoch if i == 0 else None) for i, c in enumerate(cells)])
         statuses = {c.name: "done" if r.finished else "unfinished" for c, r in zip(cells, done)}
     except (NonFiniteError, ConfigError) as err:
