@@ -21,7 +21,7 @@ from flax import struct
 from apaa_jax.types import Transition
 
 __all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "EnvState", "StepInfo", "VectorEnv", "make_env", "set_ls_iterations",
-           "ls_iterations_error", "Pendulum"]
+           "ls_iterations_error", "select_envs", "Pendulum"]
 
 
 # --------------------------------------------------------------------------- a cheap env
@@ -147,8 +147,8 @@ def _vmap_n(fn: Callable, n: int) -> Callable:
     return fn
 
 
-def _select(mask: jax.Array, on_true, on_false):
-    """Leafwise ``where`` with a mask over the leading batch axes."""
+def select_envs(mask: jax.Array, on_true, on_false):
+    """Leafwise ``where`` with a mask over the leading batch axes: ``on_true`` where ``mask``, else ``on_false``."""
     def pick(a, b):
         m = mask.reshape(mask.shape + (1,) * (a.ndim - mask.ndim))
         return jnp.where(m, a, b)
@@ -205,12 +205,16 @@ class VectorEnv:
         stepped = EnvState(sim, time, episode_return, state.key)
         if not auto_reset:
             return stepped, transition, info
-        next_state = jax.lax.cond(
-            jnp.any(done),
-            lambda: _select(done, self.reset(state.key), stepped),
-            lambda: stepped,
-        )
-        return next_state, transition, info
+        return self.auto_reset(done, stepped, state.key), transition, info
+
+    def auto_reset(self, done: jax.Array, stepped: EnvState, keys: jax.Array) -> EnvState:
+        """``stepped`` with its ``done`` envs replaced by fresh episodes from ``keys``.
+
+        A ``cond`` on whether any env is done, so that the steps where none is skip the reset's
+        work (on a GPU the host reads the predicate: ``experiments/bench_train.py --parts conds``
+        times this against resetting on every step).
+        """
+        return jax.lax.cond(jnp.any(done), lambda: select_envs(done, self.reset(keys), stepped), lambda: stepped)
 
 
 def set_ls_iterations(env: Any, ls_iterations: int) -> None:

@@ -160,6 +160,13 @@ class Trainer:
         agent, metrics = jax.lax.scan(one_update, agent, keys)
         return agent, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
 
+    def learn_once_warm(self, learning: jax.Array, agent: AgentState, buffer: replay.ReplayBuffer, key: jax.Array,
+                        skipped: dict[str, jax.Array]):
+        """``_learn`` if ``learning`` (warm-up is over), else the agent as it is and the ``skipped``
+        metrics: a ``cond``, so warm-up steps run no update (on a GPU the host reads the predicate:
+        ``experiments/bench_train.py --parts conds`` times this against a select)."""
+        return jax.lax.cond(learning, lambda: self._learn(agent, buffer, key), lambda: (agent, skipped))
+
     def act(self, state: TrainerState):
         """The first half of an iteration: every seed's actions for its envs' current observations
         (uniform random during warm-up). Returns (agent with the observations recorded, actions
@@ -185,12 +192,7 @@ class Trainer:
         env_steps = state.env_steps + cfg.num_envs
 
         learning = env_steps >= cfg.warmup_steps
-        template = self._metrics_template(state)
-        agent, metrics = jax.lax.cond(
-            learning,
-            lambda: self._learn(agent, buffer, k_update),
-            lambda: (agent, template),
-        )
+        agent, metrics = self.learn_once_warm(learning, agent, buffer, k_update, self._metrics_template(state))
         finished = jnp.logical_or(info.terminal, info.truncated)
         out = dict(
             metrics=metrics,

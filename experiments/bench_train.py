@@ -26,6 +26,13 @@ Parts (run all by default, in one process, same card):
            HLO instructions that launch work), which says whether an update is launch-bound.
            It compiles five programs per algorithm: give it ~4 minutes per algorithm on a GPU
            (on an H100 APAA's part alone took over 3), or run one algorithm per call.
+  conds    the ``fast`` loop (APAA) as it is, and with its two ``cond``s per step (auto-reset when
+           any env is done, ``VectorEnv.auto_reset``; learning once warm-up is over,
+           ``Trainer.learn_once_warm``) replaced by computing both branches and selecting: on a
+           GPU the host reads a cond's predicate, which a select does not need, at the price of a
+           reset every step (and updates during warm-up). Run it also under
+           ``XLA_FLAGS=--xla_gpu_enable_command_buffer=...,WHILE,CONDITIONAL`` (the flags are in
+           each row), which moves loops and conds into CUDA graphs instead.
   startup  a fresh subprocess: seconds from its launch to the end of the first gradient
            update, fast settings with 8,192 warm-up steps (Brax SAC's min replay); twice,
            with an empty and then a filled persistent compilation cache (what the CLI uses).
@@ -48,7 +55,9 @@ import time
 
 import jax
 
+from apaa_jax.agents.common import tree_select
 from apaa_jax.config import build_config
+from apaa_jax.envs import select_envs
 from apaa_jax.trainer import Trainer
 
 sys.path.insert(0, os.path.dirname(__file__))
@@ -71,9 +80,10 @@ def _timed(run_epoch, state, epochs: int):
     return state, summary, first, best
 
 
-def time_epochs(cfg, epochs: int = 2, require_learning: bool = True) -> dict:
-    """First epoch (compile + warm-up) then ``epochs`` timed steady epochs; env steps/s per seed."""
-    trainer = Trainer(cfg)
+def time_epochs(cfg, epochs: int = 2, require_learning: bool = True, trainer: Trainer | None = None) -> dict:
+    """First epoch (compile + warm-up) then ``epochs`` timed steady epochs of ``trainer`` (default
+    ``Trainer(cfg)``); env steps/s per seed."""
+    trainer = trainer or Trainer(cfg)
     state, summary, first, best = _timed(trainer.run_epoch, trainer.init(), epochs)
     assert trainer.trace_counts["run_epoch"] == 1, trainer.trace_counts
     if require_learning:
@@ -135,6 +145,25 @@ def fast_config(env: str, iterations: int, warmup: int = 8192):
 def part_fast(env: str, iterations: int, algo: str = "apaa") -> dict:
     cfg = dataclasses.replace(fast_config(env, iterations, warmup=128), algo=algo)
     return dict(part="fast", env=env, algo=algo, **time_epochs(cfg))
+
+
+def select_instead_of_conds(trainer: Trainer) -> Trainer:
+    """``trainer`` with its loop's two conds computed both ways and selected (the ``conds`` part):
+    every step resets all envs and keeps the reset where an env is done, and learns and keeps the
+    update once warm-up is over. The same results, other costs; set before the first trace."""
+    env = trainer.env
+    env.auto_reset = lambda done, stepped, keys: select_envs(done, env.reset(keys), stepped)
+    trainer.learn_once_warm = lambda learning, agent, buffer, key, skipped: tree_select(
+        learning, trainer._learn(agent, buffer, key), (agent, skipped))
+    return trainer
+
+
+def part_conds(env: str, iterations: int, algo: str = "apaa"):
+    cfg = dataclasses.replace(fast_config(env, iterations, warmup=128), algo=algo)
+    flags = os.environ.get("XLA_FLAGS", "")
+    for loop in ("conds", "selects"):  # one row as each ends
+        trainer = Trainer(cfg) if loop == "conds" else select_instead_of_conds(Trainer(cfg))
+        yield dict(part="conds", env=env, algo=algo, loop=loop, xla_flags=flags, **time_epochs(cfg, trainer=trainer))
 
 
 _NON_KERNEL_OPS = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast", "copy-start", "copy-done",
@@ -285,6 +314,7 @@ def main():
             "collect": lambda: [part_collect(args.env, args.paper_iterations)],
             "fast": lambda: (part_fast(args.env, args.fast_iterations, a) for a in args.fast_algos),
             "profile": lambda: (part_profile(args.env, args.fast_iterations, a, args.hlo_dir) for a in args.fast_algos),
+            "conds": lambda: part_conds(args.env, args.fast_iterations),
             "cohort": lambda: part_cohort(args.env, args.paper_iterations, args.cohort_algos),
             "seeds": lambda: (part_seeds(args.env, args.seeds_iterations, n, args.devices) for n in args.seed_counts)}
     for part in [p for p in args.parts if p != "startup"]:

@@ -46,3 +46,25 @@ def test_a_program_with_more_work_compiles_to_more_operations(bench):
     one = count(lambda x: jnp.tanh(x @ x).sum())
     assert one >= 1
     assert count(lambda x: (jnp.tanh(x @ x).sum(), jnp.exp(x.T @ (x + 1)).max())) > one
+
+
+def test_the_loop_with_selects_for_its_conds_gives_the_conds_results(bench):
+    # what the ``conds`` part times must be the same computation: reset and learn both ways and
+    # select, against the loop's conds; 8-step episodes reset within the epoch, warm-up ends in it
+    from apaa_jax.config import build_config
+    from apaa_jax.trainer import Trainer
+
+    cfg = build_config(dict(env="pendulum", algo="apaa", num_seeds=2, num_envs=3, episode_length=8,
+                            warmup_steps=12, eval_every=36, updates_per_step=2, batch_size=8, buffer_size=64,
+                            total_steps=36))
+    results = []
+    for trainer, conds in ((Trainer(cfg), 2), (bench.select_instead_of_conds(Trainer(cfg)), 0)):
+        state = trainer.init()
+        assert trainer.run_epoch.lower(state).compile().as_text().count(" conditional(") == conds
+        results.append(trainer.run_epoch(state))
+    (state_c, summary_c), (state_s, summary_s) = results
+    assert int(summary_c["learning_iterations"]) == 9 == int(summary_s["learning_iterations"])  # from env step 12
+    assert int(summary_c["train_episodes"].sum()) == 2 * 3 * (12 // 8)  # each env ended one episode
+    for a, b in zip(jax.tree.leaves(state_c), jax.tree.leaves(state_s)):
+        assert jnp.allclose(a, b, rtol=1e-5, atol=1e-6), (a, b)
+    assert jnp.allclose(summary_c["critic_loss"], summary_s["critic_loss"], rtol=1e-5)
