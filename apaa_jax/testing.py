@@ -1,4 +1,5 @@
-"""Helpers for tests and benchmarks: random data of the shapes the learners take."""
+"""Helpers for tests and benchmarks: random data of the shapes the learners take, and a check that
+two settings of one task's physics step alike."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import jax.numpy as jnp
 
 from apaa_jax.types import Transition
 
-__all__ = ["random_transitions"]
+__all__ = ["random_transitions", "step_deviations"]
 
 
 def random_transitions(key: jax.Array, batch: int, obs_size: int, action_size: int,
@@ -21,3 +22,25 @@ def random_transitions(key: jax.Array, batch: int, obs_size: int, action_size: i
         next_obs=jax.random.normal(k[3], (batch, obs_size)),
         terminal=(jax.random.uniform(k[4], (batch,)) < terminal_rate).astype(jnp.float32),
     )
+
+
+def step_deviations(reference, others, num_envs: int, steps: int, key: jax.Array) -> dict[str, jax.Array]:
+    """Along a rollout of the ``VectorEnv`` ``reference`` (``num_envs`` envs, uniform random actions,
+    auto-reset), what each env of ``others`` (the same task, other settings) makes of the same state
+    and action in one step. Per step, the largest absolute difference from the reference's next
+    observation (``obs`` [steps, len(others)]) and reward (``reward``, likewise), and the largest
+    magnitude of the reference's next observation (``obs_scale`` [steps]). Jitted; callers reduce."""
+
+    @jax.jit
+    def rollout(key):
+        def body(state, k):
+            action = jax.random.uniform(k, (num_envs, reference.action_size), minval=-1.0, maxval=1.0)
+            next_state, transition, _ = reference.step(state, action)
+            stepped = [jax.vmap(other.env.step)(state.sim, action) for other in others]
+            return next_state, dict(
+                obs=jnp.stack([jnp.max(jnp.abs(s.obs - transition.next_obs)) for s in stepped]),
+                reward=jnp.stack([jnp.max(jnp.abs(s.reward - transition.reward)) for s in stepped]),
+                obs_scale=jnp.max(jnp.abs(transition.next_obs)))
+        return jax.lax.scan(body, reference.reset(jax.random.split(key, num_envs)), jax.random.split(key, steps))[1]
+
+    return rollout(key)

@@ -25,9 +25,10 @@ import json
 import time
 
 import jax
-import jax.numpy as jnp
+import numpy as np
 
 from apaa_jax.envs import make_env
+from apaa_jax.testing import step_deviations
 
 
 def _best_time(fn, *, repeats: int = 3) -> tuple[float, float]:
@@ -69,24 +70,10 @@ def time_steps(name: str, num_envs: int, steps: int, ls_iterations: int) -> dict
 def deviation(name: str, num_envs: int, steps: int, ls_iterations: int) -> dict:
     """Largest one-step difference between the capped physics and the task's own (module docstring)."""
     own, capped = make_env(name), make_env(name, ls_iterations=ls_iterations)
-
-    @jax.jit
-    def rollout(key):
-        state = own.reset(jax.random.split(key, num_envs))
-
-        def body(state, k):
-            action = _random_actions(k, own, num_envs)
-            next_state, transition, _ = own.step(state, action)
-            other = jax.vmap(capped.env.step)(state.sim, action)
-            obs_diff = jnp.max(jnp.abs(other.obs - transition.next_obs))
-            obs_scale = jnp.max(jnp.abs(transition.next_obs))
-            reward_diff = jnp.max(jnp.abs(other.reward - transition.reward))
-            return next_state, (obs_diff, obs_diff / jnp.maximum(obs_scale, 1e-6), reward_diff)
-        return jax.tree.map(jnp.max, jax.lax.scan(body, state, jax.random.split(key, steps))[1])
-
-    obs_diff, relative, reward_diff = jax.device_get(rollout(jax.random.PRNGKey(0)))
-    return dict(max_obs_deviation=float(obs_diff), max_relative_obs_deviation=float(relative),
-                max_reward_deviation=float(reward_diff))
+    d = jax.device_get(step_deviations(own, [capped], num_envs, steps, jax.random.PRNGKey(0)))
+    relative = d["obs"][:, 0] / np.maximum(d["obs_scale"], 1e-6)
+    return dict(max_obs_deviation=float(d["obs"].max()), max_relative_obs_deviation=float(relative.max()),
+                max_reward_deviation=float(d["reward"].max()))
 
 
 def main():

@@ -111,23 +111,13 @@ def test_hopper_line_search_cap_of_the_presets_leaves_its_physics_unchanged():
     touch the ground. A cap of 1 must not (else the comparison could not see a cap that bites)."""
     from apaa_jax.config import build_config
     from apaa_jax.envs import make_env
+    from apaa_jax.testing import step_deviations
 
     assert {build_config([f"preset={p}", "env=hopper"]).ls_iterations for p in ("paper", "fast")} == {4}
     own, capped, tight = make_env("hopper"), make_env("hopper", ls_iterations=4), make_env("hopper", ls_iterations=1)
     assert own.env.sys.opt.ls_iterations == 50 and capped.env.sys.opt.ls_iterations == 4
 
-    @jax.jit
-    def deviations(key):
-        state = own.reset(jax.random.split(key, 4))
-
-        def body(state, k):
-            action = jax.random.uniform(k, (4, own.action_size), minval=-1.0, maxval=1.0)
-            next_state, transition, _ = own.step(state, action)
-            diff = [jnp.max(jnp.abs(jax.vmap(other.env.step)(state.sim, action).obs - transition.next_obs))
-                    for other in (capped, tight)]
-            return next_state, jnp.stack(diff)
-        return jnp.max(jax.lax.scan(body, state, jax.random.split(key, 300))[1], axis=0)
-
-    capped_diff, tight_diff = np.asarray(deviations(jax.random.PRNGKey(0)))
+    obs = step_deviations(own, [capped, tight], 4, 300, jax.random.PRNGKey(0))["obs"]
+    capped_diff, tight_diff = np.asarray(jnp.max(obs, axis=0))
     assert capped_diff <= 1e-5, capped_diff
     assert tight_diff > 1e-3, tight_diff
