@@ -26,11 +26,11 @@ Parts (run all by default, in one process, same card):
            HLO instructions that launch work), which says whether an update is launch-bound.
            It compiles five programs per algorithm: give it ~4 minutes per algorithm on a GPU
            (on an H100 APAA's part alone took over 3), or run one algorithm per call.
-  conds    the ``fast`` loop (APAA) as it is, and with its two ``cond``s per step (auto-reset when
-           any env is done, ``VectorEnv.auto_reset``; learning once warm-up is over,
-           ``Trainer.learn_once_warm``) replaced by computing both branches and selecting: on a
-           GPU the host reads a cond's predicate, which a select does not need, at the price of a
-           reset every step (and updates during warm-up). Run it also under
+  conds    APAA's ``fast`` loop, then the ``paper`` one (200k buffers), each as it is and with
+           its two ``cond``s per step (auto-reset when any env is done, ``VectorEnv.auto_reset``;
+           learning once warm-up is over, ``Trainer.learn_once_warm``) replaced by computing both
+           branches and selecting: on a GPU the host reads a cond's predicate, which a select does
+           not need, at the price of a reset every step (and updates during warm-up). Run it also under
            ``XLA_FLAGS=--xla_gpu_enable_command_buffer=...,WHILE,CONDITIONAL`` (the flags are in
            each row), which moves loops and conds into CUDA graphs instead.
   startup  a fresh subprocess: seconds from its launch to the end of the first gradient
@@ -95,9 +95,13 @@ def time_epochs(cfg, epochs: int = 2, require_learning: bool = True, trainer: Tr
                 learning_iterations=int(summary["learning_iterations"]))
 
 
+def paper_config(env: str, iterations: int, buffer_size: int = 1_000_000):
+    return build_config(dict(preset="paper", env=env, algo="apaa", num_seeds=10, num_envs=1, updates_per_step=1,
+                             batch_size=256, buffer_size=buffer_size, warmup_steps=256, eval_every=iterations))
+
+
 def part_paper(env: str, iterations: int) -> dict:
-    cfg = build_config(dict(preset="paper", env=env, algo="apaa", num_seeds=10, num_envs=1, updates_per_step=1,
-                            batch_size=256, buffer_size=1_000_000, warmup_steps=256, eval_every=iterations))
+    cfg = paper_config(env, iterations)
     train = time_epochs(cfg)
     env_ = Trainer(cfg).env
     bare = bench_update(10, iterations, obs_size=env_.obs_size, action_size=env_.action_size)
@@ -158,12 +162,17 @@ def select_instead_of_conds(trainer: Trainer) -> Trainer:
     return trainer
 
 
-def part_conds(env: str, iterations: int, algo: str = "apaa"):
-    cfg = dataclasses.replace(fast_config(env, iterations, warmup=128), algo=algo)
+def part_conds(env: str, fast_iterations: int, paper_iterations: int):
+    """APAA's fast loop, then the paper protocol (10 seeds × 1 env, 200k buffers), each with its conds
+    and with selects; one row as each ends."""
     flags = os.environ.get("XLA_FLAGS", "")
-    for loop in ("conds", "selects"):  # one row as each ends
-        trainer = Trainer(cfg) if loop == "conds" else select_instead_of_conds(Trainer(cfg))
-        yield dict(part="conds", env=env, algo=algo, loop=loop, xla_flags=flags, **time_epochs(cfg, trainer=trainer))
+    settings = {"fast": dataclasses.replace(fast_config(env, fast_iterations, warmup=128), algo="apaa"),
+                "paper": paper_config(env, paper_iterations, buffer_size=200_000)}
+    for setting, cfg in settings.items():
+        for loop in ("conds", "selects"):
+            trainer = Trainer(cfg) if loop == "conds" else select_instead_of_conds(Trainer(cfg))
+            yield dict(part="conds", env=env, algo=cfg.algo, setting=setting, loop=loop, xla_flags=flags,
+                       **time_epochs(cfg, trainer=trainer))
 
 
 _NON_KERNEL_OPS = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast", "copy-start", "copy-done",
@@ -314,7 +323,7 @@ def main():
             "collect": lambda: [part_collect(args.env, args.paper_iterations)],
             "fast": lambda: (part_fast(args.env, args.fast_iterations, a) for a in args.fast_algos),
             "profile": lambda: (part_profile(args.env, args.fast_iterations, a, args.hlo_dir) for a in args.fast_algos),
-            "conds": lambda: part_conds(args.env, args.fast_iterations),
+            "conds": lambda: part_conds(args.env, args.fast_iterations, args.paper_iterations),
             "cohort": lambda: part_cohort(args.env, args.paper_iterations, args.cohort_algos),
             "seeds": lambda: (part_seeds(args.env, args.seeds_iterations, n, args.devices) for n in args.seed_counts)}
     for part in [p for p in args.parts if p != "startup"]:
