@@ -1,4 +1,5 @@
-"""experiments/bench_train.py's ``kernel_count``: what BENCHMARKS' 'device operations per update' counts."""
+"""experiments/bench_train.py: ``kernel_count`` (what BENCHMARKS' "device operations per update" counts) and
+``select_instead_of_conds`` (the ``conds`` part's loop must compute what the loop itself does)."""
 
 import jax
 import jax.numpy as jnp
