@@ -50,14 +50,22 @@ def init_buffer(capacity: int, obs_size: int, action_size: int) -> ReplayBuffer:
     return ReplayBuffer(data=data, insert_index=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
 
 
-def add(buffer: ReplayBuffer, batch: Transition) -> ReplayBuffer:
-    """Write a batch of transitions (leading axis N ≤ capacity) at the ring's insert index."""
+def add(buffer: ReplayBuffer, batch: Transition, where: jax.Array | bool = True) -> ReplayBuffer:
+    """Write a batch of transitions (leading axis N ≤ capacity) at the ring's insert index.
+
+    ``where`` (a traced bool) makes the write conditional without a ``cond``: if false the slots
+    are rewritten with what they hold and the index and size stay, so the buffer is unchanged."""
     n = batch.reward.shape[0]
     capacity = buffer.capacity
     if n > capacity:
         raise ValueError(f"cannot add {n} transitions to a buffer of capacity {capacity}")
     slots = (buffer.insert_index + jnp.arange(n, dtype=jnp.int32)) % capacity
-    data = jax.tree.map(lambda store, x: store.at[slots].set(x.astype(store.dtype)), buffer.data, batch)
+    if where is True:
+        data = jax.tree.map(lambda store, x: store.at[slots].set(x.astype(store.dtype)), buffer.data, batch)
+    else:
+        data = jax.tree.map(lambda store, x: store.at[slots].set(jnp.where(where, x.astype(store.dtype), store[slots])),
+                            buffer.data, batch)
+        n = jnp.where(where, n, 0)
     return ReplayBuffer(
         data=data,
         insert_index=(buffer.insert_index + n) % capacity,

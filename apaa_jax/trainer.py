@@ -183,12 +183,15 @@ class Trainer:
         warm = state.env_steps < cfg.warmup_steps
         return agent, jnp.where(warm, random_action, policy_action), (k_next, k_update)
 
-    def absorb(self, state: TrainerState, agent: AgentState, env_state: EnvState, transition, info, keys):
+    def absorb(self, state: TrainerState, agent: AgentState, env_state: EnvState, transition, info, keys,
+               store: bool = True):
         """The second half of an iteration, after the env step: store the transitions, then (once
-        warm-up is over) ``updates_per_step`` gradient iterations. Returns (state, per-iteration outputs)."""
+        warm-up is over) ``updates_per_step`` gradient iterations. Returns (state, per-iteration outputs).
+        With ``store=False`` the transitions are left to the caller, and the updates draw from the
+        buffer as it was (``experiments/bench_train.py --parts overlap`` stores them a step later)."""
         cfg = self.cfg
         k_next, k_update = keys
-        buffer = jax.vmap(replay.add)(state.buffer, transition)
+        buffer = jax.vmap(replay.add)(state.buffer, transition) if store else state.buffer
         env_steps = state.env_steps + cfg.num_envs
 
         learning = env_steps >= cfg.warmup_steps

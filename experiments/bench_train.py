@@ -33,6 +33,11 @@ Parts (run all by default, in one process, same card):
            not need, at the price of a reset every step (and updates during warm-up). Run it also under
            ``XLA_FLAGS=--xla_gpu_enable_command_buffer=...,WHILE,CONDITIONAL`` (the flags are in
            each row), which moves loops and conds into CUDA graphs instead.
+  overlap  APAA's ``fast`` loop, then the ``paper`` one, with selects for the conds (as ``conds``),
+           then with each step's env step and updates independent (the updates learn from the
+           buffer before the step's transitions: replay one step behind), then with the env
+           step also on a second GPU stream (``compute_on("gpu_stream:1")``), which is what
+           lets the two run at once: up to the shorter of collection and learning per step.
   startup  a fresh subprocess: seconds from its launch to the end of the first gradient
            update, fast settings with 8,192 warm-up steps (Brax SAC's min replay); twice,
            with an empty and then a filled persistent compilation cache (what the CLI uses).
@@ -54,6 +59,7 @@ import tempfile
 import time
 
 import jax
+import jax.numpy as jnp
 
 from apaa_jax.agents.common import tree_select
 from apaa_jax.config import build_config
@@ -162,12 +168,77 @@ def select_instead_of_conds(trainer: Trainer) -> Trainer:
     return trainer
 
 
-def part_conds(env: str, fast_iterations: int, paper_iterations: int):
-    """APAA's fast loop, then the paper protocol (10 seeds × 1 env, 200k buffers), each with its conds
-    and with selects; one row as each ends."""
+def overlap_collection(trainer: Trainer, on_stream: bool = True) -> Trainer:
+    """``trainer`` (selects for its conds, ``select_instead_of_conds``) with the env step and the
+    updates of an iteration independent, so that nothing orders them: each step's transitions are
+    stored at the start of the next step (``replay.add``'s ``where`` skips the first step of an
+    epoch, and the epoch's last are stored after its scan), so the updates of step t draw from the
+    transitions of the steps before t (replay one step behind) while step t's env step runs. With
+    ``on_stream`` the env step is a call on a second GPU stream (``jax.experimental.compute_on``),
+    which is what lets XLA run the two at once; a CPU ignores the annotation. Storing a step late
+    rather than learning before storing keeps the buffer's writes in place (learning from the
+    buffer that the same step then writes makes XLA copy it). Set before the first trace."""
+    from jax.experimental.compute_on import compute_on
+
+    from apaa_jax import replay
+
+    trainer = select_instead_of_conds(trainer)
+    cfg, step = trainer.cfg, jax.jit(trainer.env.step)
+    if on_stream:
+        step = compute_on("gpu_stream:1")(step)
+    store = jax.vmap(replay.add, in_axes=(0, 0, None))
+
+    def iteration(carry, _):
+        state, pending, stored_before = carry
+        state = state.replace(buffer=store(state.buffer, pending, stored_before))
+        agent, action, keys = trainer.act(state)
+        env_state, transition, info = step(state.env, action)
+        state, out = trainer.absorb(state, agent, env_state, transition, info, keys, store=False)
+        return (state, transition, jnp.ones((), bool)), out
+
+    def run_epoch(state):
+        trainer.trace_counts["run_epoch"] += 1
+        actions = jnp.zeros((cfg.num_seeds, cfg.num_envs, trainer.env.action_size))
+        nothing = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(step, state.env, actions)[1])
+        (state, last, _), out = jax.lax.scan(iteration, (state, nothing, jnp.zeros((), bool)), None,
+                                             length=cfg.iterations_per_epoch)
+        state = state.replace(buffer=store(state.buffer, last, True))
+        return state, trainer.summarise(state, out)
+
+    trainer.run_epoch = jax.jit(run_epoch, donate_argnums=0)
+    return trainer
+
+
+def part_overlap(env: str, fast_iterations: int, paper_iterations: int, names=("fast", "paper")):
+    """APAA's fast loop, then the paper protocol, each with selects (the baseline: overlap needs no
+    cond in the step), with the env step and the updates made independent, and with the env step
+    also on a second GPU stream; one row as each ends. 256 warm-up steps in both settings, so the
+    overlapped updates never draw from an empty buffer."""
     flags = os.environ.get("XLA_FLAGS", "")
-    settings = {"fast": dataclasses.replace(fast_config(env, fast_iterations, warmup=128), algo="apaa"),
-                "paper": paper_config(env, paper_iterations, buffer_size=200_000)}
+    settings = _loop_settings(env, fast_iterations, paper_iterations, names, fast_warmup=256)
+    loops = {"selects": select_instead_of_conds, "overlap": lambda t: overlap_collection(t, on_stream=False),
+             "overlap_stream": overlap_collection}
+    for setting, cfg in settings.items():
+        for loop, make in loops.items():
+            yield dict(part="overlap", env=env, algo=cfg.algo, setting=setting, loop=loop, xla_flags=flags,
+                       **time_epochs(cfg, trainer=make(Trainer(cfg))))
+
+
+def _loop_settings(env: str, fast_iterations: int, paper_iterations: int, names, fast_warmup: int) -> dict:
+    """The ``conds`` and ``overlap`` parts' configs by name: APAA's fast loop and the paper protocol
+    (10 seeds × 1 env, 200k buffers)."""
+    make = {"fast": lambda: dataclasses.replace(fast_config(env, fast_iterations, warmup=fast_warmup), algo="apaa"),
+            "paper": lambda: paper_config(env, paper_iterations, buffer_size=200_000)}
+    unknown = [n for n in names if n not in make]
+    if unknown:
+        raise SystemExit(f"--settings: unknown setting {unknown[0]!r}; allowed: fast, paper")
+    return {name: make[name]() for name in names}
+
+
+def part_conds(env: str, fast_iterations: int, paper_iterations: int, names=("fast", "paper")):
+    """APAA's fast loop, then the paper protocol, each with its conds and with selects; one row as each ends."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    settings = _loop_settings(env, fast_iterations, paper_iterations, names, fast_warmup=128)
     for setting, cfg in settings.items():
         for loop in ("conds", "selects"):
             trainer = Trainer(cfg) if loop == "conds" else select_instead_of_conds(Trainer(cfg))
@@ -301,6 +372,8 @@ def main():
     parser.add_argument("--paper-iterations", type=int, default=2000)
     parser.add_argument("--fast-iterations", type=int, default=100)
     parser.add_argument("--fast-algos", nargs="+", default=["apaa", "sac"])
+    parser.add_argument("--settings", nargs="+", default=["fast", "paper"],
+                        help="conds, overlap: which loops (fast, paper)")
     parser.add_argument("--cohort-algos", nargs="+", default=["apaa", "sac"])
     parser.add_argument("--seed-counts", type=int, nargs="+", default=[1, 10, 30, 60])
     parser.add_argument("--seeds-iterations", type=int, default=1000)
@@ -323,7 +396,8 @@ def main():
             "collect": lambda: [part_collect(args.env, args.paper_iterations)],
             "fast": lambda: (part_fast(args.env, args.fast_iterations, a) for a in args.fast_algos),
             "profile": lambda: (part_profile(args.env, args.fast_iterations, a, args.hlo_dir) for a in args.fast_algos),
-            "conds": lambda: part_conds(args.env, args.fast_iterations, args.paper_iterations),
+            "conds": lambda: part_conds(args.env, args.fast_iterations, args.paper_iterations, args.settings),
+            "overlap": lambda: part_overlap(args.env, args.fast_iterations, args.paper_iterations, args.settings),
             "cohort": lambda: part_cohort(args.env, args.paper_iterations, args.cohort_algos),
             "seeds": lambda: (part_seeds(args.env, args.seeds_iterations, n, args.devices) for n in args.seed_counts)}
     for part in [p for p in args.parts if p != "startup"]:

@@ -1,6 +1,8 @@
 """experiments/bench_train.py: ``kernel_count`` (what BENCHMARKS' "device operations per update" counts) and
 ``select_instead_of_conds`` (the ``conds`` part's loop must compute what the loop itself does)."""
 
+import re
+
 import jax
 import jax.numpy as jnp
 import pytest
@@ -69,3 +71,43 @@ def test_the_loop_with_selects_for_its_conds_gives_the_conds_results(bench):
     for a, b in zip(jax.tree.leaves(state_c), jax.tree.leaves(state_s)):
         assert jnp.allclose(a, b, rtol=1e-5, atol=1e-6), (a, b)
     assert jnp.allclose(summary_c["critic_loss"], summary_s["critic_loss"], rtol=1e-5)
+
+
+def test_the_overlapped_loop_learns_from_the_steps_before_and_stores_every_transition(bench):
+    # what the ``overlap`` part times: each step's updates draw from the buffer as it was before
+    # that step's transitions, which end up stored all the same; the reference does exactly that
+    # one step at a time (learn without storing, then store), in the selects loop
+    from apaa_jax import replay
+    from apaa_jax.config import build_config
+    from apaa_jax.trainer import Trainer
+
+    cfg = build_config(dict(env="pendulum", algo="apaa", num_seeds=2, num_envs=3, episode_length=8,
+                            warmup_steps=12, eval_every=36, updates_per_step=2, batch_size=8, buffer_size=64,
+                            total_steps=36))
+    reference = bench.select_instead_of_conds(Trainer(cfg))
+
+    @jax.jit
+    def learn_then_store(state):
+        agent, action, keys = reference.act(state)
+        env_state, transition, info = reference.env.step(state.env, action)
+        state, out = reference.absorb(state, agent, env_state, transition, info, keys, store=False)
+        return state.replace(buffer=jax.vmap(replay.add)(state.buffer, transition)), out["metrics"]["critic_loss"]
+
+    expected, losses = reference.init(), []
+    for _ in range(2 * cfg.iterations_per_epoch):  # two epochs: the flush at an epoch's end and the skip at its start
+        expected, loss = learn_then_store(expected)
+        losses.append(loss)
+
+    overlapped = bench.overlap_collection(Trainer(cfg))
+    state = overlapped.init()
+    compiled = overlapped.run_epoch.lower(state).compile().as_text()
+    assert " conditional(" not in compiled and '_xla_stream_annotation="1"' in compiled
+    assert not re.search(r"= f32\[2,64,3\]\{[0-9,]*\} copy\(", compiled)  # the buffer's obs written in place
+    for _ in range(2):
+        state, summary = overlapped.run_epoch(state)
+    assert int(summary["learning_iterations"]) == cfg.iterations_per_epoch
+    assert int(state.buffer.size[0]) == 64 and int(state.buffer.insert_index[0]) == 2 * 36 % 64  # wrapped around
+    for a, b in zip(jax.tree.leaves(expected), jax.tree.leaves(state)):
+        assert jnp.allclose(a, b, rtol=1e-5, atol=1e-6), (a, b)
+    late = jnp.mean(jnp.stack(losses[cfg.iterations_per_epoch:]), axis=0)
+    assert jnp.allclose(summary["critic_loss"], late, rtol=1e-5)
