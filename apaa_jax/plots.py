@@ -253,6 +253,9 @@ def table_markdown(rows: Sequence[dict[str, Any]], *, level: float = 0.95, k: in
     head = (f"| env | algorithm | seeds | steps | final return | AUC (mean return) | "
             f"{ref} − it, final | {ref} − it, AUC |")
     lines = [head, "|" + "---|" * 8]
+    ends: dict[str, set[int]] = {}
+    for r in rows:
+        ends.setdefault(r["env"], set()).add(r["env_steps"])
     for r in rows:
         cells = [r["env"], label(r["algo"]), str(r["seeds"]), f"{r['env_steps']:,}",
                  _interval(r["final"], r["final_low"], r["final_high"]),
@@ -263,19 +266,19 @@ def table_markdown(rows: Sequence[dict[str, Any]], *, level: float = 0.95, k: in
             if r[f"{metric}_diff"] is not None:
                 text += f" p={p:.3g}" if p is not None and math.isfinite(p) else ""
                 text = f"**{text}**" if r[f"{metric}_significant"] else text
+                if len(ends[r["env"]]) > 1:  # unequal budgets in this env: say which one it compares at
+                    text += f" (at {r['compared_at']:,})"
             cells.append(text)
         lines.append("| " + " | ".join(cells) + " |")
     note = (f"\nMeans over seeds with {level:.0%} percentile-bootstrap intervals; final = mean of the last "
             f"{k} evaluations, or of the last tenth of them if that is fewer (at least the last one); AUC = trapezoid area under the return curve / its span of env "
             f"steps. Bold: the interval of {ref}'s difference excludes 0. p: Welch's t-test, two-sided, not "
             f"corrected for multiple comparisons.")
-    ends: dict[str, set[int]] = {}
-    for r in rows:
-        ends.setdefault(r["env"], set()).add(r["env_steps"])
     uneven = [env for env, steps in ends.items() if len(steps) > 1]
     if uneven:
-        note += (f" Runs in {', '.join(uneven)} end at different env steps (unfinished cells): their "
-                 f"differences compare unequal budgets.")
+        note += (f" Runs in {', '.join(uneven)} end at different env steps (unfinished cells): a difference "
+                 f"there compares the two runs at the shorter one's budget, named in brackets, from their "
+                 f"evaluations up to it.")
     if rows and min(r["seeds"] for r in rows) < _FEW_SEEDS:
         note += (f" With fewer than {_FEW_SEEDS} seeds the bootstrap intervals are far too narrow (few distinct "
                  f"resamples): read the p-values.")

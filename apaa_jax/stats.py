@@ -295,23 +295,37 @@ def summary_table(cells: Iterable[Any], *, reference: str = "apaa", k: int = 10,
     mean over seeds with its bootstrap interval, and — for algorithms other than ``reference`` in an
     env where the reference ran — the reference's difference from it (reference − algo), its
     interval, whether it is significant, and the Welch p-value. No correction for multiple tests.
+    Where the two runs end at different env steps (one unfinished), the difference compares both
+    at the shorter one's budget, their evaluations up to it (``compared_at``, the env steps of that
+    budget; the row's own final and AUC stay those of its whole run).
 
     ``cells`` are objects with ``env``, ``algo``, ``env_steps`` and ``eval_return`` [seeds, evals]
     (``apaa_jax.results.CellResult``), in the order the rows should come.
     """
     cells = list(cells)
-    scores = {(c.env, c.algo): dict(final=final_return(c.eval_return, k),
-                                    auc=normalised_auc(c.env_steps, c.eval_return)) for c in cells}
+    by_key = {(c.env, c.algo): c for c in cells}
+
+    def scores(c, budget=None):
+        steps, curves = np.asarray(c.env_steps), np.asarray(c.eval_return)
+        if budget is not None:
+            keep = steps <= budget
+            steps, curves = steps[keep], curves[..., keep]
+        return dict(final=final_return(curves, k), auc=normalised_auc(steps, curves))
+
     rows = []
     for c in cells:
         row: dict[str, Any] = dict(env=c.env, algo=c.algo, seeds=int(np.shape(c.eval_return)[0]),
                                    env_steps=int(c.env_steps[-1]), evaluations=len(c.env_steps))
-        ref = scores.get((c.env, reference)) if c.algo != reference else None
-        row["reference"] = reference if ref else None
-        for metric, values in scores[(c.env, c.algo)].items():
+        ref_cell = by_key.get((c.env, reference)) if c.algo != reference else None
+        row["reference"] = reference if ref_cell else None
+        budget = min(int(ref_cell.env_steps[-1]), row["env_steps"]) if ref_cell else None
+        row["compared_at"] = budget
+        own, ref = scores(c), (scores(ref_cell, budget) if ref_cell else None)
+        compared = scores(c, budget) if ref_cell else None
+        for metric, values in own.items():
             est = bootstrap_ci(values, level=level, n_boot=n_boot, rng=make_rng(seed, c.env, c.algo, metric))
             row.update({metric: est.mean, f"{metric}_low": est.low, f"{metric}_high": est.high})
-            cmp = (compare_means(ref[metric], values, level=level, n_boot=n_boot,
+            cmp = (compare_means(ref[metric], compared[metric], level=level, n_boot=n_boot,
                                  rng=make_rng(seed, c.env, reference, c.algo, metric)) if ref else None)
             row.update(_comparison_fields(metric, cmp))
         rows.append(row)

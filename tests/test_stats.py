@@ -6,7 +6,7 @@ import types
 import numpy as np
 import pytest
 
-from apaa_jax import stats
+from apaa_jax import plots, stats
 
 
 def student_t_sf_closed_form(t: float, df: int) -> float:
@@ -221,3 +221,17 @@ def test_moving_average_is_the_trailing_mean_of_present_values():
     np.testing.assert_allclose(stats.moving_average(curves[:1], 3), [[1.0, 1.5, 2.0, 3.0, 4.0]])
     with pytest.raises(ValueError, match="window"):
         stats.moving_average(curves, 0)
+
+
+def test_runs_of_unequal_budgets_are_compared_at_the_shorter_one():
+    # APAA's run goes on to 500 steps and jumps to 100 after 300; SAC stopped at 300: the difference
+    # must be the one at 300 (10 − 4 over the evaluations up to it), not APAA's later 100
+    apaa = cell("hopper", "apaa", 10)
+    apaa.eval_return[:, 3:] = 100.0
+    rows = stats.summary_table([apaa, cell("hopper", "sac", 4, evals=3)])
+    ref, sac = rows
+    assert ref["final"] == 100.0 and ref["compared_at"] is None  # its own row: its whole run
+    assert (sac["env_steps"], sac["compared_at"]) == (300, 300)
+    for metric in ("final", "auc"):
+        assert (sac[f"{metric}_diff"], sac[f"{metric}_diff_low"], sac[f"{metric}_diff_high"]) == (6.0, 6.0, 6.0)
+    assert "(at 300)" in plots.table_markdown(rows)
