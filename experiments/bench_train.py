@@ -35,9 +35,10 @@ Parts (run all by default, in one process, same card):
            each row), which moves loops and conds into CUDA graphs instead.
   overlap  APAA's ``fast`` loop, then the ``paper`` one, with selects for the conds (as ``conds``),
            then with each step's env step and updates independent (the updates learn from the
-           buffer before the step's transitions: replay one step behind), then with the env
-           step also on a second GPU stream (``compute_on("gpu_stream:1")``), which is what
-           lets the two run at once: up to the shorter of collection and learning per step.
+           buffer before the step's transitions: replay one step behind), and with
+           ``--overlap-stream`` with the env step also on a second GPU stream (``compute_on``,
+           ``gpu_stream:1``), which is what would let the two run at once: up to the shorter
+           of collection and learning per step. In jax 0.11.2 XLA aborts compiling that loop.
   startup  a fresh subprocess: seconds from its launch to the end of the first gradient
            update, fast settings with 8,192 warm-up steps (Brax SAC's min replay); twice,
            with an empty and then a filled persistent compilation cache (what the CLI uses).
@@ -178,14 +179,15 @@ def overlap_collection(trainer: Trainer, on_stream: bool = True) -> Trainer:
     which is what lets XLA run the two at once; a CPU ignores the annotation. Storing a step late
     rather than learning before storing keeps the buffer's writes in place (learning from the
     buffer that the same step then writes makes XLA copy it). Set before the first trace."""
-    from jax.experimental.compute_on import compute_on
+    from jax.experimental import compute_on as streams
 
     from apaa_jax import replay
 
     trainer = select_instead_of_conds(trainer)
     cfg, step = trainer.cfg, jax.jit(trainer.env.step)
     if on_stream:
-        step = compute_on("gpu_stream:1")(step)
+        on = getattr(streams, "compute_on2", streams.compute_on)  # jax >= 0.11: the function form took the name
+        step = on(step, compute_type="gpu_stream:1", out_memory_spaces=jax.memory.Space.Device)
     store = jax.vmap(replay.add, in_axes=(0, 0, None))
 
     def iteration(carry, _):
@@ -209,15 +211,18 @@ def overlap_collection(trainer: Trainer, on_stream: bool = True) -> Trainer:
     return trainer
 
 
-def part_overlap(env: str, fast_iterations: int, paper_iterations: int, names=("fast", "paper")):
+def part_overlap(env: str, fast_iterations: int, paper_iterations: int, names=("fast", "paper"),
+                 stream: bool = False):
     """APAA's fast loop, then the paper protocol, each with selects (the baseline: overlap needs no
-    cond in the step), with the env step and the updates made independent, and with the env step
-    also on a second GPU stream; one row as each ends. 256 warm-up steps in both settings, so the
-    overlapped updates never draw from an empty buffer."""
+    cond in the step), with the env step and the updates made independent, and (``stream``) with
+    the env step also on a second GPU stream; one row as each ends. 256 warm-up steps in both
+    settings, so the overlapped updates never draw from an empty buffer. The stream loop is opt-in:
+    with jax 0.11.2 on an H100 XLA aborts the process compiling it (BENCHMARKS §10)."""
     flags = os.environ.get("XLA_FLAGS", "")
     settings = _loop_settings(env, fast_iterations, paper_iterations, names, fast_warmup=256)
-    loops = {"selects": select_instead_of_conds, "overlap": lambda t: overlap_collection(t, on_stream=False),
-             "overlap_stream": overlap_collection}
+    loops = {"selects": select_instead_of_conds, "overlap": lambda t: overlap_collection(t, on_stream=False)}
+    if stream:
+        loops["overlap_stream"] = overlap_collection
     for setting, cfg in settings.items():
         for loop, make in loops.items():
             yield dict(part="overlap", env=env, algo=cfg.algo, setting=setting, loop=loop, xla_flags=flags,
@@ -374,6 +379,8 @@ def main():
     parser.add_argument("--fast-algos", nargs="+", default=["apaa", "sac"])
     parser.add_argument("--settings", nargs="+", default=["fast", "paper"],
                         help="conds, overlap: which loops (fast, paper)")
+    parser.add_argument("--overlap-stream", action="store_true",
+                        help="overlap: also the env step on a second GPU stream (aborts XLA in jax 0.11.2)")
     parser.add_argument("--cohort-algos", nargs="+", default=["apaa", "sac"])
     parser.add_argument("--seed-counts", type=int, nargs="+", default=[1, 10, 30, 60])
     parser.add_argument("--seeds-iterations", type=int, default=1000)
@@ -397,7 +404,8 @@ def main():
             "fast": lambda: (part_fast(args.env, args.fast_iterations, a) for a in args.fast_algos),
             "profile": lambda: (part_profile(args.env, args.fast_iterations, a, args.hlo_dir) for a in args.fast_algos),
             "conds": lambda: part_conds(args.env, args.fast_iterations, args.paper_iterations, args.settings),
-            "overlap": lambda: part_overlap(args.env, args.fast_iterations, args.paper_iterations, args.settings),
+            "overlap": lambda: part_overlap(args.env, args.fast_iterations, args.paper_iterations, args.settings,
+                                            args.overlap_stream),
             "cohort": lambda: part_cohort(args.env, args.paper_iterations, args.cohort_algos),
             "seeds": lambda: (part_seeds(args.env, args.seeds_iterations, n, args.devices) for n in args.seed_counts)}
     for part in [p for p in args.parts if p != "startup"]:
