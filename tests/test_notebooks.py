@@ -53,6 +53,7 @@ def kernel_spec_dir(tmp_path_factory) -> Path:
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda path: path.name)
 def test_notebooks_run_in_tiny_mode(path, kernel_spec_dir, tmp_path, monkeypatch):
     monkeypatch.setenv("APAA_NOTEBOOK_TINY", "1")
+    monkeypatch.setenv("TMPDIR", str(tmp_path))  # tiny mode's synthetic results folder goes there, not /tmp
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
     notebook = nbformat.read(path, as_version=4)
     manager = KernelManager(kernel_name="this-python",

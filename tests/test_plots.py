@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -112,7 +113,9 @@ def test_export_run_stamps_versions_and_commit(tmp_path):
     assert back.config["agent"]["hidden_sizes"] == [32, 32]
 
 
-def test_find_results_follows_the_environment(tmp_path):
+def test_find_results_follows_the_environment(tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))  # tiny mode's folder goes there
+    (tmp_path / "tmp").mkdir()
     assert results.find_results({"APAA_RESULTS": str(tmp_path)}) == tmp_path
     tiny = results.find_results({"APAA_NOTEBOOK_TINY": "1"})
     cells = results.load_results(tiny)
