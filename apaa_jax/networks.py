@@ -11,7 +11,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-__all__ = ["MLP", "EnsembleTrunk", "Critic", "TwinCritic", "GaussianPolicy", "APAAActor", "DeterministicPolicy"]
+__all__ = ["MLP", "EnsembleTrunk", "EnsembleHead", "Critic", "TwinCritic", "GaussianPolicy", "APAAActor", "DeterministicPolicy"]
 
 
 class MLP(nn.Module):
@@ -88,18 +88,35 @@ class TwinCritic(nn.Module):
     def __call__(self, obs: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
         x = jnp.concatenate([obs, action], axis=-1)
         h = EnsembleTrunk(self.hidden_sizes, 2, self.layer_norm)(x)
-        kernel = self.param("head_kernel", nn.initializers.lecun_normal(batch_axis=(0,)), (2, h.shape[-1], 1))
-        bias = self.param("head_bias", nn.initializers.zeros, (2, 1))
-        q = jnp.einsum("m...i,mio->m...o", h, kernel)[..., 0] + bias.reshape((2,) + (1,) * (h.ndim - 2))
-        return q[0], q[1]
+        q1, q2 = EnsembleHead(2, 1, name="heads")(h)[..., 0]
+        return q1, q2
 
 
-def _gaussian_heads(h_mean, h_scale, action_size, min_scale, squash):
-    mean = nn.Dense(action_size, name="mean_head")(h_mean)
+class EnsembleHead(nn.Module):
+    """``num_members`` linear layers, member m applied to slice m of its input, as one batched
+    matmul: [num_members, ..., in] → [num_members, ..., out_size]. The output layers of an
+    ``EnsembleTrunk``: one device operation (and one for its gradient) instead of one per member.
+    """
+
+    num_members: int
+    out_size: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        kernel = self.param("kernel", nn.initializers.lecun_normal(batch_axis=(0,)),
+                            (self.num_members, x.shape[-1], self.out_size))
+        bias = self.param("bias", nn.initializers.zeros, (self.num_members, self.out_size))
+        return jnp.einsum("m...i,mio->m...o", x, kernel) + bias.reshape(
+            (self.num_members,) + (1,) * (x.ndim - 2) + (self.out_size,))
+
+
+def _gaussian_heads(h, action_size, min_scale, squash):
+    """Mean and scale of the Gaussian policy from the hidden features h [2, ..., H] of its mean
+    (member 0) and scale (member 1) MLPs: tanh mean (linear if ``squash``), softplus scale + floor."""
+    mean, scale = EnsembleHead(2, action_size, name="mean_scale_heads")(h)
     if not squash:
         mean = jnp.tanh(mean)
-    scale = nn.softplus(nn.Dense(action_size, name="scale_head")(h_scale)) + min_scale
-    return mean, scale
+    return mean, nn.softplus(scale) + min_scale
 
 
 class GaussianPolicy(nn.Module):
@@ -118,7 +135,7 @@ class GaussianPolicy(nn.Module):
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
         h = EnsembleTrunk(self.hidden_sizes, 2)(obs)
-        return _gaussian_heads(h[0], h[1], self.action_size, self.min_scale, self.squash)
+        return _gaussian_heads(h, self.action_size, self.min_scale, self.squash)
 
 
 class APAAActor(nn.Module):
@@ -137,9 +154,8 @@ class APAAActor(nn.Module):
     @nn.compact
     def __call__(self, obs: jax.Array):
         h = EnsembleTrunk(self.hidden_sizes, 4)(obs)
-        mean, scale = _gaussian_heads(h[0], h[1], self.action_size, self.min_scale, self.squash)
-        lam = nn.sigmoid(nn.Dense(1, name="lam_head")(h[2])[..., 0])
-        gate = nn.sigmoid(nn.Dense(1, name="gate_head")(h[3])[..., 0])
+        mean, scale = _gaussian_heads(h[:2], self.action_size, self.min_scale, self.squash)
+        lam, gate = nn.sigmoid(EnsembleHead(2, 1, name="lam_gate_heads")(h[2:])[..., 0])
         return mean, scale, lam, gate
 
 

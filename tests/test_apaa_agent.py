@@ -9,6 +9,7 @@ import pytest
 
 from apaa_jax.agents import apaa
 from apaa_jax.config import AgentConfig
+from apaa_jax.networks import APAAActor
 from apaa_jax.testing import random_transitions
 
 OBS, ACT, B = 5, 2, 32
@@ -42,9 +43,33 @@ def test_update_changes_critics_and_every_actor_head(one_update):
         assert any_differs(member(old.critic_params, m), member(new.critic_params, m)), m
     for m in range(4):  # policy mean, policy scale, Λ, Γ
         assert any_differs(member(old.actor_params, m), member(new.actor_params, m)), m
-    for head in ("mean_head", "scale_head", "lam_head", "gate_head"):
-        assert any_differs(old.actor_params["params"][head], new.actor_params["params"][head]), head
+    heads = lambda params, name, m: jax.tree.map(lambda x: x[m], params["params"][name])  # noqa: E731
+    for name, m in (("mean_scale_heads", 0), ("mean_scale_heads", 1), ("lam_gate_heads", 0), ("lam_gate_heads", 1)):
+        assert any_differs(heads(old.actor_params, name, m), heads(new.actor_params, name, m)), (name, m)
     assert int(new.steps) == 1
+
+
+def test_the_actor_is_four_separate_mlps_on_s():
+    """Each output of the actor's 4-member ensemble is its own ReLU MLP on s (SPEC §1): member m of
+    every trunk layer, then its head (member j of a 2-member ``EnsembleHead``), recomputed here
+    with plain matmuls; a wiring error (a member fed another's features) fails it."""
+    actor = APAAActor((8, 8), 3, min_scale=1e-4, squash=False)
+    obs = jax.random.normal(jax.random.PRNGKey(1), (5, 4))
+    params = actor.init(jax.random.PRNGKey(2), obs)["params"]
+    trunk = params["EnsembleTrunk_0"]
+
+    def mlp(m, head, j):
+        x = obs
+        for i in range(2):
+            x = jax.nn.relu(x @ trunk[f"kernel_{i}"][m] + trunk[f"bias_{i}"][m])
+        return x @ params[head]["kernel"][j] + params[head]["bias"][j]
+
+    mean, scale, lam, gate = actor.apply({"params": params}, obs)
+    close = lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)  # noqa: E731
+    close(mean, jnp.tanh(mlp(0, "mean_scale_heads", 0)))
+    close(scale, jax.nn.softplus(mlp(1, "mean_scale_heads", 1)) + 1e-4)
+    close(lam, jax.nn.sigmoid(mlp(2, "lam_gate_heads", 0)[:, 0]))
+    close(gate, jax.nn.sigmoid(mlp(3, "lam_gate_heads", 1)[:, 0]))
 
 
 def test_every_leaf_and_metric_is_finite(one_update):

@@ -238,9 +238,9 @@ def test_sac_actor_gradient_composes_the_losses():
 def _sac_t_log_alpha_step(scale_bias):
     """One SAC-t iteration from a policy whose scale is softplus(``scale_bias``) + min_scale everywhere."""
     state = init("sac_t")
-    head = state.actor_params["params"]["scale_head"]
-    head = dict(kernel=jnp.zeros_like(head["kernel"]), bias=jnp.full_like(head["bias"], scale_bias))
-    state = state.replace(actor_params={"params": {**state.actor_params["params"], "scale_head": head}})
+    heads = state.actor_params["params"]["mean_scale_heads"]  # member 1 is the scale head
+    heads = dict(kernel=heads["kernel"].at[1].set(0.0), bias=heads["bias"].at[1].set(scale_bias))
+    state = state.replace(actor_params={"params": {**state.actor_params["params"], "mean_scale_heads": heads}})
     new, metrics = update("sac_t", state)
     np.testing.assert_allclose(metrics["alpha"], CFG.alpha, rtol=1e-6)  # the α this iteration used: the initial one
     entropy = -float(metrics["logp"])  # the one-sample entropy estimate the temperature step sees
