@@ -31,6 +31,17 @@ class MLP(nn.Module):
         return nn.Dense(self.out_size)(x)
 
 
+def _members_linear(module: nn.Module, x: jax.Array, num_members: int, out_size: int, kernel_name: str,
+                    bias_name: str, shared_input: bool = False) -> jax.Array:
+    """``num_members`` linear layers as one batched matmul, their parameters ``module``'s
+    [num_members, in, out_size] kernel and [num_members, out_size] bias: member m maps slice m of
+    x [num_members, ..., in], or with ``shared_input`` all of x [..., in], to [num_members, ..., out_size]."""
+    kernel = module.param(kernel_name, nn.initializers.lecun_normal(batch_axis=(0,)), (num_members, x.shape[-1], out_size))
+    y = jnp.einsum("...i,mio->m...o" if shared_input else "m...i,mio->m...o", x, kernel)
+    bias = module.param(bias_name, nn.initializers.zeros, (num_members, out_size))
+    return y + bias.reshape((num_members,) + (1,) * (y.ndim - 2) + (out_size,))
+
+
 class EnsembleTrunk(nn.Module):
     """``num_members`` independent ReLU MLPs (no output layer) on one input, run as one batched
     computation: each layer is a single batched matmul instead of ``num_members`` small ones,
@@ -44,16 +55,7 @@ class EnsembleTrunk(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for i, size in enumerate(self.hidden_sizes):
-            if i == 0:
-                kernel = self.param("kernel_0", nn.initializers.lecun_normal(batch_axis=(0,)),
-                                    (self.num_members, x.shape[-1], size))
-                x = jnp.einsum("...i,mio->m...o", x, kernel)
-            else:
-                kernel = self.param(f"kernel_{i}", nn.initializers.lecun_normal(batch_axis=(0,)),
-                                    (self.num_members, x.shape[-1], size))
-                x = jnp.einsum("m...i,mio->m...o", x, kernel)
-            bias = self.param(f"bias_{i}", nn.initializers.zeros, (self.num_members, size))
-            x = x + bias.reshape((self.num_members,) + (1,) * (x.ndim - 2) + (size,))
+            x = _members_linear(self, x, self.num_members, size, f"kernel_{i}", f"bias_{i}", shared_input=i == 0)
             if self.layer_norm:  # per-member scale and offset, as separate LayerNorms would have
                 x = nn.LayerNorm(use_bias=False, use_scale=False)(x)
                 shape = (self.num_members,) + (1,) * (x.ndim - 2) + (size,)
@@ -103,11 +105,7 @@ class EnsembleHead(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        kernel = self.param("kernel", nn.initializers.lecun_normal(batch_axis=(0,)),
-                            (self.num_members, x.shape[-1], self.out_size))
-        bias = self.param("bias", nn.initializers.zeros, (self.num_members, self.out_size))
-        return jnp.einsum("m...i,mio->m...o", x, kernel) + bias.reshape(
-            (self.num_members,) + (1,) * (x.ndim - 2) + (self.out_size,))
+        return _members_linear(self, x, self.num_members, self.out_size, "kernel", "bias")
 
 
 def _gaussian_heads(h, action_size, min_scale, squash):

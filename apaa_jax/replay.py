@@ -60,11 +60,13 @@ def add(buffer: ReplayBuffer, batch: Transition, where: jax.Array | bool = True)
     if n > capacity:
         raise ValueError(f"cannot add {n} transitions to a buffer of capacity {capacity}")
     slots = (buffer.insert_index + jnp.arange(n, dtype=jnp.int32)) % capacity
-    if where is True:
-        data = jax.tree.map(lambda store, x: store.at[slots].set(x.astype(store.dtype)), buffer.data, batch)
-    else:
-        data = jax.tree.map(lambda store, x: store.at[slots].set(jnp.where(where, x.astype(store.dtype), store[slots])),
-                            buffer.data, batch)
+
+    def write(store, x):
+        x = x.astype(store.dtype)
+        return store.at[slots].set(x if where is True else jnp.where(where, x, store[slots]))
+
+    data = jax.tree.map(write, buffer.data, batch)
+    if where is not True:
         n = jnp.where(where, n, 0)
     return ReplayBuffer(
         data=data,
