@@ -25,7 +25,10 @@ limit and the rest may get none: to advance every cell in one invocation, give `
 number of cells.
 ``--parallel K`` trains up to K cells at once in worker processes (this script with ``--only``),
 each given 1/K of the device memory (``XLA_PYTHON_CLIENT_MEM_FRACTION``), each logging to
-``RUNS_ROOT/NAME/logs/<env>-<algo>.log``.
+``RUNS_ROOT/NAME/logs/<env>-<algo>.log``. On a host with several GPUs, ``--gpus 0,1,2,3`` pins
+the workers to those GPUs round robin, each worker seeing only its own (``CUDA_VISIBLE_DEVICES``)
+and sharing it with the ceil(K / #GPUs) workers on it; without it every worker sees every GPU
+and spreads its seeds over all of them (``devices``), which needs a multiple of their number.
 ``--cohort`` trains the unfinished cells of each env together in one program
 (``apaa_jax.loop.train_cohort``): their envs take one vectorised step per iteration and each cell
 its own updates, so at 1 env per seed, where the MJX step is most of an iteration, a cell costs
@@ -68,6 +71,13 @@ def _names(text: str) -> list[str]:
     return list(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
 
 
+def _gpu_ids(text: str) -> list[int]:
+    ids = _names(text)
+    if not ids or not all(i.isdigit() for i in ids):
+        raise argparse.ArgumentTypeError(f"comma-separated GPU ids (0, 1, ...) are needed; got {text!r}")
+    return [int(i) for i in ids]
+
+
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p = OneLineParser(prog="run_grid.py", description=__doc__.split("\n\n")[0],
                       formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -83,6 +93,8 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                    help="wall-clock budget of this invocation; cells stop at a checkpoint (rerun to continue)")
     p.add_argument("--parallel", type=int, default=1, metavar="K", help="cells trained at once (subprocesses)")
+    p.add_argument("--gpus", type=_gpu_ids, default=None, metavar="IDS",
+                   help="comma-separated GPU ids: pin the --parallel workers to them, round robin, one GPU each")
     p.add_argument("--runs-root", type=Path, default=Path("runs/grid"))
     p.add_argument("--results-root", type=Path, default=Path("results"))
     p.add_argument("--only", action="append", default=[], metavar="ENV:ALGO",
@@ -97,6 +109,14 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         p.error(f"--parallel: must be at least 1; got {args.parallel}")
     if args.cohort and args.parallel > 1:
         p.error(f"--cohort: trains on one device in this process; use it with --parallel 1 (got {args.parallel})")
+    if args.gpus is not None and (args.cohort or args.parallel < 2):
+        p.error("--gpus: pins the --parallel workers to GPUs; use it with --parallel 2 or more and without --cohort")
+    if args.gpus is not None and any(s.split("=", 1)[0].strip() == "devices" for s in args.sets):
+        p.error("--gpus: each worker sees one GPU; drop --set devices=...")
+    visible = _visible_gpus(os.environ)
+    if args.gpus is not None and visible is not None and max(args.gpus) >= len(visible):
+        p.error(f"--gpus: CUDA_VISIBLE_DEVICES={','.join(visible)} makes ids 0 to {len(visible) - 1} visible; "
+                f"got {','.join(map(str, args.gpus))}")
     if args.time_limit is not None and args.time_limit <= 0:
         p.error(f"--time-limit: must be positive; got {args.time_limit}")
     if not args.name or "/" in args.name or args.name.startswith("."):
@@ -303,16 +323,38 @@ def _tail(path: Path, lines: int = 3) -> str:
     return " | ".join(text[-lines:])
 
 
+def _visible_gpus(environ: dict[str, str]) -> list[str] | None:
+    """The entries of ``CUDA_VISIBLE_DEVICES`` (what GPU id i means to a process), None if it is unset."""
+    text = environ.get("CUDA_VISIBLE_DEVICES")
+    return None if text is None else [d.strip() for d in text.split(",") if d.strip()]
+
+
+def worker_environment(environ: dict[str, str], parallel: int, gpus: Sequence[int] | None,
+                       slot: int) -> dict[str, str]:
+    """The environment of the worker in ``slot`` (0 .. parallel−1): its share of the device memory
+    (``XLA_PYTHON_CLIENT_MEM_FRACTION``: the parent's, 0.75 by default, over the workers that share
+    a GPU) and, with ``gpus``, the one GPU it sees (``gpus[slot % len(gpus)]``, an id as this process
+    numbers its GPUs, i.e. within its ``CUDA_VISIBLE_DEVICES`` if set)."""
+    sharing = parallel if not gpus else -(-parallel // len(gpus))
+    share = float(environ.get("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.75")) / sharing
+    env = {**environ, "XLA_PYTHON_CLIENT_MEM_FRACTION": f"{share:.3f}"}
+    if gpus:
+        gpu = gpus[slot % len(gpus)]
+        visible = _visible_gpus(environ)
+        env["CUDA_VISIBLE_DEVICES"] = visible[gpu] if visible is not None else str(gpu)
+    return env
+
+
 def run_workers(cells: Sequence[Cell], args: argparse.Namespace, deadline: float | None) -> dict[str, str]:
-    """Up to ``args.parallel`` cells at once, each in a worker process (this script with ``--only``)."""
-    share = float(os.environ.get("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.75")) / args.parallel
-    env = {**os.environ, "XLA_PYTHON_CLIENT_MEM_FRACTION": f"{share:.3f}"}
+    """Up to ``args.parallel`` cells at once, each in a worker process (this script with ``--only``);
+    a finished worker's slot (and GPU, with ``--gpus``) goes to the next cell."""
     logs = args.runs_root / args.name / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     statuses: dict[str, str] = {}
     pending = [c for c in cells if cell_state(c) != "done" or _results_stale(c)]
     statuses.update({c.name: "done" for c in cells if c not in pending})
-    running: dict[subprocess.Popen, tuple[Cell, Path]] = {}
+    running: dict[subprocess.Popen, tuple[Cell, Path, int]] = {}
+    free_slots = list(range(args.parallel))
     try:
         while pending or running:
             while pending and len(running) < args.parallel:
@@ -321,15 +363,18 @@ def run_workers(cells: Sequence[Cell], args: argparse.Namespace, deadline: float
                     statuses.update({c.name: "not started (time limit)" for c in pending})
                     pending = []
                     break
-                cell = pending.pop(0)
+                cell, slot = pending.pop(0), free_slots.pop(0)
                 log = logs / f"{cell.name}.log"
+                env = worker_environment(dict(os.environ), args.parallel, args.gpus, slot)
                 with log.open("a") as fh:
                     proc = subprocess.Popen(_worker_command(args, cell, deadline), env=env, stdout=fh,
                                             stderr=subprocess.STDOUT)
-                running[proc] = (cell, log)
-                print(f"[{cell.name}] worker {proc.pid} started, log {log}", flush=True)
+                running[proc] = (cell, log, slot)
+                where = f" on GPU {env['CUDA_VISIBLE_DEVICES']}" if args.gpus else ""
+                print(f"[{cell.name}] worker {proc.pid} started{where}, log {log}", flush=True)
             for proc in [p for p in running if p.poll() is not None]:
-                cell, log = running.pop(proc)
+                cell, log, slot = running.pop(proc)
+                free_slots = sorted([*free_slots, slot])
                 status = _RC_STATUS.get(proc.returncode, f"failed (exit code {proc.returncode})")
                 if status != "done" and status != "unfinished":
                     status += f": {_tail(log)}"
@@ -396,7 +441,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.only:
         _write_grid_json(args, cells)
     try:
-        if args.parallel > 1 and len(cells) > 1:
+        if args.parallel > 1 and (len(cells) > 1 or args.gpus):
             statuses = run_workers(cells, args, deadline)
         else:
             statuses = run_here(cells, deadline, args.name, cohort=args.cohort)

@@ -200,6 +200,9 @@ def test_changed_config_is_refused_and_nothing_changes(reference, capsys):
     (["--parallel", "0"], "--parallel: must be at least 1"),
     (["--time-limit", "-5"], "--time-limit: must be positive"),
     (["--cohort", "--parallel", "2"], "--cohort: trains on one device in this process; use it with --parallel 1"),
+    (["--gpus", "0,x", "--parallel", "2"], "argument --gpus: comma-separated GPU ids (0, 1, ...) are needed; got '0,x'"),
+    (["--gpus", "0,1"], "--gpus: pins the --parallel workers to GPUs; use it with --parallel 2 or more"),
+    (["--gpus", "0,1", "--parallel", "2", "--set", "devices=0"], "--gpus: each worker sees one GPU; drop --set devices"),
 ])
 def test_bad_input_exits_2_with_one_line(extra, message, tmp_path, capsys):
     try:
@@ -209,6 +212,60 @@ def test_bad_input_exits_2_with_one_line(extra, message, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.startswith("error: ") and "\n" not in err and message in err, err
     assert not any(tmp_path.iterdir())
+
+
+def test_gpus_outside_the_visible_ones_are_refused(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "4,6")
+    with pytest.raises(SystemExit) as exit:
+        run_grid.main([*ARGS, *roots(tmp_path), "--parallel", "2", "--gpus", "1,2"])
+    err = capsys.readouterr().err.strip()
+    assert exit.value.code == 2 and "--gpus: CUDA_VISIBLE_DEVICES=4,6 makes ids 0 to 1 visible; got 1,2" in err, err
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("environ, parallel, gpus, slot, fraction, visible", [
+    ({}, 4, None, 3, "0.188", None),  # 0.75 / 4 workers, all on every GPU
+    ({"XLA_PYTHON_CLIENT_MEM_FRACTION": "0.5"}, 2, None, 0, "0.250", None),
+    ({}, 4, [0, 1], 3, "0.375", "1"),  # two workers per GPU; slot 3 -> gpus[1]
+    ({}, 3, [2, 5], 2, "0.375", "2"),  # ceil(3 / 2) = 2 share a GPU
+    ({"CUDA_VISIBLE_DEVICES": "4,6"}, 2, [1, 0], 0, "0.750", "6"),  # an id counts within CUDA_VISIBLE_DEVICES
+])
+def test_worker_environment_splits_memory_and_pins_one_gpu(environ, parallel, gpus, slot, fraction, visible):
+    env = run_grid.worker_environment(environ, parallel, gpus, slot)
+    assert env["XLA_PYTHON_CLIENT_MEM_FRACTION"] == fraction
+    assert env.get("CUDA_VISIBLE_DEVICES") == visible
+    set_here = ("XLA_PYTHON_CLIENT_MEM_FRACTION", "CUDA_VISIBLE_DEVICES")
+    assert {k: v for k, v in env.items() if k not in set_here} == {k: v for k, v in environ.items() if k not in set_here}
+    assert "CUDA_VISIBLE_DEVICES" in env or "CUDA_VISIBLE_DEVICES" not in environ  # never dropped
+
+
+def test_a_finished_workers_gpu_goes_to_the_next_cell(tmp_path, monkeypatch, capsys):
+    """Three cells, two workers on GPUs 0 and 1: the second cell ends first, so the third takes GPU 1."""
+    polls_until_done = {"apaa": 3, "ddpg": 1, "sac": 1}
+    started = []
+
+    class FakeWorker:
+        def __init__(self, cmd, env, stdout, stderr):
+            self.algo = cmd[cmd.index("--only") + 1].split(":")[1]
+            self.pid, self.returncode, self.polls = len(started), None, 0
+            started.append((self.algo, env["CUDA_VISIBLE_DEVICES"], env["XLA_PYTHON_CLIENT_MEM_FRACTION"]))
+
+        def poll(self):
+            self.polls += 1
+            if self.polls >= polls_until_done[self.algo]:
+                self.returncode = 0
+            return self.returncode
+
+    monkeypatch.setattr(run_grid.subprocess, "Popen", FakeWorker)
+    monkeypatch.setattr(run_grid.time, "sleep", lambda s: None)
+    monkeypatch.delenv("CUDA_VISIBLE_DEVICES", raising=False)
+    monkeypatch.delenv("XLA_PYTHON_CLIENT_MEM_FRACTION", raising=False)
+    args = run_grid.parse_args([*ARGS, "--algos", "apaa,ddpg,sac", *roots(tmp_path), "--parallel", "2", "--gpus", "0,1"])
+    statuses = run_grid.run_workers(run_grid.plan(args), args, deadline=None)
+    assert started == [("apaa", "0", "0.750"), ("ddpg", "1", "0.750"), ("sac", "1", "0.750")]
+    assert statuses == {"pendulum-apaa": "done", "pendulum-ddpg": "done", "pendulum-sac": "done"}
+    out = capsys.readouterr().out
+    assert "[pendulum-sac] worker 2 started on GPU 1" in out, out
 
 
 def test_plot_regenerates_figures_and_table_from_the_grid_results(env, reference, tmp_path):
