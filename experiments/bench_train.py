@@ -39,6 +39,9 @@ Parts (run all by default, in one process, same card):
            ``--overlap-stream`` with the env step also on a second GPU stream (``compute_on``,
            ``gpu_stream:1``), which is what would let the two run at once: up to the shorter
            of collection and learning per step. In jax 0.11.2 XLA aborts compiling that loop.
+  trace    a fresh subprocess: the host-side seconds of a launch that no compile cache removes
+           (build the task and the trainer, trace and lower init, an epoch and an evaluation;
+           nothing compiled), fast settings. Runs on a CPU as on a GPU.
   startup  a fresh subprocess: seconds from its launch to the end of the first gradient
            update, fast settings with 8,192 warm-up steps (Brax SAC's min replay); twice,
            with an empty and then a filled persistent compilation cache (what the CLI uses).
@@ -361,6 +364,33 @@ def startup_child(env: str, launched: float) -> None:
     print(json.dumps(dict(part="startup", env=env, launch_to_first_update_s=time.time() - launched, **phases)))
 
 
+def trace_child(env: str) -> None:
+    """Host-side seconds of a launch that no compile cache removes: building the task and the
+    trainer (which traces the state's shapes), then tracing and lowering init, an epoch and an
+    evaluation to XLA's input, compiling nothing. Run in a fresh process (``part_trace``), since
+    JAX keeps traces for the rest of a process."""
+    phases = {}
+    t = time.time()
+    cfg = fast_config(env, iterations=8192 // 128)
+    trainer = Trainer(cfg)
+    phases["build_env_and_trainer_s"] = time.time() - t
+    for name, lower in (("init", lambda: trainer.init.lower()),
+                        ("epoch", lambda: trainer.run_epoch.lower(trainer.abstract_state)),
+                        ("evaluate", lambda: trainer.evaluate.lower(trainer.abstract_state.agent,
+                                                                    trainer.abstract_state.key))):
+        t = time.time()
+        lower()
+        phases[f"lower_{name}_s"] = time.time() - t
+    print(json.dumps(dict(part="trace", env=env, total_s=sum(phases.values()), **phases)))
+
+
+def part_trace(env: str) -> dict:
+    """``trace_child`` in a fresh process; the row it prints."""
+    out = subprocess.run([sys.executable, __file__, "--trace-child", "--env", env],
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def part_startup(env: str, cache_dir: str, cache: str) -> dict:
     """One launch in a fresh process; ``cache`` labels the state of ``cache_dir`` (empty or filled)."""
     child_env = {**os.environ, "APAA_JAX_CACHE_DIR": cache_dir}
@@ -386,11 +416,15 @@ def main():
     parser.add_argument("--seeds-iterations", type=int, default=1000)
     parser.add_argument("--devices", default="", help="device ids for the seeds part (default: all visible)")
     parser.add_argument("--startup-child", type=float, default=0.0, help=argparse.SUPPRESS)
+    parser.add_argument("--trace-child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--hlo-dir", default="", help="profile: write each compiled update's HLO text here")
     parser.add_argument("--out", default="")
     args = parser.parse_args()
     if args.startup_child:
         startup_child(args.env, args.startup_child)
+        return
+    if args.trace_child:
+        trace_child(args.env)
         return
     rows = []
     if "startup" in args.parts:  # first, before this process takes the GPU
@@ -407,6 +441,7 @@ def main():
             "overlap": lambda: part_overlap(args.env, args.fast_iterations, args.paper_iterations, args.settings,
                                             args.overlap_stream),
             "cohort": lambda: part_cohort(args.env, args.paper_iterations, args.cohort_algos),
+            "trace": lambda: [part_trace(args.env)],
             "seeds": lambda: (part_seeds(args.env, args.seeds_iterations, n, args.devices) for n in args.seed_counts)}
     for part in [p for p in args.parts if p != "startup"]:
         if part not in jobs:

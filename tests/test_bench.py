@@ -111,3 +111,11 @@ def test_the_overlapped_loop_learns_from_the_steps_before_and_stores_every_trans
         assert jnp.allclose(a, b, rtol=1e-5, atol=1e-6), (a, b)
     late = jnp.mean(jnp.stack(losses[cfg.iterations_per_epoch:]), axis=0)
     assert jnp.allclose(summary["critic_loss"], late, rtol=1e-5)
+
+
+def test_the_trace_part_times_each_host_side_phase_in_a_fresh_process(bench):
+    row = bench.part_trace("pendulum")
+    phases = {k: v for k, v in row.items() if k.endswith("_s") and k != "total_s"}
+    assert set(phases) == {"build_env_and_trainer_s", "lower_init_s", "lower_epoch_s", "lower_evaluate_s"}
+    assert all(v > 0 for v in phases.values())
+    assert row["total_s"] == pytest.approx(sum(phases.values()))
