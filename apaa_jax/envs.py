@@ -165,7 +165,8 @@ class VectorEnv:
         # One env's reset and step as jitted functions: JAX then traces each once, at one env's
         # shapes, and every program that vmaps them (init, the epoch's auto-reset, evaluation)
         # reuses that trace; tracing MJX's forward dynamics is seconds of Python each time.
-        # XLA inlines the nested calls, so the compiled programs are the same.
+        # XLA inlines the nested calls: the compiled programs are the same up to a fusion or copy
+        # here and there (pendulum's epoch launches 42 device operations either way, on a CPU).
         self._reset_one = jax.jit(env.reset)
         self._step_one = jax.jit(env.step)
         # Brax's ``observation_size`` runs a reset eagerly, op by op (about a minute for an MJX
