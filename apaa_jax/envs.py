@@ -162,16 +162,9 @@ class VectorEnv:
         self.env = env
         self.name = name
         self.episode_length = int(episode_length)
-        # One env's reset and step as jitted functions: JAX then traces each once, at one env's
-        # shapes, and every program that vmaps them (init, the epoch's auto-reset, evaluation)
-        # reuses that trace; tracing MJX's forward dynamics is seconds of Python each time.
-        # XLA inlines the nested calls: the compiled programs are the same up to a fusion or copy
-        # here and there (pendulum's epoch launches 42 device operations either way, on a CPU).
-        self._reset_one = jax.jit(env.reset)
-        self._step_one = jax.jit(env.step)
         # Brax's ``observation_size`` runs a reset eagerly, op by op (about a minute for an MJX
         # task on a CPU); the shape of a traced reset gives the same number in seconds.
-        obs = jax.eval_shape(self._reset_one, jax.random.PRNGKey(0)).obs
+        obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs
         self.obs_size = int(obs.shape[-1])
         self.action_size = int(env.action_size)
 
@@ -181,7 +174,7 @@ class VectorEnv:
 
         def one(key):
             k_reset, k_carry = jax.random.split(key)
-            sim = _strong(self._reset_one(k_reset))
+            sim = _strong(self.env.reset(k_reset))
             return EnvState(sim, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32), k_carry)
 
         return _vmap_n(one, batch_ndim)(keys)
@@ -194,7 +187,7 @@ class VectorEnv:
         as they ended (evaluation masks them out and so compiles no reset).
         """
         batch_ndim = action.ndim - 1
-        sim = _vmap_n(self._step_one, batch_ndim)(state.sim, action)
+        sim = _vmap_n(self.env.step, batch_ndim)(state.sim, action)
         sim = _cast_like(sim, state.sim)
         time = state.time + 1
         terminal = sim.done > 0.5

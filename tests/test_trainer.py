@@ -187,35 +187,3 @@ def test_learning_is_the_updates_one_after_the_other_each_on_its_own_normalised_
     for got, want in zip(jax.tree.leaves(agent.actor_params), jax.tree.leaves(expected.actor_params)):
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(metrics["critic_loss"], np.mean(losses, axis=0), rtol=1e-5)
-
-
-class CountsTraces(envs_module.Pendulum):
-    """Pendulum whose reset and step count how often JAX traces them (Python runs only then)."""
-
-    def __init__(self):
-        super().__init__()
-        self.traces = {"reset": 0, "step": 0}
-
-    def reset(self, key):
-        self.traces["reset"] += 1
-        return super().reset(key)
-
-    def step(self, state, action):
-        self.traces["step"] += 1
-        return super().step(state, action)
-
-
-def test_the_tasks_reset_and_step_are_traced_at_most_twice_for_all_of_a_trainers_programs():
-    """Tracing an MJX task's reset or step is seconds of Python. ``VectorEnv`` vmaps one jitted
-    reset and step, so the observation-size probe, the state's shapes, init, the epoch's auto-reset
-    and evaluation share their traces: one per kind of input (with or without the seed mesh's
-    sharding in its type), where each program used to trace its own (reset five times)."""
-    task = CountsTraces()
-    trainer = Trainer(build_config(dict(TINY, eval_every=10)), envs_module.VectorEnv(task, 200, "pendulum"))
-    state = trainer.init()
-    trainer.run_epoch.lower(state)
-    trainer.evaluate.lower(state.agent, trainer.abstract_state.key)
-    assert task.traces["reset"] <= 2 and task.traces["step"] <= 2, task.traces
-    traced = dict(task.traces)
-    trainer.run_epoch.lower(state)  # a second epoch program of the same types reuses them all
-    assert task.traces == traced
