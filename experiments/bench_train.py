@@ -384,20 +384,24 @@ def trace_child(env: str) -> None:
     print(json.dumps(dict(part="trace", env=env, total_s=sum(phases.values()), **phases)))
 
 
+def _child_row(args: list[str], child_env: dict | None = None) -> dict:
+    """This script run in a fresh process with ``args``; the JSON row it prints last."""
+    out = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True, check=True,
+                         env=child_env)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def part_trace(env: str) -> dict:
     """``trace_child`` in a fresh process; the row it prints."""
-    out = subprocess.run([sys.executable, __file__, "--trace-child", "--env", env],
-                         capture_output=True, text=True, check=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return _child_row(["--trace-child", "--env", env])
 
 
 def part_startup(env: str, cache_dir: str, cache: str) -> dict:
     """One launch in a fresh process; ``cache`` labels the state of ``cache_dir`` (empty or filled)."""
     child_env = {**os.environ, "APAA_JAX_CACHE_DIR": cache_dir}
     child_env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    out = subprocess.run([sys.executable, __file__, "--startup-child", str(time.time()), "--env", env],
-                         capture_output=True, text=True, check=True, env=child_env)
-    return dict(json.loads(out.stdout.strip().splitlines()[-1]), compile_cache=cache)
+    row = _child_row(["--startup-child", str(time.time()), "--env", env], child_env)
+    return dict(row, compile_cache=cache)
 
 
 def main():
