@@ -22,6 +22,7 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 
+from apaa_jax import sharding
 from apaa_jax.config import ConfigError, TrainConfig
 from apaa_jax.envs import make_env
 from apaa_jax.trainer import Trainer, TrainerState
@@ -59,8 +60,14 @@ class Cohort:
         self.members = [Trainer(cfg, env=self.env) for cfg in cfgs]
         self.iterations = cfgs[0].iterations_per_epoch
         self.trace_counts = {"run_epoch": 0}
-        self.init = jax.jit(lambda: tuple(m._init() for m in self.members))
-        self.run_epoch = jax.jit(self._run_epoch, donate_argnums=0)
+        shardings = tuple(m.state_sharding for m in self.members)  # as each member's own programs place them
+        self.init = jax.jit(self._init_all, out_shardings=shardings)
+        self.run_epoch = jax.jit(self._run_epoch, donate_argnums=0, in_shardings=(shardings,),
+                                 out_shardings=(shardings, sharding.replicated(self.members[0].mesh)))
+
+    def _init_all(self) -> tuple[TrainerState, ...]:
+        """Every member's fresh state (``init``, jitted)."""
+        return tuple(m._init() for m in self.members)
 
     def _iteration(self, states: tuple[TrainerState, ...], _):
         acted = [m.act(s) for m, s in zip(self.members, states)]

@@ -23,6 +23,7 @@ import numpy as np
 import yaml
 
 from apaa_jax import checkpoint
+from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.config import ConfigError, TrainConfig, config_to_dict
 from apaa_jax.distributed import barrier, is_primary
 from apaa_jax.logger import MetricsLogger, ProcessLog, ProgressLine
@@ -207,6 +208,11 @@ class _Run:
         self.logger = self.shard_log = self.saver = self.bar = None
         self.warned_diverging = False
 
+    @property
+    def needs_fresh(self) -> bool:
+        """Does ``begin`` need a fresh state (a new run, or a checkpoint without its buffers)?"""
+        return self.state is None or self.state.buffer is None
+
     def begin(self, progress: bool, fresh: Callable[[], TrainerState]) -> None:
         """Write the run directory (or cut a resumed one back to its checkpoint), fill in a state
         that needs it from ``fresh()``, and open the metrics, checkpoints and progress line."""
@@ -221,7 +227,7 @@ class _Run:
             barrier("apaa_jax:resume_ready")
         elif self.write:
             self.path = prepare_run_dir(cfg)
-        if self.state is None or self.state.buffer is None:
+        if self.needs_fresh:
             new = fresh()
             if self.state is not None and self.first_epoch < cfg.num_epochs:
                 print("warning: the checkpoint holds no replay buffers (checkpoint_buffer=false); they restart "
@@ -282,14 +288,21 @@ def _out_of_time(time_limit_s: float | None, launched: float, epoch_started: flo
 
 
 def _epochs(runs: Sequence[_Run], run_epoch: Callable, num_epochs: int, launched: float,
-            time_limit_s: float | None, on_epoch: Sequence[Callable[[dict[str, Any]], None] | None]) -> bool:
+            time_limit_s: float | None, on_epoch: Sequence[Callable[[dict[str, Any]], None] | None],
+            ahead: CompileAhead, during_first_epoch: Callable[[], None]) -> bool:
     """The epoch loop of ``runs`` trained by one jitted ``run_epoch`` (tuple of states -> tuple of
-    states and of summaries), from their common first epoch; False if the time limit stopped it."""
+    states and of summaries), from their common first epoch; False if the time limit stopped it.
+
+    ``during_first_epoch`` runs once the first epoch is dispatched (the device computes it
+    meanwhile): it submits the evaluation's compile to ``ahead``, waited for before evaluating."""
     for epoch in range(runs[0].first_epoch, num_epochs):
         t0 = time.perf_counter()
         states, summaries = run_epoch(tuple(r.state for r in runs))
+        if epoch == runs[0].first_epoch:
+            during_first_epoch()
         summaries = jax.device_get(summaries)  # waits for the epoch: train_s is its compute, not its dispatch
         train_s = time.perf_counter() - t0
+        ahead.wait()
         rows = []
         for run, state, summary in zip(runs, states, summaries):
             run.state = state
@@ -331,8 +344,13 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
         return (state,), (summary,)
 
     try:
-        run.begin(progress, trainer.init)  # seed-sharded over the trainer's devices, as restored arrays are
-        finished = _epochs([run], run_epoch, cfg.num_epochs, launched, time_limit_s, [on_epoch])
+        with CompileAhead() as ahead:  # init and the epoch compile at once, the evaluation during the first epoch
+            if run.first_epoch < cfg.num_epochs:
+                trainer.compile_ahead(ahead, *(["init"] if run.needs_fresh else []), "run_epoch")
+            run.begin(progress, ahead.then("init", trainer.init))  # seed-sharded, as restored arrays are
+            ahead.wait()
+            finished = _epochs([run], run_epoch, cfg.num_epochs, launched, time_limit_s, [on_epoch], ahead,
+                               lambda: trainer.compile_ahead(ahead, "evaluate"))
     finally:
         run.close()
     return TrainResult(state=run.state, rows=run.rows, run_dir=run.path, trainer=trainer, finished=finished)
@@ -383,9 +401,17 @@ def train_cohort(cfgs: Sequence[TrainConfig], *, run_dirs: Sequence[Path | str |
         return fresh[i]
 
     try:
-        for i, run in enumerate(runs):
-            run.begin(False, functools.partial(member_fresh, i))
-        finished = _epochs(runs, cohort.run_epoch, cfgs[0].num_epochs, launched, time_limit_s, on_epoch)
+        with CompileAhead() as ahead:  # as in ``train``: every member's evaluation during the first epoch
+            if runs[0].first_epoch < cfgs[0].num_epochs:
+                if any(r.needs_fresh for r in runs):
+                    ahead.submit("init", cohort.init)
+                ahead.submit("run_epoch", cohort.run_epoch, tuple(m.abstract_state for m in cohort.members))
+            for i, run in enumerate(runs):
+                run.begin(False, ahead.then("init", functools.partial(member_fresh, i)))
+            ahead.wait()
+            finished = _epochs(runs, cohort.run_epoch, cfgs[0].num_epochs, launched, time_limit_s, on_epoch, ahead,
+                               lambda: [m.compile_ahead(ahead, "evaluate", prefix=f"{i}:")
+                                        for i, m in enumerate(cohort.members)])
     finally:
         for run in runs:
             run.close()

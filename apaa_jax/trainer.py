@@ -22,6 +22,7 @@ import numpy as np
 from flax import struct
 
 from apaa_jax import replay, sharding
+from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.agents import AgentState, get_agent
 from apaa_jax.agents.common import observe, record_observations
 from apaa_jax.config import ConfigError, TrainConfig
@@ -108,6 +109,16 @@ class Trainer:
         self.evaluate = jax.jit(self._evaluate, in_shardings=(self.state_sharding.agent, seeds),
                                 out_shardings=copy)
         self._eval_keys = jax.jit(self._eval_keys_of, out_shardings=seeds)
+        self.abstract_eval_keys = sharding.with_sharding(jax.eval_shape(self._eval_keys_of, np.int32(0)), seeds)
+
+    def compile_ahead(self, ahead: CompileAhead, *programs: str, prefix: str = "") -> None:
+        """Start compiling ``programs`` (of ``init``, ``run_epoch``, ``evaluate``) on ``ahead``'s
+        threads from the abstract state (``apaa_jax.compile_ahead``); a call to one must first
+        ``ahead.wait(prefix + name)``."""
+        args = {"init": (), "run_epoch": (self.abstract_state,),
+                "evaluate": (self.abstract_state.agent, self.abstract_eval_keys)}
+        for name in programs:
+            ahead.submit(prefix + name, getattr(self, name), *args[name])
 
     @property
     def num_devices(self) -> int:

@@ -43,8 +43,11 @@ Parts (run all by default, in one process, same card):
            (build the task and the trainer, trace and lower init, an epoch and an evaluation;
            nothing compiled), fast settings. Runs on a CPU as on a GPU.
   startup  a fresh subprocess: seconds from its launch to the end of the first gradient
-           update, fast settings with 8,192 warm-up steps (Brax SAC's min replay); twice,
-           with an empty and then a filled persistent compilation cache (what the CLI uses).
+           update, fast settings with 8,192 warm-up steps (Brax SAC's min replay), with an
+           empty and then a filled persistent compilation cache (what the CLI uses); for each
+           of ``--startup-modes``: ``serial`` compiles init, runs it, then compiles the epoch;
+           ``ahead`` launches as the CLI does (``apaa_jax.compile_ahead``: init, the epoch and
+           the evaluation compiled at once on worker threads).
 
     python experiments/bench_train.py --env humanoid --out train.json
 """
@@ -340,8 +343,16 @@ def part_seeds(env: str, iterations: int, seeds: int, devices: str = "") -> dict
     return row
 
 
-def startup_child(env: str, launched: float) -> None:
-    """Launch -> first update: one epoch of exactly the warm-up iterations, the last of which learns."""
+def startup_child(env: str, launched: float, ahead: bool) -> None:
+    """Launch -> first update -> first evaluation: one epoch of exactly the warm-up iterations, the
+    last of which learns, then one evaluation.
+
+    Serially (init compiled and run, then the epoch compiled and run, then the evaluation), or
+    with ``ahead`` as ``loop.train`` launches (``apaa_jax.compile_ahead``): init and the epoch
+    compiled at once on worker threads, init run when its compile is done, the epoch once both
+    are, and the evaluation traced and compiled while the device runs that epoch.
+    """
+    from apaa_jax.compile_ahead import CompileAhead
     from apaa_jax.compile_cache import enable_persistent_cache
 
     enable_persistent_cache()
@@ -350,18 +361,33 @@ def startup_child(env: str, launched: float) -> None:
     cfg = fast_config(env, iterations=8192 // 128)  # the 64th iteration reaches 8,192 and learns
     trainer = Trainer(cfg)
     phases["build_env_s"] = time.time() - t
-    t = time.time()
-    state = jax.block_until_ready(trainer.init())
-    phases["init_s"] = time.time() - t
-    t = time.time()
-    compiled = trainer.run_epoch.lower(state).compile()
-    phases["compile_epoch_s"] = time.time() - t
-    t = time.time()
-    state, summary = compiled(state)
-    jax.block_until_ready(summary)
-    phases["warmup_and_first_update_s"] = time.time() - t
-    assert int(summary["learning_iterations"]) == 1
-    print(json.dumps(dict(part="startup", env=env, launch_to_first_update_s=time.time() - launched, **phases)))
+    with CompileAhead() as programs:
+        if ahead:
+            trainer.compile_ahead(programs, "init", "run_epoch")
+        t = time.time()
+        programs.wait("init")
+        state = jax.block_until_ready(trainer.init())
+        phases["init_s"] = time.time() - t
+        t = time.time()
+        if ahead:
+            programs.wait()
+        else:
+            trainer.run_epoch.lower(state).compile()
+        phases["compile_epoch_s"] = time.time() - t
+        t = time.time()
+        state, summary = trainer.run_epoch(state)
+        if ahead:
+            trainer.compile_ahead(programs, "evaluate")
+        jax.block_until_ready(summary)
+        phases["warmup_and_first_update_s"] = time.time() - t
+        first_update = time.time() - launched
+        assert int(summary["learning_iterations"]) == 1
+        t = time.time()
+        programs.wait()
+        jax.block_until_ready(trainer.evaluate(state.agent, trainer.eval_keys(0)))
+        phases["first_evaluation_s"] = time.time() - t
+    print(json.dumps(dict(part="startup", env=env, compile_ahead=ahead, launch_to_first_update_s=first_update,
+                          launch_to_first_evaluation_s=time.time() - launched, **phases)))
 
 
 def trace_child(env: str) -> None:
@@ -396,11 +422,11 @@ def part_trace(env: str) -> dict:
     return _child_row(["--trace-child", "--env", env])
 
 
-def part_startup(env: str, cache_dir: str, cache: str) -> dict:
+def part_startup(env: str, cache_dir: str, cache: str, ahead: bool) -> dict:
     """One launch in a fresh process; ``cache`` labels the state of ``cache_dir`` (empty or filled)."""
     child_env = {**os.environ, "APAA_JAX_CACHE_DIR": cache_dir}
     child_env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    row = _child_row(["--startup-child", str(time.time()), "--env", env], child_env)
+    row = _child_row(["--startup-child", str(time.time()), "--env", env] + ["--startup-ahead"] * ahead, child_env)
     return dict(row, compile_cache=cache)
 
 
@@ -420,21 +446,29 @@ def main():
     parser.add_argument("--seeds-iterations", type=int, default=1000)
     parser.add_argument("--devices", default="", help="device ids for the seeds part (default: all visible)")
     parser.add_argument("--startup-child", type=float, default=0.0, help=argparse.SUPPRESS)
+    parser.add_argument("--startup-modes", nargs="+", choices=["serial", "ahead"], default=["serial", "ahead"],
+                        help="startup: launches with an empty cache in this order (serial: init, then the epoch; "
+                             "ahead: as the CLI, all compiled at once), then each mode once more with its cache filled")
+    parser.add_argument("--startup-ahead", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--trace-child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--hlo-dir", default="", help="profile: write each compiled update's HLO text here")
     parser.add_argument("--out", default="")
     args = parser.parse_args()
     if args.startup_child:
-        startup_child(args.env, args.startup_child)
+        startup_child(args.env, args.startup_child, args.startup_ahead)
         return
     if args.trace_child:
         trace_child(args.env)
         return
     rows = []
     if "startup" in args.parts:  # first, before this process takes the GPU
-        cache_dir = tempfile.mkdtemp(prefix="apaa-xla-cache-")
-        for cache in ("empty", "filled"):
-            rows.append(part_startup(args.env, cache_dir, cache))
+        cache_dirs = {}  # each mode's last cache, filled by its empty-cache launch
+        for mode in args.startup_modes:
+            cache_dirs[mode] = tempfile.mkdtemp(prefix="apaa-xla-cache-")
+            rows.append(part_startup(args.env, cache_dirs[mode], "empty", mode == "ahead"))
+            print(json.dumps(rows[-1]), flush=True)
+        for mode, cache_dir in cache_dirs.items():
+            rows.append(part_startup(args.env, cache_dir, "filled", mode == "ahead"))
             print(json.dumps(rows[-1]), flush=True)
     print(f"device: {jax.devices()[0].device_kind}  jax {jax.__version__}", flush=True)
     jobs = {"paper": lambda: [part_paper(args.env, args.paper_iterations)],
