@@ -345,7 +345,7 @@ def part_seeds(env: str, iterations: int, seeds: int, devices: str = "") -> dict
 
 def startup_child(env: str, launched: float, ahead: bool) -> None:
     """Launch -> first update -> first evaluation: one epoch of exactly the warm-up iterations, the
-    last of which learns, then one evaluation.
+    last of which learns, then one evaluation; then a second epoch, all learning (its seconds).
 
     Serially (init compiled and run, then the epoch compiled and run, then the evaluation), or
     with ``ahead`` as ``loop.train`` launches (``apaa_jax.compile_ahead``): init and the epoch
@@ -386,8 +386,13 @@ def startup_child(env: str, launched: float, ahead: bool) -> None:
         programs.wait()
         jax.block_until_ready(trainer.evaluate(state.agent, trainer.eval_keys(0)))
         phases["first_evaluation_s"] = time.time() - t
+    first_evaluation = time.time() - launched
+    t = time.time()  # a learning epoch after it: do programs compiled side by side (and GEMMs autotuned so) run as fast?
+    state, summary = trainer.run_epoch(state)
+    jax.block_until_ready(summary)
+    phases["second_epoch_s"] = time.time() - t
     print(json.dumps(dict(part="startup", env=env, compile_ahead=ahead, launch_to_first_update_s=first_update,
-                          launch_to_first_evaluation_s=time.time() - launched, **phases)))
+                          launch_to_first_evaluation_s=first_evaluation, **phases)))
 
 
 def trace_child(env: str) -> None:
