@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from apaa_jax import sharding
+from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.config import ConfigError, TrainConfig
 from apaa_jax.envs import make_env
 from apaa_jax.trainer import Trainer, TrainerState
@@ -64,6 +65,13 @@ class Cohort:
         self.init = jax.jit(self._init_all, out_shardings=shardings)
         self.run_epoch = jax.jit(self._run_epoch, donate_argnums=0, in_shardings=(shardings,),
                                  out_shardings=(shardings, sharding.replicated(self.members[0].mesh)))
+
+    def compile_ahead(self, ahead: CompileAhead, *programs: str, prefix: str = "") -> None:
+        """Start compiling ``programs`` (of ``init`` and ``run_epoch``; each member's evaluation
+        is its own ``Trainer.compile_ahead``) on ``ahead``, as ``Trainer.compile_ahead`` does."""
+        args = {"init": (), "run_epoch": (tuple(m.abstract_state for m in self.members),)}
+        for name in programs:
+            ahead.submit(prefix + name, getattr(self, name), *args[name])
 
     def _init_all(self) -> tuple[TrainerState, ...]:
         """Every member's fresh state (``init``, jitted)."""

@@ -23,6 +23,7 @@ import numpy as np
 import yaml
 
 from apaa_jax import checkpoint
+from apaa_jax.cohort import Cohort
 from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.config import ConfigError, TrainConfig, config_to_dict
 from apaa_jax.distributed import barrier, is_primary
@@ -315,6 +316,55 @@ def _epochs(runs: Sequence[_Run], run_epoch: Callable, num_epochs: int, launched
     return True
 
 
+class _Alone:
+    """One ``Trainer`` seen as a cohort of one: ``init``, ``run_epoch`` and ``compile_ahead`` over
+    tuples of states, as ``apaa_jax.cohort.Cohort`` has them."""
+
+    def __init__(self, trainer: Trainer):
+        self.trainer = trainer
+
+    def init(self) -> tuple[TrainerState]:
+        return (self.trainer.init(),)
+
+    def run_epoch(self, states: tuple[TrainerState]):
+        state, summary = self.trainer.run_epoch(states[0])
+        return (state,), (summary,)
+
+    def compile_ahead(self, ahead: CompileAhead, *programs: str, prefix: str = "") -> None:
+        self.trainer.compile_ahead(ahead, *programs, prefix=prefix)
+
+
+def _launch_and_train(programs: _Alone | Cohort, runs: Sequence[_Run], num_epochs: int, launched: float,
+                      time_limit_s: float | None, on_epoch: Sequence[Callable[[dict[str, Any]], None] | None],
+                      progress: bool) -> bool:
+    """Launch ``runs`` (checked, not yet begun) trained by ``programs``' one epoch program, train
+    them to ``num_epochs`` and close them; False if the time limit stopped them.
+
+    The compiles overlap (``apaa_jax.compile_ahead``): init (only if some run needs a fresh state;
+    one init serves all) and the epoch compile at once while the run directories are written,
+    and every run's evaluation compiles during the first epoch."""
+    fresh: list[TrainerState] = []
+
+    def run_fresh(i: int) -> TrainerState:
+        if not fresh:
+            fresh.extend(programs.init())
+        return fresh[i]
+
+    try:
+        with CompileAhead() as ahead:
+            if runs[0].first_epoch < num_epochs:
+                programs.compile_ahead(ahead, *(["init"] if any(r.needs_fresh for r in runs) else []), "run_epoch")
+            for i, run in enumerate(runs):
+                run.begin(progress, ahead.then("init", functools.partial(run_fresh, i)))
+            ahead.wait()
+            return _epochs(runs, programs.run_epoch, num_epochs, launched, time_limit_s, on_epoch, ahead,
+                           lambda: [r.trainer.compile_ahead(ahead, "evaluate", prefix=f"{i}:")
+                                    for i, r in enumerate(runs)])
+    finally:
+        for run in runs:
+            run.close()
+
+
 def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = True, progress: bool = True,
           on_epoch: Callable[[dict[str, Any]], None] | None = None,
           time_limit_s: float | None = None) -> TrainResult:
@@ -339,20 +389,8 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
     check_memory(cfg, trainer.env.obs_size, trainer.env.action_size, num_devices=trainer.num_devices)
     run = _Run(cfg, trainer, run_dir=run_dir, write=write, start=launched)
 
-    def run_epoch(states):
-        state, summary = trainer.run_epoch(states[0])
-        return (state,), (summary,)
-
-    try:
-        with CompileAhead() as ahead:  # init and the epoch compile at once, the evaluation during the first epoch
-            if run.first_epoch < cfg.num_epochs:
-                trainer.compile_ahead(ahead, *(["init"] if run.needs_fresh else []), "run_epoch")
-            run.begin(progress, ahead.then("init", trainer.init))  # seed-sharded, as restored arrays are
-            ahead.wait()
-            finished = _epochs([run], run_epoch, cfg.num_epochs, launched, time_limit_s, [on_epoch], ahead,
-                               lambda: trainer.compile_ahead(ahead, "evaluate"))
-    finally:
-        run.close()
+    finished = _launch_and_train(_Alone(trainer), [run], cfg.num_epochs, launched, time_limit_s, [on_epoch],
+                                 progress)
     return TrainResult(state=run.state, rows=run.rows, run_dir=run.path, trainer=trainer, finished=finished)
 
 
@@ -376,8 +414,6 @@ def train_cohort(cfgs: Sequence[TrainConfig], *, run_dirs: Sequence[Path | str |
     runs (``resume``) must all continue from the same epoch. Every run is checked before any
     is written. ``time_limit_s`` stops all of them together, each at a checkpoint.
     """
-    from apaa_jax.cohort import Cohort
-
     cfgs = list(cfgs)
     run_dirs = list(run_dirs) if run_dirs is not None else [None] * len(cfgs)
     on_epoch = list(on_epoch) if on_epoch is not None else [None] * len(cfgs)
@@ -393,27 +429,6 @@ def train_cohort(cfgs: Sequence[TrainConfig], *, run_dirs: Sequence[Path | str |
     if len({r.first_epoch for r in runs}) > 1:
         raise ConfigError(f"resume: the runs of a cohort must continue from one epoch; their checkpoints are at "
                           f"epochs {[r.first_epoch for r in runs]}")
-    fresh: list[TrainerState] = []
-
-    def member_fresh(i: int) -> TrainerState:  # one init for all members, only if some run needs it
-        if not fresh:
-            fresh.extend(cohort.init())
-        return fresh[i]
-
-    try:
-        with CompileAhead() as ahead:  # as in ``train``: every member's evaluation during the first epoch
-            if runs[0].first_epoch < cfgs[0].num_epochs:
-                if any(r.needs_fresh for r in runs):
-                    ahead.submit("init", cohort.init)
-                ahead.submit("run_epoch", cohort.run_epoch, tuple(m.abstract_state for m in cohort.members))
-            for i, run in enumerate(runs):
-                run.begin(False, ahead.then("init", functools.partial(member_fresh, i)))
-            ahead.wait()
-            finished = _epochs(runs, cohort.run_epoch, cfgs[0].num_epochs, launched, time_limit_s, on_epoch, ahead,
-                               lambda: [m.compile_ahead(ahead, "evaluate", prefix=f"{i}:")
-                                        for i, m in enumerate(cohort.members)])
-    finally:
-        for run in runs:
-            run.close()
+    finished = _launch_and_train(cohort, runs, cfgs[0].num_epochs, launched, time_limit_s, on_epoch, progress=False)
     return [TrainResult(state=r.state, rows=r.rows, run_dir=r.path, trainer=r.trainer, finished=finished)
             for r in runs]
