@@ -128,12 +128,18 @@ def read_run(run_dir: Path | str) -> CellResult:
         total_steps=final_env_steps(cfg), config=config)
 
 
+def portable_config(config: dict[str, Any]) -> dict[str, Any]:
+    """``config`` as a results file keeps it: the run directory (and a resumed one) by its name
+    alone, since where it lay is the machine's, not the result's."""
+    return {**config, **{key: Path(value).name for key in ("run_dir", "resume") if (value := config.get(key))}}
+
+
 def export_run(run_dir: Path | str, results_dir: Path | str, *, grid: str = "", device: str = "") -> CellResult:
     """Read a run directory and write its results (JSON and CSV) into ``results_dir``, stamped with
     the package versions and the git commit of this code."""
     cell = read_run(run_dir)
-    cell = dataclasses.replace(cell, versions=package_versions(), git=git_info(Path(__file__).parent),
-                               device=device, grid=grid)
+    cell = dataclasses.replace(cell, config=portable_config(cell.config), versions=package_versions(),
+                               git=git_info(Path(__file__).parent), device=device, grid=grid)
     write_cell(cell, results_dir)
     return cell
 

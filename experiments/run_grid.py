@@ -400,10 +400,25 @@ def _stop(workers: Iterable[subprocess.Popen], grace_s: float = 60.0) -> None:
             proc.wait()
 
 
+def _recorded_command(argv: Sequence[str]) -> str:
+    """The command line as ``grid.json`` records it: the values of ``--runs-root`` and
+    ``--results-root`` as RUNS and RESULTS (the folders are the machine's, not the grid's)."""
+    shown, placeholder = [], {"--runs-root": "RUNS", "--results-root": "RESULTS"}
+    for i, arg in enumerate(argv):
+        flag, _, value = arg.partition("=")
+        if value and flag in placeholder:
+            shown.append(f"{flag}={placeholder[flag]}")
+        elif i and argv[i - 1] in placeholder:
+            shown.append(placeholder[argv[i - 1]])
+        else:
+            shown.append(arg)
+    return " ".join(shown)
+
+
 def _write_grid_json(args: argparse.Namespace, cells: Sequence[Cell]) -> None:
     spec = dict(name=args.name, envs=args.envs, algos=args.algos, seeds=args.seeds, preset=args.preset,
-                set=args.sets, runs=str(args.runs_root / args.name), cells=[c.name for c in cells],
-                command=" ".join(sys.argv), updated_at=time.strftime("%Y-%m-%d %H:%M:%S"))
+                set=args.sets, runs=f"RUNS/{args.name}", cells=[c.name for c in cells],
+                command=_recorded_command(sys.argv), updated_at=time.strftime("%Y-%m-%d %H:%M:%S"))
     path = args.results_root / args.name / "grid.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".grid.json.{os.getpid()}.tmp")

@@ -91,6 +91,11 @@ def test_reference_results_hold_the_runs_curves(reference):
         assert cell.total_steps == 600 and cell.config["algo"] == cell.algo
     spec = json.loads((reference / "results" / "tiny" / "grid.json").read_text())
     assert spec["cells"] == list(CELLS) and spec["seeds"] == 2
+    # What lands in a results folder names no folder of this machine (results may be committed).
+    assert spec["runs"] == "RUNS/tiny" and "--runs-root RUNS --results-root RESULTS" in spec["command"]
+    assert str(reference) not in (reference / "results" / "tiny" / "grid.json").read_text()
+    for path in (reference / "results" / "tiny").glob("*.json"):
+        assert str(reference) not in path.read_text(), path.name
 
 
 def test_interrupted_grid_continues_to_the_same_results(env, reference, tmp_path, capsys):

@@ -106,11 +106,15 @@ def test_read_run_turns_metrics_rows_into_per_seed_curves(tmp_path):
 
 def test_export_run_stamps_versions_and_commit(tmp_path):
     fake_run(tmp_path / "run", [dict(env_steps=600, wall_s=1.0, eval_return=[1.0, 2.0], value_bias=[0.5, 0.5])])
+    config = yaml.safe_load((tmp_path / "run" / "config.yaml").read_text())
+    (tmp_path / "run" / "config.yaml").write_text(yaml.safe_dump({**config, "run_dir": str(tmp_path / "run")}))
     cell = results.export_run(tmp_path / "run", tmp_path / "res", grid="g", device="cpu:test")
     back = results.read_cell(tmp_path / "res" / "pendulum-apaa.json")
     assert back.finished and back.grid == "g" and back.device == "cpu:test"
     assert back.versions["jax"] == cell.versions["jax"] is not None and back.versions["python"]
     assert back.config["agent"]["hidden_sizes"] == [32, 32]
+    assert back.config["run_dir"] == "run"  # by its name: where it lay is this machine's business
+    assert str(tmp_path) not in (tmp_path / "res" / "pendulum-apaa.json").read_text()
 
 
 def test_find_results_follows_the_environment(tmp_path, monkeypatch):

@@ -14,7 +14,7 @@ episode_length: 0
 ls_iterations: 4
 eval_every: 8192
 eval_episodes: 4
-run_dir: /tmp/cv/runs/cpu-hopper-layernorm/apaa-joint-ln
+run_dir: RUNS/cpu-hopper-layernorm/apaa-joint-ln
 overwrite: true
 tensorboard: false
 checkpoint_every: 100000

@@ -14,7 +14,7 @@ episode_length: 0
 ls_iterations: 0
 eval_every: 65536
 eval_episodes: 10
-run_dir: /tmp/cv/runs/fast-humanoid-variants-2026-12-14/sac_t-brax
+run_dir: RUNS/fast-humanoid-variants-2026-12-14/sac_t-brax
 overwrite: true
 tensorboard: true
 checkpoint_every: 100000

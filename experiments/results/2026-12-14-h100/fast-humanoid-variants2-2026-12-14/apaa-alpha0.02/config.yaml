@@ -14,7 +14,7 @@ episode_length: 0
 ls_iterations: 0
 eval_every: 65536
 eval_episodes: 10
-run_dir: /tmp/cv2/runs/fast-humanoid-variants2-2026-12-14/apaa-alpha0.02
+run_dir: RUNS/fast-humanoid-variants2-2026-12-14/apaa-alpha0.02
 overwrite: true
 tensorboard: true
 checkpoint_every: 100000
