@@ -104,6 +104,9 @@ class TrainConfig:
     updates_per_step: int = _field(1, "gradient iterations per vectorised environment step (paper: 1)", low=1)
     batch_size: int = _field(256, "transitions per gradient iteration and seed", low=1)
     buffer_size: int = _field(1_000_000, "replay capacity per seed, in transitions", low=1)
+    n_step: int = _field(1, "n-step returns: each target sums up to n rewards of the sampled transition's env "
+                            "and bootstraps with γ^n (fewer at an episode's end); 1 = the paper's one-step "
+                            "target (apaa_jax.replay.sample_n_step)", low=1)
     episode_length: int = _field(0, "time limit of an episode, reaching it truncates (bootstraps); 0 = the task's own (1000; pendulum 200)", low=0)
     ls_iterations: int = _field(0, "line-search iterations per MuJoCo solver iteration of the MJX tasks; 0 = the "
                                 "task's own (MuJoCo's 50; ant and humanoid 4). Under vmap every one is computed for every env, "
@@ -341,6 +344,9 @@ def validate(cfg: TrainConfig) -> None:
     if cfg.buffer_size < cfg.num_envs:
         raise ConfigError(f"buffer_size: must hold at least one step of every env (num_envs={cfg.num_envs}); "
                           f"got {cfg.buffer_size}")
+    if cfg.n_step * cfg.num_envs > cfg.buffer_size:
+        raise ConfigError(f"n_step: the buffer must hold n_step steps of every env (buffer_size={cfg.buffer_size}, "
+                          f"num_envs={cfg.num_envs}): at most {cfg.buffer_size // cfg.num_envs}; got {cfg.n_step}")
 
 
 # --------------------------------------------------------------------------- serialisation

@@ -211,6 +211,7 @@ class VectorEnv:
             reward=sim.reward.astype(jnp.float32),
             next_obs=sim.obs,  # the real successor, also when the episode ends here
             terminal=terminal.astype(jnp.float32),
+            truncated=truncated.astype(jnp.float32),
         )
         info = StepInfo(terminal=terminal, truncated=truncated, episode_return=episode_return)
         stepped = EnvState(sim, time, episode_return, state.key)

@@ -21,6 +21,7 @@ def random_transitions(key: jax.Array, batch: int, obs_size: int, action_size: i
         reward=jax.random.normal(k[2], (batch,)),
         next_obs=jax.random.normal(k[3], (batch, obs_size)),
         terminal=(jax.random.uniform(k[4], (batch,)) < terminal_rate).astype(jnp.float32),
+        truncated=jnp.zeros((batch,), jnp.float32),
     )
 
 

@@ -144,16 +144,23 @@ class Trainer:
     # ------------------------------------------------------------------ one epoch
 
     def _metrics_template(self, state: TrainerState) -> dict[str, Any]:
-        batch = jax.eval_shape(lambda b: jax.vmap(lambda x: replay.sample(x, jax.random.PRNGKey(0), self.cfg.batch_size))(b),
-                               state.buffer)
+        batch = jax.eval_shape(lambda b: jax.vmap(lambda x: self.sample(x, jax.random.PRNGKey(0)))(b), state.buffer)
         _, metrics = jax.eval_shape(jax.vmap(self.agent.update), state.agent, batch, state.key)
         return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metrics)
+
+    def sample(self, buffer: replay.ReplayBuffer, key: jax.Array):
+        """One seed's batch of ``batch_size`` transitions: one-step, or with ``n_step`` > 1 the
+        n-step returns of ``replay.sample_n_step`` along each env's slots (``num_envs`` apart)."""
+        cfg = self.cfg
+        if cfg.n_step == 1:
+            return replay.sample(buffer, key, cfg.batch_size)
+        return replay.sample_n_step(buffer, key, cfg.batch_size, cfg.n_step, cfg.num_envs, cfg.agent.discount)
 
     def draw_batch(self, agent: AgentState, buffer: replay.ReplayBuffer, keys: jax.Array):
         """One gradient iteration's batch [S, B] for every seed (``keys`` [S], that iteration's),
         observations as the learner sees them (``observe``)."""
         k_sample = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
-        batch = jax.vmap(lambda b, k: replay.sample(b, k, self.cfg.batch_size))(buffer, k_sample)
+        batch = jax.vmap(self.sample)(buffer, k_sample)
         return jax.vmap(lambda a, b: b.replace(obs=observe(a, b.obs), next_obs=observe(a, b.next_obs)))(agent, batch)
 
     def _learn(self, agent: AgentState, buffer: replay.ReplayBuffer, key: jax.Array):

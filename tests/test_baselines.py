@@ -128,6 +128,20 @@ def test_vmap_over_three_seeds_equals_separate_calls(name):
         assert any_differs(take(states.actor_params, 2), take(new.actor_params, 2))
 
 
+@pytest.mark.parametrize("name", ("apaa", "ddpg", "sac"))  # the three targets: TD3's is DDPG's, SAC-t's and BRAC's SAC's
+def test_an_n_step_batch_bootstraps_with_gamma_to_its_horizon(name):
+    """A batch of 3-step transitions (``horizon`` 3) updates as a one-step batch under γ³ does."""
+    batch = random_batch(jax.random.PRNGKey(1))
+    n_step, one_step = init(name), init(name, dataclasses.replace(CFG, discount=CFG.discount ** 3))
+    key = jax.random.PRNGKey(2)
+    new, metrics = jitted(name, "update")(n_step, batch.replace(horizon=jnp.full((B,), 3.0)), key)
+    ref, ref_metrics = jitted(name, "update")(one_step, batch, key)
+    leaves_close(new.critic_params, ref.critic_params, rtol=1e-5, atol=1e-6)
+    leaves_close(metrics, ref_metrics, rtol=1e-5, atol=1e-6)
+    plain, _ = jitted(name, "update")(n_step, batch, key)
+    assert any_differs(plain.critic_params, new.critic_params)  # the horizon changed the target
+
+
 @pytest.mark.parametrize("name", ALGOS)
 def test_act_and_q_value(name):
     state = init(name)

@@ -103,6 +103,43 @@ def test_num_envs_fills_the_buffer_per_env():
     assert int(result.state.buffer.size[0]) == 80 and int(result.state.env_steps) == 80
 
 
+def test_n_step_batches_follow_each_env_through_the_trainers_buffer():
+    """``n_step`` reads env e's next step ``num_envs`` slots on: checked against a walk that finds each
+    successor by its observation (the slot whose obs is this one's next_obs), across wrap-around
+    (60 steps into 40 slots) and episode ends (a time limit every 5 steps)."""
+    cfg = build_config(dict(TINY, num_envs=3, n_step=3, episode_length=5, buffer_size=40, batch_size=32, total_steps=60,
+                            warmup_steps=60, eval_every=60))
+    trainer = Trainer(cfg)
+    state = trainer.init()
+    iteration = jax.jit(trainer._iteration)
+    for _ in range(20):
+        state, _ = iteration(state, None)
+    buffer = jax.tree.map(lambda x: x[0], state.buffer)
+    data = jax.tree.map(np.asarray, buffer.data)
+    batch = jax.tree.map(np.asarray, jax.jit(trainer.sample)(buffer, jax.random.PRNGKey(0)))
+    gamma = cfg.agent.discount
+
+    def successor(slot):
+        match = np.flatnonzero(np.all(data.obs == data.next_obs[slot], axis=1))
+        return int(match[0]) if len(match) else None
+
+    for i in range(cfg.batch_size):
+        slot = int(np.flatnonzero(np.all(data.obs == batch.obs[i], axis=1))[0])
+        reward, steps = 0.0, 0
+        while True:
+            reward += gamma ** steps * data.reward[slot]
+            steps += 1
+            nxt = successor(slot)
+            if steps == cfg.n_step or data.terminal[slot] or data.truncated[slot] or nxt is None:
+                break
+            assert nxt == (slot + cfg.num_envs) % cfg.buffer_size  # the layout the sampler assumes
+            slot = nxt
+        assert (batch.horizon[i], batch.truncated[i]) == (steps, data.truncated[slot])
+        np.testing.assert_allclose(batch.reward[i], reward, rtol=1e-5)
+        np.testing.assert_array_equal(batch.next_obs[i], data.next_obs[slot])
+    assert set(batch.horizon.tolist()) == {1.0, 2.0, 3.0}
+
+
 class NanPendulum(Pendulum):
     def step(self, state, action):
         return super().step(state, action).replace(reward=jnp.full((), jnp.nan))
@@ -134,7 +171,7 @@ def test_buffers_that_cannot_fit_are_refused_naming_the_knobs():
     cfg = build_config(dict(TINY, buffer_size=10**9, num_seeds=64))
     with pytest.raises(ConfigError, match="buffer_size.*num_seeds"):
         check_memory(cfg, 244, 17)
-    assert check_memory(build_config(TINY), 3, 1) == 5000 * (3 * 2 + 1 + 2) * 4
+    assert check_memory(build_config(TINY), 3, 1) == 5000 * (3 * 2 + 1 + 3) * 4
 
 
 class CountingPendulum(Pendulum):

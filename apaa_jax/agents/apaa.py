@@ -60,7 +60,7 @@ def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentS
     mean_n, scale_n, lam_n, gate_n = actor.apply(state.target_actor_params, batch.next_obs)
     action_n, logp_n = sample_gaussian(mean_n, scale_n, key_next, cfg.squash)
     q1_n, q2_n = critic.apply(state.target_critic_params, batch.next_obs, action_n)
-    discount = cfg.discount * (1.0 - batch.terminal)
+    discount = batch.bootstrap_discount(cfg.discount)
     target = losses.apaa_target(batch.reward, discount, q1_n, q2_n, gate_n, lam_n, logp_n, k, alpha)
 
     # The actor's outputs on s, once: Γ_μ(s) for the critic step, all four for the actor step.

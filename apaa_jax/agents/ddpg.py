@@ -101,7 +101,7 @@ def family_update(variant: DeterministicVariant, state: AgentState, batch: Trans
         noise = cfg.target_noise * jax.random.normal(key, action_n.shape, action_n.dtype)
         action_n = losses.td3_target_action(action_n, noise, jnp.float32(cfg.target_noise_clip))
     q_n = _critic_qs(variant, critic, state.target_critic_params, batch.next_obs, action_n)
-    discount = cfg.discount * (1.0 - batch.terminal)
+    discount = batch.bootstrap_discount(cfg.discount)
     target = losses.td3_target(batch.reward, discount, *q_n) if variant.twin else losses.ddpg_target(
         batch.reward, discount, *q_n)
 

@@ -119,7 +119,7 @@ def family_update(variant: SacVariant, state: AgentState, batch: Transition,
     mean_n, scale_n = actor.apply(state.target_actor_params, batch.next_obs)
     action_n, logp_n = sample_gaussian(mean_n, scale_n, key_next, cfg.squash)
     q1_n, q2_n = critic.apply(state.target_critic_params, batch.next_obs, action_n)
-    discount = cfg.discount * (1.0 - batch.terminal)
+    discount = batch.bootstrap_discount(cfg.discount)
     target = losses.sac_target(batch.reward, discount, q1_n, q2_n, logp_n, alpha)
 
     def critic_loss_fn(critic_params):
