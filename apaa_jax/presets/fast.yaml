@@ -18,7 +18,10 @@ description: >
   (the paper's 0.5 is for its unsquashed head). Until 2026-12-14 this preset kept the paper's
   lr 3e-4 and N(0, 0.2²) noise added to every collected action; on humanoid (one seed, H100,
   BENCHMARKS §9) APAA without the noise and at 6e-4 averaged 671 over nine evaluations to
-  590k env steps against 572 with them.
+  590k env steps against 572 with them. Hopper takes three-step returns (n_step: 3, every
+  algorithm): on a shrunk version of this preset (2-core CPU, 2 seeds, 40,960 env steps,
+  BENCHMARKS §9) they tripled APAA's mean evaluation return and doubled SAC's; the other tasks
+  keep one-step targets until measured.
 defaults:
   num_seeds: 1
   num_envs: 128
@@ -44,6 +47,7 @@ envs:
       target_entropy: -3.0
   hopper:
     ls_iterations: 4
+    n_step: 3
     agent:
       target_entropy: -1.5
   walker2d:
