@@ -2,7 +2,7 @@
 vectorised stepping with auto-reset that keeps each episode's real last observation.
 
 ``VectorEnv.step`` works on states with any leading batch shape (e.g. [seeds, envs]): it
-steps every env, stores (s, a, r, s', terminal) with s' the true successor, tells a true
+steps every env, stores (s, a, r, s', terminal, truncated) with s' the true successor, tells a true
 termination (``terminal``, no bootstrap) from a time-limit truncation (``truncated``,
 bootstrapped), and resets the finished envs. The reset runs under ``lax.cond`` on "any env
 finished", so a step where no episode ends pays no reset. Every carried leaf keeps the
