@@ -162,12 +162,20 @@ class VectorEnv:
         self.env = env
         self.name = name
         self.episode_length = int(episode_length)
-        # Brax's ``observation_size`` runs a reset eagerly, op by op (about a minute for an MJX
-        # task on a CPU); the shape of a traced reset gives the same number in seconds.
-        obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs
-        self.obs_size = int(obs.shape[-1])
         self.action_size = int(env.action_size)
+        self._obs_size: int | None = None  # see ``obs_size``
         self._batched = {}  # (function, batch rank) -> that function vmapped and jitted
+
+    @property
+    def obs_size(self) -> int:
+        """The observation's length: read off the first reset traced or run (``Trainer`` resets
+        before it builds the agent, so its init's reset is the only trace of it before the evaluation's),
+        else from the shape of one env's reset, traced for it alone (~3 s of host time for MJX's
+        humanoid on a CPU). Brax's own ``observation_size`` runs a reset eagerly, op by op (about a
+        minute for an MJX task on a CPU)."""
+        if self._obs_size is None:
+            self._obs_size = int(jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
+        return self._obs_size
 
     def _batched_fn(self, fn: Callable, batch_ndim: int) -> Callable:
         """``fn`` (one env's reset or step) vmapped over ``batch_ndim`` leading axes, jitted.
@@ -188,7 +196,9 @@ class VectorEnv:
 
     def reset(self, keys: jax.Array) -> EnvState:
         """Fresh episodes, one per key; ``keys`` has shape [*batch, 2]."""
-        return self._batched_fn(self._reset_one, keys.ndim - 1)(keys)
+        state = self._batched_fn(self._reset_one, keys.ndim - 1)(keys)
+        self._obs_size = int(state.sim.obs.shape[-1])  # static, also inside a trace
+        return state
 
     def step(self, state: EnvState, action: jax.Array, auto_reset: bool = True
              ) -> tuple[EnvState, Transition, StepInfo]:

@@ -132,12 +132,13 @@ class Trainer:
         keys = seed_keys(cfg.seed, cfg.num_seeds)
         split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
         k_agent, k_env, k_loop = split[:, 0], split[:, 1], split[:, 2]
-        agent = jax.vmap(lambda k: self.agent.init(k, env.obs_size, env.action_size, cfg.agent))(k_agent)
-        buffer = jax.vmap(lambda _: replay.init_buffer(cfg.buffer_size, env.obs_size, env.action_size))(k_agent)
         env_keys = jax.vmap(lambda k: jax.random.split(k, cfg.num_envs))(k_env)
         # the keys typed as the epoch sees them (seed-sharded), so its auto-reset reuses this reset's trace
         env_keys = jax.lax.with_sharding_constraint(env_keys, sharding.seed_sharding(self.mesh))
-        state = TrainerState(agent=agent, buffer=buffer, env=env.reset(env_keys), key=k_loop,
+        episodes = env.reset(env_keys)  # first: it tells ``env.obs_size`` without a trace of its own
+        agent = jax.vmap(lambda k: self.agent.init(k, env.obs_size, env.action_size, cfg.agent))(k_agent)
+        buffer = jax.vmap(lambda _: replay.init_buffer(cfg.buffer_size, env.obs_size, env.action_size))(k_agent)
+        state = TrainerState(agent=agent, buffer=buffer, env=episodes, key=k_loop,
                              env_steps=jnp.zeros((), jnp.int32))
         return _strong(state)
 

@@ -192,11 +192,21 @@ class CountingPendulum(Pendulum):
 def test_init_and_the_epoch_share_one_trace_of_the_tasks_reset():
     task = CountingPendulum()
     trainer = Trainer(build_config(dict(TINY, eval_every=10)), VectorEnv(task, episode_length=200))
-    assert task.traced == {"reset": 2, "step": 0}  # the env's shapes, then init's (batched) reset for the state's
+    assert task.traced == {"reset": 1, "step": 0}  # init's (batched) reset, for the state's shapes
+    assert trainer.env.obs_size == 3  # read off that trace, not traced again
     trainer.init.lower()
     trainer.run_epoch.lower(trainer.abstract_state)  # the epoch's auto-reset reuses init's trace
     trainer.run_epoch.lower(trainer.abstract_state)
-    assert task.traced == {"reset": 2, "step": 1}
+    assert task.traced == {"reset": 1, "step": 1}
+
+
+def test_an_env_not_yet_reset_traces_one_reset_for_its_observation_size():
+    task = CountingPendulum()
+    env = VectorEnv(task, episode_length=200)
+    assert task.traced == {"reset": 0, "step": 0}
+    assert env.obs_size == 3 and env.action_size == 1
+    assert task.traced == {"reset": 1, "step": 0}
+    assert env.obs_size == 3 and task.traced["reset"] == 1  # kept
 
 
 def test_trainer_init_is_type_stable():
