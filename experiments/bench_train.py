@@ -63,6 +63,7 @@ import re
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 import jax
@@ -344,6 +345,21 @@ def part_seeds(env: str, iterations: int, seeds: int, devices: str = "") -> dict
     return row
 
 
+class _when_ready(threading.Thread):
+    """A thread that blocks until ``tree``'s arrays are computed and notes ``time.time()`` then
+    (``join()`` it, then read ``.time``). ``block_until_ready`` waits with the GIL released, so it
+    notes the moment even while the main thread runs Python."""
+
+    def __init__(self, tree):
+        super().__init__(daemon=True)
+        self.tree, self.time = tree, float("nan")
+        self.start()
+
+    def run(self):
+        jax.block_until_ready(self.tree)
+        self.time = time.time()
+
+
 def startup_child(env: str, launched: float, ahead: bool) -> None:
     """Launch -> first update -> first evaluation: one epoch of exactly the warm-up iterations, the
     last of which learns, then one evaluation; then a second epoch, all learning (its seconds).
@@ -351,7 +367,10 @@ def startup_child(env: str, launched: float, ahead: bool) -> None:
     Serially (init compiled and run, then the epoch compiled and run, then the evaluation), or
     with ``ahead`` as ``loop.train`` launches (``apaa_jax.compile_ahead``): init and the epoch
     compiled at once on worker threads, init run when its compile is done, the epoch once both
-    are, and the evaluation traced and compiled while the device runs that epoch.
+    are, and the evaluation traced and compiled while the device runs that epoch. The first
+    update's time is when the device finishes that epoch (``_when_ready``), not when the host,
+    busy tracing the evaluation, next looks (``evaluation_traced_by_s``, from the epoch's call:
+    until 2026-12-15 the ``ahead`` rows counted that trace in their first update).
     """
     from apaa_jax.compile_ahead import CompileAhead
     from apaa_jax.compile_cache import enable_persistent_cache
@@ -377,11 +396,16 @@ def startup_child(env: str, launched: float, ahead: bool) -> None:
         phases["compile_epoch_s"] = time.time() - t
         t = time.time()
         state, summary = trainer.run_epoch(state)
+        # The epoch's end as the device reaches it: with ``ahead`` the host traces the evaluation
+        # (seconds of Python) before it reads the epoch, so its own read would count that trace.
+        done_at = _when_ready(summary)
         if ahead:
             trainer.compile_ahead(programs, "evaluate")
         jax.block_until_ready(summary)
-        phases["warmup_and_first_update_s"] = time.time() - t
-        first_update = time.time() - launched
+        done_at.join()
+        phases["warmup_and_first_update_s"] = done_at.time - t
+        phases["evaluation_traced_by_s"] = time.time() - t
+        first_update = done_at.time - launched
         assert int(summary["learning_iterations"]) == 1
         t = time.time()
         programs.wait()
