@@ -20,7 +20,9 @@ description: >
   BENCHMARKS §9) APAA without the noise and at 6e-4 averaged 671 over nine evaluations to
   590k env steps against 572 with them. Hopper takes three-step returns (n_step: 3, every
   algorithm): on a shrunk version of this preset (2-core CPU, 2 seeds, 40,960 env steps,
-  BENCHMARKS §9) they tripled APAA's mean evaluation return and doubled SAC's. Walker2d keeps
+  BENCHMARKS §9) they tripled APAA's mean evaluation return and doubled SAC's. So does humanoid:
+  on an H200 (one seed, 1M env steps, BENCHMARKS §9) APAA's mean evaluation return rose 1.7x
+  (665 -> 1,127) and its over-estimate fell from thousands to about +200. Walker2d keeps
   one-step targets (there the same check gave SAC 1.5x, APAA 1.27x within two seeds' noise), as
   do the tasks not yet measured.
 defaults:
@@ -56,6 +58,7 @@ envs:
     agent:
       target_entropy: -3.0
   humanoid:
+    n_step: 3
     agent:
       target_entropy: -8.5
   pendulum:
