@@ -169,10 +169,10 @@ class VectorEnv:
     @property
     def obs_size(self) -> int:
         """The observation's length: read off the first reset traced or run (``Trainer`` resets
-        before it builds the agent, so its init's reset is the only trace of it before the evaluation's),
-        else from the shape of one env's reset, traced for it alone (~3 s of host time for MJX's
-        humanoid on a CPU). Brax's own ``observation_size`` runs a reset eagerly, op by op (about a
-        minute for an MJX task on a CPU)."""
+        before it builds the agent, so that its init's reset is a launch's one trace of it before
+        the evaluation's), else from the shape of one env's reset, traced for it alone (~3 s of host
+        time for MJX's humanoid on a CPU). Brax's own ``observation_size`` runs a reset eagerly, op
+        by op (about a minute for an MJX task on a CPU)."""
         if self._obs_size is None:
             self._obs_size = int(jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
         return self._obs_size

@@ -345,7 +345,7 @@ def part_seeds(env: str, iterations: int, seeds: int, devices: str = "") -> dict
     return row
 
 
-class _when_ready(threading.Thread):
+class _ReadyTimer(threading.Thread):
     """A thread that blocks until ``tree``'s arrays are computed and notes ``time.time()`` then
     (``join()`` it, then read ``.time``). ``block_until_ready`` waits with the GIL released, so it
     notes the moment even while the main thread runs Python."""
@@ -368,7 +368,7 @@ def startup_child(env: str, launched: float, ahead: bool) -> None:
     with ``ahead`` as ``loop.train`` launches (``apaa_jax.compile_ahead``): init and the epoch
     compiled at once on worker threads, init run when its compile is done, the epoch once both
     are, and the evaluation traced and compiled while the device runs that epoch. The first
-    update's time is when the device finishes that epoch (``_when_ready``), not when the host,
+    update's time is when the device finishes that epoch (``_ReadyTimer``), not when the host,
     busy tracing the evaluation, next looks (``evaluation_traced_by_s``, from the epoch's call:
     until 2026-12-15 the ``ahead`` rows counted that trace in their first update).
     """
@@ -398,7 +398,7 @@ def startup_child(env: str, launched: float, ahead: bool) -> None:
         state, summary = trainer.run_epoch(state)
         # The epoch's end as the device reaches it: with ``ahead`` the host traces the evaluation
         # (seconds of Python) before it reads the epoch, so its own read would count that trace.
-        done_at = _when_ready(summary)
+        done_at = _ReadyTimer(summary)
         if ahead:
             trainer.compile_ahead(programs, "evaluate")
         jax.block_until_ready(summary)
