@@ -18,13 +18,13 @@ description: >
   (the paper's 0.5 is for its unsquashed head). Until 2026-12-14 this preset kept the paper's
   lr 3e-4 and N(0, 0.2²) noise added to every collected action; on humanoid (one seed, H100,
   BENCHMARKS §9) APAA without the noise and at 6e-4 averaged 671 over nine evaluations to
-  590k env steps against 572 with them. Hopper takes three-step returns (n_step: 3, every
-  algorithm): on a shrunk version of this preset (2-core CPU, 2 seeds, 40,960 env steps,
-  BENCHMARKS §9) they tripled APAA's mean evaluation return and doubled SAC's. So does humanoid:
-  on an H200 (one seed, 1M env steps, BENCHMARKS §9) APAA's mean evaluation return rose 1.7x
-  (665 -> 1,127) and its over-estimate fell from thousands to about +200. Walker2d keeps
-  one-step targets (there the same check gave SAC 1.5x, APAA 1.27x within two seeds' noise), as
-  do the tasks not yet measured.
+  590k env steps against 572 with them. Hopper, walker2d, halfcheetah and humanoid take
+  three-step returns (n_step: 3, every algorithm), each where they raised one learner's mean
+  evaluation return clearly and lowered neither's (BENCHMARKS §9): on a shrunk version of this
+  preset (2-core CPU, 2 seeds, 40,960 env steps) APAA 3.1x and SAC 2.0x on hopper, APAA 1.27x
+  and SAC 1.53x on walker2d, APAA 2.1x and SAC 0.98x on halfcheetah; on humanoid (H200, one
+  seed, 1M env steps) APAA 1.7x, its over-estimate down from thousands to about +200. Ant keeps
+  one-step targets: in the same CPU check neither learner got anywhere, SAC less with n = 3.
 defaults:
   num_seeds: 1
   num_envs: 128
@@ -46,6 +46,7 @@ envs:
     agent:
       target_entropy: -4.0
   halfcheetah:
+    n_step: 3
     agent:
       target_entropy: -3.0
   hopper:
@@ -55,6 +56,7 @@ envs:
       target_entropy: -1.5
   walker2d:
     ls_iterations: 4
+    n_step: 3
     agent:
       target_entropy: -3.0
   humanoid:
