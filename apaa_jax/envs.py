@@ -90,8 +90,19 @@ class EnvSpec:
 def _brax(name: str) -> Callable[[], Any]:
     def factory():
         from brax import envs as brax_envs  # imported lazily: brax is slow to import
-        return brax_envs.get_environment(name, backend="mjx")
+        try:
+            return brax_envs.get_environment(name, backend="mjx")
+        except AttributeError as error:
+            if "MjModel" not in str(error):
+                raise
+            raise RuntimeError(f"env: {name} cannot be built: {_mujoco_versions()} do not match ({error}); "
+                               "install the range pyproject.toml pins (pip install 'mujoco<4.1')") from error
     return factory
+
+
+def _mujoco_versions() -> str:
+    from importlib.metadata import version
+    return f"mujoco {version('mujoco')} and mujoco-mjx {version('mujoco-mjx')}"
 
 
 _SPECS = {

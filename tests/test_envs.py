@@ -121,3 +121,17 @@ def test_hopper_line_search_cap_of_the_presets_leaves_its_physics_unchanged():
     capped_diff, tight_diff = np.asarray(jnp.max(obs, axis=0))
     assert capped_diff <= 1e-5, capped_diff
     assert tight_diff > 1e-3, tight_diff
+
+
+def test_a_mujoco_that_does_not_match_mjx_is_named_in_one_error(monkeypatch):
+    """mujoco 4.1's models lack fields mujoco-mjx 3.x reads: the error names both versions and the fix."""
+    import pytest
+    from brax import envs as brax_envs
+    from apaa_jax.envs import make_env
+
+    def old_mjx_reads_a_dropped_field(name, backend):
+        raise AttributeError("'mujoco._structs.MjModel' object has no attribute 'geom_solmix'")
+
+    monkeypatch.setattr(brax_envs, "get_environment", old_mjx_reads_a_dropped_field)
+    with pytest.raises(RuntimeError, match=r"env: hopper cannot be built: mujoco \S+ and mujoco-mjx \S+ do not match"):
+        make_env("hopper")
