@@ -258,8 +258,8 @@ def build_on_host(factory: Callable[[], Any]) -> Any:
     Brax builds a task's model eagerly: ``brax.io.mjcf.load_model`` copies every leaf of the MJX
     model (``jax.tree.map(jp.array, sys)``), ~50 tiny programs, one per leaf shape, each its own
     XLA compile. On the CPU those take milliseconds; on a GPU each is a GPU compile, on every
-    launch (the persistent cache keeps only programs that took a second or more to compile),
-    which is a part of BENCHMARKS §2's ``build_env_s``. Where the default device is the CPU, or
+    launch (the persistent cache keeps only programs that took a second or more to compile), likely
+    a part of BENCHMARKS §2's ``build_env_s`` (not yet timed on a GPU). Where the default device is the CPU, or
     JAX has no CPU backend, this is ``factory()``. Only the built env's attributes that hold jax
     arrays are moved (a Brax task's ``sys``).
     """
