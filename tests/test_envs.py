@@ -142,7 +142,6 @@ import jax, numpy as np
 from apaa_jax.envs import MJX_ENV_NAMES, make_env
 cpu0, cpu1 = jax.devices()
 jax.config.update("jax_default_device", cpu1)  # the "accelerator": any device but the first CPU
-built_there = {}
 for name in MJX_ENV_NAMES:
     moved = make_env(name).env.sys
     with jax.default_device(cpu0):
