@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from apaa_jax.agents import apaa
+from apaa_jax.agents.common import target_actor
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import APAAActor
 from apaa_jax.testing import random_transitions
@@ -101,9 +102,20 @@ def test_critic_targets_move_by_exactly_tau(one_update):
 
 
 def test_target_actor_is_the_actor_when_tau_actor_is_one(one_update):
-    _, new, _ = one_update
-    for x, y in zip(jax.tree.leaves(new.target_actor_params), jax.tree.leaves(new.actor_params)):
-        np.testing.assert_array_equal(x, y)
+    old, new, _ = one_update
+    assert old.target_actor_params == () and new.target_actor_params == ()  # no second copy carried
+    assert target_actor(new) is new.actor_params
+
+
+def test_tau_actor_one_updates_as_a_target_copy_equal_to_the_actor():
+    """τ_a = 1 without a stored copy is the same update as a stored target that equals the actor
+    (at init, where τ_a = 0.5 keeps a copy still equal to it): the target of Eq. 8 is the actor's."""
+    batch, key = random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2)
+    new_one, metrics_one = apaa.update(apaa.init(jax.random.PRNGKey(0), OBS, ACT, CFG), batch, key)
+    copy = apaa.init(jax.random.PRNGKey(0), OBS, ACT, dataclasses.replace(CFG, tau_actor=0.5))
+    new_copy, metrics_copy = apaa.update(copy, batch, key)
+    leaves_close((new_one.actor_params, new_one.critic_params, metrics_one),
+                 (new_copy.actor_params, new_copy.critic_params, metrics_copy), rtol=1e-6, atol=1e-7)
 
 
 def test_tau_actor_below_one_keeps_a_separate_target():

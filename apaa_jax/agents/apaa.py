@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import optax
 
 from apaa_jax import losses
-from apaa_jax.agents.common import AgentState, advance, gaussian_act, adam, apply_adam, init_state, sample_gaussian
+from apaa_jax.agents.common import AgentState, advance, gaussian_act, adam, apply_adam, init_state, sample_gaussian, target_actor
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import APAAActor, TwinCritic
 from apaa_jax.types import Transition
@@ -57,7 +57,7 @@ def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentS
     key_next, key_actor = jax.random.split(key)
 
     # Target of Eq. 8 from the target actor (θ', λ', μ') and the target critics ω'.
-    mean_n, scale_n, lam_n, gate_n = actor.apply(state.target_actor_params, batch.next_obs)
+    mean_n, scale_n, lam_n, gate_n = actor.apply(target_actor(state), batch.next_obs)
     action_n, logp_n = sample_gaussian(mean_n, scale_n, key_next, cfg.squash)
     q1_n, q2_n = critic.apply(state.target_critic_params, batch.next_obs, action_n)
     discount = batch.bootstrap_discount(cfg.discount)

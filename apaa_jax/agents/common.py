@@ -14,7 +14,7 @@ from apaa_jax.config import AgentConfig
 from apaa_jax.networks import GaussianPolicy
 
 __all__ = ["AgentState", "observe", "record_observations", "gaussian_act", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "apply_adam",
-           "tree_select", "advance"]
+           "tree_select", "advance", "target_actor"]
 
 Params = Any
 
@@ -27,6 +27,9 @@ class AgentState:
     log α); ``steps`` counts gradient iterations done (the t of k_t = 1 − β^t); ``obs_stats``
     are the running observation statistics (``apaa_jax.normalization``; unused unless
     ``config.normalize_observations``). The algorithms see observations through ``observe``.
+    ``target_actor_params`` is ``()`` when τ_a = 1 (the paper's choice): the target actor is
+    then the actor itself, not a second copy carried through every update; read it with
+    ``target_actor``.
     """
 
     actor_params: Params
@@ -53,7 +56,7 @@ def init_state(actor, critic, key: jax.Array, obs_size: int, action_size: int, c
     critic_params = critic.init(k_critic, obs, jnp.zeros((1, action_size), jnp.float32))
     return AgentState(
         actor_params=actor_params,
-        target_actor_params=actor_params,
+        target_actor_params=actor_params if _separate_target_actor(config) else (),
         critic_params=critic_params,
         target_critic_params=critic_params,
         actor_opt_state=adam(config.actor_lr).init(actor_params),
@@ -86,14 +89,28 @@ def polyak(target: Params, online: Params, tau: float) -> Params:
     return optax.incremental_update(online, target, tau)
 
 
+def _separate_target_actor(config: AgentConfig) -> bool:
+    return config.tau_actor < 1.0
+
+
+def target_actor(state: AgentState) -> Params:
+    """The target actor's parameters (θ' of Eq. 8, with λ', μ' for APAA): the Polyak-averaged
+    copy when τ_a < 1 (Eq. 15), the actor's own when τ_a = 1 (SPEC §1: the target actor *is*
+    the current actor). Not storing that copy keeps a jitted loop of updates from copying
+    every actor leaf into a second carried buffer on each iteration."""
+    return state.target_actor_params if _separate_target_actor(state.config) else state.actor_params
+
+
 def advance(state: AgentState, config: AgentConfig, *, actor_params: Params, critic_params: Params,
             actor_opt_state: optax.OptState, critic_opt_state: optax.OptState, **extra) -> AgentState:
     """The state after one gradient iteration: the new online networks and optimiser states, both
-    target networks moved toward them by Polyak averaging (Eq. 15, ``tau_actor`` / ``tau_critic``),
+    target networks moved toward them by Polyak averaging (Eq. 15, ``tau_actor`` / ``tau_critic``;
+    none to move for the actor when τ_a = 1, ``target_actor``),
     ``steps`` + 1; ``extra`` replaces further fields (SAC-t's ``extra_params``)."""
     return state.replace(
         actor_params=actor_params,
-        target_actor_params=polyak(state.target_actor_params, actor_params, config.tau_actor),
+        target_actor_params=(polyak(state.target_actor_params, actor_params, config.tau_actor)
+                             if _separate_target_actor(config) else ()),
         critic_params=critic_params,
         target_critic_params=polyak(state.target_critic_params, critic_params, config.tau_critic),
         actor_opt_state=actor_opt_state,

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 
 from apaa_jax import losses
-from apaa_jax.agents.common import AgentState, advance, apply_adam, explore, init_state, tree_select
+from apaa_jax.agents.common import AgentState, advance, apply_adam, explore, init_state, target_actor, tree_select
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import Critic, DeterministicPolicy, TwinCritic
 from apaa_jax.types import Transition
@@ -96,7 +96,7 @@ def family_update(variant: DeterministicVariant, state: AgentState, batch: Trans
     actor, critic = _nets(variant, cfg, state.action_size)
 
     # Target: y = r + γ(1 − terminal)·Q'(s', ã'), min over twin target critics.
-    action_n = actor.apply(state.target_actor_params, batch.next_obs)
+    action_n = actor.apply(target_actor(state), batch.next_obs)
     if variant.smooth_target:
         noise = cfg.target_noise * jax.random.normal(key, action_n.shape, action_n.dtype)
         action_n = losses.td3_target_action(action_n, noise, jnp.float32(cfg.target_noise_clip))

@@ -27,7 +27,7 @@ import optax
 
 from apaa_jax import losses
 from apaa_jax.agents.common import (AgentState, advance, gaussian_act, apply_adam, gaussian_policy, init_state,
-                                    sample_gaussian)
+                                    sample_gaussian, target_actor)
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import TwinCritic
 from apaa_jax.types import Transition
@@ -116,7 +116,7 @@ def family_update(variant: SacVariant, state: AgentState, batch: Transition,
     key_next, key_actor = jax.random.split(key)
 
     # Soft clipped double-Q target from the target actor θ' and the target critics ω'.
-    mean_n, scale_n = actor.apply(state.target_actor_params, batch.next_obs)
+    mean_n, scale_n = actor.apply(target_actor(state), batch.next_obs)
     action_n, logp_n = sample_gaussian(mean_n, scale_n, key_next, cfg.squash)
     q1_n, q2_n = critic.apply(state.target_critic_params, batch.next_obs, action_n)
     discount = batch.bootstrap_discount(cfg.discount)
