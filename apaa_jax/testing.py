@@ -1,14 +1,15 @@
-"""Helpers for tests and benchmarks: random data of the shapes the learners take, and a check that
-two settings of one task's physics step alike."""
+"""Helpers for tests and benchmarks: random data of the shapes the learners take, Adam's first
+moment as the learners keep it, and a check that two settings of one task's physics step alike."""
 
 from __future__ import annotations
 
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 
 from apaa_jax.types import Transition
 
-__all__ = ["random_transitions", "step_deviations"]
+__all__ = ["random_transitions", "first_adam_moment", "step_deviations"]
 
 
 def random_transitions(key: jax.Array, batch: int, obs_size: int, action_size: int,
@@ -23,6 +24,13 @@ def random_transitions(key: jax.Array, batch: int, obs_size: int, action_size: i
         terminal=(jax.random.uniform(k[4], (batch,)) < terminal_rate).astype(jnp.float32),
         truncated=jnp.zeros((batch,), jnp.float32),
     )
+
+
+def first_adam_moment(grads) -> jax.Array:
+    """Adam's first moment after one step from zero, (1 − b1)·g = 0.1·g, laid out as
+    ``agents.common.adam`` keeps it: one flat vector of ``grads``' leaves in tree order."""
+    flat, _ = jax.flatten_util.ravel_pytree(grads)
+    return 0.1 * flat
 
 
 def step_deviations(reference, others, num_envs: int, steps: int, key: jax.Array) -> dict[str, jax.Array]:

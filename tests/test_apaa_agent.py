@@ -5,13 +5,14 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from apaa_jax.agents import apaa
-from apaa_jax.agents.common import target_actor
+from apaa_jax.agents.common import adam, target_actor
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import APAAActor
-from apaa_jax.testing import random_transitions
+from apaa_jax.testing import first_adam_moment, random_transitions
 
 OBS, ACT, B = 5, 2, 32
 CFG = AgentConfig(hidden_sizes=(32, 32))
@@ -118,6 +119,22 @@ def test_tau_actor_one_updates_as_a_target_copy_equal_to_the_actor():
                  (new_copy.actor_params, new_copy.critic_params, metrics_copy), rtol=1e-6, atol=1e-7)
 
 
+def test_adam_on_one_flat_vector_is_adam_per_leaf():
+    """``agents.common.adam`` keeps its moments as one vector (fewer device operations per update,
+    BENCHMARKS §10) and moves every parameter as Adam per leaf does, over several steps."""
+    params = apaa.init(jax.random.PRNGKey(0), OBS, ACT, CFG).actor_params
+    flat, per_leaf = adam(1e-3), optax.adam(1e-3)
+    p_flat, s_flat, p_leaf, s_leaf = params, flat.init(params), params, per_leaf.init(params)
+    for i in range(3):
+        grads = jax.tree.map(lambda x: jax.random.normal(jax.random.PRNGKey(i), x.shape), params)
+        u_flat, s_flat = flat.update(grads, s_flat, p_flat)
+        u_leaf, s_leaf = per_leaf.update(grads, s_leaf, p_leaf)
+        p_flat, p_leaf = optax.apply_updates(p_flat, u_flat), optax.apply_updates(p_leaf, u_leaf)
+    assert jax.tree.structure(p_flat) == jax.tree.structure(params)
+    leaves_close(p_flat, p_leaf, rtol=1e-6, atol=1e-7)
+    assert any_differs(p_flat, params)
+
+
 def test_tau_actor_below_one_keeps_a_separate_target():
     cfg = dataclasses.replace(CFG, tau_actor=0.5)
     state = apaa.init(jax.random.PRNGKey(0), OBS, ACT, cfg)
@@ -195,5 +212,4 @@ def test_actor_gradient_equals_autodiff_of_the_composed_objective():
         return losses.apaa_actor_loss(q1, q2, gate, lam, logp, jnp.float32(0.0), jnp.float32(CFG.alpha))
 
     grads = jax.grad(objective)(state.actor_params)
-    first_moment = new.actor_opt_state[0].mu  # Adam: mu_1 = (1 - b1) * g
-    leaves_close(first_moment, jax.tree.map(lambda g: 0.1 * g, grads), rtol=1e-4, atol=1e-8)
+    np.testing.assert_allclose(new.actor_opt_state[0].mu, first_adam_moment(grads), rtol=1e-4, atol=1e-8)

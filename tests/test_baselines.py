@@ -15,7 +15,7 @@ from apaa_jax.agents import get_agent, sac_t
 from apaa_jax.agents.common import gaussian_policy, sample_gaussian
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import Critic, DeterministicPolicy, TwinCritic
-from apaa_jax.testing import random_transitions
+from apaa_jax.testing import first_adam_moment, random_transitions
 
 OBS, ACT, B = 5, 2, 32
 # τ_a < 1 keeps a separate target actor, so the tests see its updates. Every test that can uses
@@ -162,7 +162,7 @@ def test_act_and_q_value(name):
 
 def _adam_first_moment_matches(opt_state, grads):
     """Adam's first moment after one step is (1 − b1)·g = 0.1·g."""
-    leaves_close(opt_state[0].mu, jax.tree.map(lambda g: 0.1 * g, grads), rtol=1e-4, atol=1e-8)
+    np.testing.assert_allclose(opt_state[0].mu, first_adam_moment(grads), rtol=1e-4, atol=1e-8)
 
 
 def test_ddpg_has_one_critic_and_its_gradients_compose_the_losses():
@@ -212,7 +212,7 @@ def test_td3_target_uses_the_smoothed_action():
     batch = random_batch(jax.random.PRNGKey(1))
     assert CFG.target_noise > 0
     state = init("td3", dataclasses.replace(CFG, target_noise=0.0))
-    mu_quiet = update("td3", state)[0].critic_opt_state[0].mu
+    quiet = update("td3", state)[0].critic_opt_state
     mu_noisy = update("td3", init("td3"))[0].critic_opt_state[0].mu
     critic, policy = TwinCritic(CFG.hidden_sizes), DeterministicPolicy(CFG.hidden_sizes, ACT)
 
@@ -224,8 +224,8 @@ def test_td3_target_uses_the_smoothed_action():
         return jax.grad(lambda p: losses.twin_critic_loss(*critic.apply(p, batch.obs, batch.action), y))(
             state.critic_params)
 
-    leaves_close(mu_quiet, jax.tree.map(lambda g: 0.1 * g, reference_grads(state)), rtol=1e-4, atol=1e-8)
-    assert any_differs(mu_quiet, mu_noisy)
+    _adam_first_moment_matches(quiet, reference_grads(state))
+    assert any_differs(quiet[0].mu, mu_noisy)
 
 
 # --------------------------------------------------------------------------- the SAC family

@@ -72,7 +72,14 @@ def init_state(actor, critic, key: jax.Array, obs_size: int, action_size: int, c
 
 
 def adam(learning_rate: float) -> optax.GradientTransformation:
-    return optax.adam(learning_rate)
+    """Adam (the paper's optimiser, Table 1) with its moments kept as one vector per network.
+
+    ``optax.flatten`` concatenates the parameter leaves, so Adam's arithmetic is a few device
+    operations per update instead of a few per leaf; each element moves exactly as in
+    ``optax.adam`` (``tests/test_apaa_agent.py``). On an H100 it made the fast humanoid loop 1.07×
+    and 1.10× faster in two pairs of runs (BENCHMARKS §2, 2026-12-17); the update is launch-bound.
+    """
+    return optax.flatten(optax.adam(learning_rate))
 
 
 def apply_adam(learning_rate: float, loss_fn, params: Params, opt_state: optax.OptState, *args):
