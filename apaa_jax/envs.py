@@ -16,13 +16,12 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
 from apaa_jax.types import Transition
 
 __all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "EnvState", "StepInfo", "VectorEnv", "make_env", "set_ls_iterations",
-           "ls_iterations_error", "select_envs", "build_on_host", "Pendulum"]
+           "ls_iterations_error", "select_envs", "Pendulum"]
 
 
 # --------------------------------------------------------------------------- a cheap env
@@ -251,50 +250,6 @@ class VectorEnv:
         return jax.lax.cond(jnp.any(done), lambda: select_envs(done, self.reset(keys), stepped), lambda: stepped)
 
 
-def build_on_host(factory: Callable[[], Any]) -> Any:
-    """``factory()`` with its eager array work on the host's CPU, then its arrays on the default
-    device, each of the same shape, dtype and weak type, uncommitted as if built there.
-
-    Brax builds a task's model eagerly: ``brax.io.mjcf.load_model`` copies every leaf of the MJX
-    model (``jax.tree.map(jp.array, sys)``), ~50 tiny programs, one per leaf shape, each its own
-    XLA compile. On the CPU those take milliseconds; on a GPU each is a GPU compile, on every
-    launch (the persistent cache keeps only programs that took a second or more to compile), likely
-    a part of BENCHMARKS §2's ``build_env_s`` (not yet timed on a GPU). Where the default device is the CPU, or
-    JAX has no CPU backend, this is ``factory()``. Only the built env's attributes that hold jax
-    arrays are moved (a Brax task's ``sys``).
-    """
-    try:
-        host = jax.devices("cpu")[0]
-    except RuntimeError:  # no CPU backend (JAX_PLATFORMS names only an accelerator)
-        return factory()
-    if _default_device() == host:
-        return factory()
-    with jax.default_device(host):
-        env = factory()
-    for name, value in vars(env).items():
-        leaves, treedef = jax.tree.flatten(value)
-        if any(isinstance(leaf, jax.Array) for leaf in leaves):
-            setattr(env, name, jax.tree.unflatten(treedef, [_to_default_device(leaf) for leaf in leaves]))
-    return env
-
-
-def _default_device() -> jax.Device:
-    device = jax.config.jax_default_device
-    if isinstance(device, str):
-        return jax.devices(device)[0]
-    return device or jax.devices()[0]
-
-
-def _to_default_device(leaf: Any) -> Any:
-    """A host array as an uncommitted array on the default device (a weak 0-d one through its
-    Python scalar, which keeps the weak type; the tasks have no weak arrays of more dimensions,
-    ``tests/test_envs.py``); anything else as it is."""
-    if not isinstance(leaf, jax.Array):
-        return leaf
-    value = np.asarray(leaf)
-    return jax.device_put(value.item() if leaf.weak_type and leaf.ndim == 0 else value)
-
-
 def set_ls_iterations(env: Any, ls_iterations: int) -> None:
     """Cap the line search of the task's MuJoCo solver at ``ls_iterations`` per solver iteration.
 
@@ -323,7 +278,7 @@ def make_env(name: str, episode_length: int = 0, ls_iterations: int = 0) -> Vect
     spec = _SPECS[name]
     if error := ls_iterations_error(name, ls_iterations):
         raise ValueError(error)
-    env = build_on_host(spec.factory)
+    env = spec.factory()
     if ls_iterations:
         set_ls_iterations(env, ls_iterations)
     return VectorEnv(env, episode_length or spec.episode_length, name)

@@ -136,37 +136,3 @@ def test_a_mujoco_that_does_not_match_mjx_is_named_in_one_error(monkeypatch):
     with pytest.raises(RuntimeError, match=r"env: hopper cannot be built: mujoco \S+ and mujoco-mjx \S+ do not match"):
         make_env("hopper")
 
-
-BUILD_ON_HOST_CHECK = r"""
-import jax, numpy as np
-from apaa_jax.envs import MJX_ENV_NAMES, make_env
-cpu0, cpu1 = jax.devices()
-jax.config.update("jax_default_device", cpu1)  # the "accelerator": any device but the first CPU
-for name in MJX_ENV_NAMES:
-    moved = make_env(name).env.sys
-    with jax.default_device(cpu0):
-        jax.config.update("jax_default_device", cpu0)
-        built_there = make_env(name).env.sys  # the plain build, on its default device
-        jax.config.update("jax_default_device", cpu1)
-    paths = [[jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_leaves_with_path(t)] for t in (moved, built_there)]
-    assert paths[0] == paths[1], name
-    pairs = list(zip(jax.tree.leaves(moved), jax.tree.leaves(built_there), strict=True))
-    for a, b in pairs:
-        assert a.devices() == {cpu1} and not a.committed, (name, a.devices(), a.committed)
-        assert (a.shape, a.dtype, a.weak_type) == (b.shape, b.dtype, b.weak_type), name
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    print(name, len(pairs), "leaves", sum(a.weak_type for a, _ in pairs), "weak")
-"""
-
-
-def test_tasks_built_on_the_host_land_on_the_default_device_as_if_built_there():
-    """``build_on_host``: with another default device (here a second CPU), the model's every leaf
-    is there, uncommitted, with the plain build's shape, dtype, weak type and values."""
-    import os
-    import subprocess
-    import sys
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    proc = subprocess.run([sys.executable, "-c", BUILD_ON_HOST_CHECK], env=env, capture_output=True, text=True,
-                          timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert proc.stdout.count("leaves") == 5, proc.stdout
