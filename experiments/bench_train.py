@@ -441,9 +441,12 @@ def trace_child(env: str) -> None:
 
 
 def _child_row(args: list[str], child_env: dict | None = None) -> dict:
-    """This script run in a fresh process with ``args``; the JSON row it prints last."""
-    out = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True, check=True,
-                         env=child_env)
+    """This script run in a fresh process with ``args``; the JSON row it prints last. A child that
+    fails raises with the end of its stderr (an XLA flag this jax rejects, say), not just its status."""
+    out = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True, env=child_env)
+    if out.returncode:
+        raise RuntimeError(f"bench_train.py {' '.join(args)} exited with status {out.returncode}; "
+                           f"its stderr ends:\n{out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
