@@ -31,7 +31,8 @@ description: >
   the same shrunk CPU check, 2026-12-15 and 2026-12-17, each comparison inside one session): on
   halfcheetah APAA's mean return 4.1x and SAC's 1.56x, on walker2d APAA's 2.6x and SAC's 2.7x,
   APAA's over-estimate gone on both. Hopper keeps neither (LayerNorm lowered SAC's mean to
-  0.73x there), humanoid neither until a GPU run measures them.
+  0.73x there), nor humanoid: on an H100 (one seed, 852k env steps,
+  2026-12-17) they lowered APAA's mean return to 0.71x and SAC-t's to 0.79x.
 defaults:
   num_seeds: 1
   num_envs: 128
