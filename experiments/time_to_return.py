@@ -59,7 +59,20 @@ def ours(env: str, algo: str, budget_s: float, launched: float, overrides: list[
     return points
 
 
-def brax(env: str, which: str, budget_s: float, launched: float, overrides: list[str]) -> list[dict]:
+BRAX_TIMESTEPS = 100_000_000  # Brax's runs are unbounded in steps too: the budget stops them
+
+
+def brax_num_evals(eval_every: int) -> int:
+    """Brax's ``num_evals`` for an evaluation about every ``eval_every`` env steps (Brax splits
+    ``num_timesteps`` into ``num_evals - 1`` training epochs, evaluating after each and once at 0;
+    500,000 gives its notebooks' 200)."""
+    if eval_every <= 0:
+        raise SystemExit(f"--brax-eval-every must be a positive number of env steps, got {eval_every}")
+    return max(BRAX_TIMESTEPS // eval_every, 2)
+
+
+def brax(env: str, which: str, budget_s: float, launched: float, overrides: list[str],
+         eval_every: int = 500_000) -> list[dict]:
     sys.path.insert(0, str(HERE))
     import peer_brax_sac  # noqa: F401  (aliases jax.device_put_replicated for Brax on jax >= 0.11)
     from brax import envs
@@ -82,13 +95,13 @@ def brax(env: str, which: str, budget_s: float, launched: float, overrides: list
     try:
         if which == "brax_sac":
             from brax.training.agents.sac import train as sac
-            sac.train(environment=environment, num_timesteps=100_000_000, episode_length=1000, num_envs=128,
+            sac.train(environment=environment, num_timesteps=BRAX_TIMESTEPS, episode_length=1000, num_envs=128,
                       num_eval_envs=128, learning_rate=6e-4, discounting=0.99, seed=0, batch_size=512,
-                      num_evals=200, normalize_observations=True, min_replay_size=8192, max_replay_size=1_000_000,
+                      num_evals=brax_num_evals(eval_every), normalize_observations=True, min_replay_size=8192, max_replay_size=1_000_000,
                       grad_updates_per_step=32, progress_fn=progress)
         else:
             from brax.training.agents.ppo import train as ppo
-            ppo.train(environment=environment, num_timesteps=100_000_000, num_evals=200, reward_scaling=0.1,
+            ppo.train(environment=environment, num_timesteps=BRAX_TIMESTEPS, num_evals=brax_num_evals(eval_every), reward_scaling=0.1,
                       episode_length=1000, normalize_observations=True, action_repeat=1, unroll_length=10,
                       num_minibatches=32, num_updates_per_batch=8, discounting=0.97, learning_rate=3e-4,
                       entropy_cost=1e-3, num_envs=2048, batch_size=1024, seed=0, progress_fn=progress)
@@ -102,7 +115,7 @@ def child(args) -> None:
     if args.child in OURS:
         points = ours(args.envs[0], args.child, args.budget_s, launched, args.set)
     else:
-        points = brax(args.envs[0], args.child, args.budget_s, launched, args.set)
+        points = brax(args.envs[0], args.child, args.budget_s, launched, args.set, args.brax_eval_every)
     import jax
 
     from apaa_jax.results import package_versions
@@ -133,6 +146,9 @@ def main():
     parser.add_argument("--budget-s", type=float, default=600.0)
     parser.add_argument("--thresholds", type=float, nargs="+", default=[1000, 4000, 8000])
     parser.add_argument("--set", nargs="*", default=[], help="extra key=value overrides for our runs")
+    parser.add_argument("--brax-eval-every", type=int, default=500_000, metavar="STEPS",
+                        help="env steps between Brax's evaluations (default 500,000: its notebooks' 200 over 100M); "
+                             "a short budget needs fewer to see more than its first")
     parser.add_argument("--out", default="")
     parser.add_argument("--plot", default="", metavar="JSON", help="draw an --out file as a PNG beside it, and exit")
     parser.add_argument("--child", default="", help=argparse.SUPPRESS)
@@ -148,7 +164,8 @@ def main():
     for env in args.envs:
         for run in args.runs:
             cmd = [sys.executable, __file__, "--child", run, "--envs", env, "--budget-s", str(args.budget_s),
-                   "--launched", str(time.time()), "--set", *args.set]
+                   "--launched", str(time.time()), "--brax-eval-every", str(args.brax_eval_every),
+                   "--set", *args.set]
             proc = subprocess.run(cmd, capture_output=True, text=True)
             lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
             if proc.returncode or not lines:

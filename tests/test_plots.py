@@ -307,3 +307,16 @@ def test_time_to_return_plot_draws_each_run_as_steps_and_first_time_finds_the_fi
     np.testing.assert_array_equal(runs[0].get_xdata(), [100.0, 200.0, 250.0])  # finite evaluations only
     assert [line.get_color() for line in runs] == [plots.color("apaa"), plots.color("brax_sac")]
     assert {t.get_text() for t in ax.texts} == {"APAA", "Brax SAC"}
+
+
+def test_brax_eval_interval_maps_to_num_evals_and_keeps_the_notebooks_200_by_default():
+    sys.path.insert(0, str(REPO / "experiments"))
+    import time_to_return
+
+    assert time_to_return.brax_num_evals(500_000) == 200  # Brax's notebooks: 200 evaluations over 100M steps
+    n = time_to_return.brax_num_evals(100_000)
+    # Brax trains ceil(num_timesteps / ((num_evals - 1) * 128)) actor steps of its 128 envs per epoch
+    per_epoch = -(-time_to_return.BRAX_TIMESTEPS // ((n - 1) * 128)) * 128
+    assert 100_000 <= per_epoch < 100_300
+    with pytest.raises(SystemExit, match="--brax-eval-every"):
+        time_to_return.brax_num_evals(0)
