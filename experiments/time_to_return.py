@@ -24,6 +24,7 @@ import argparse
 import json
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -124,6 +125,23 @@ def child(args) -> None:
                                       points=points)), flush=True)
 
 
+def _run_child(cmd: list[str], label: str) -> tuple[int, list[str], str]:
+    """Run one child, echoing each evaluation point as it comes (prefixed by ``label``), so that a
+    run cut off from outside still shows what it reached; returns its exit code, its ``RESULT``
+    lines and its standard error."""
+    with tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True)
+        results = []
+        for line in proc.stdout:
+            if line.startswith("RESULT "):
+                results.append(line)
+            elif line.startswith("{"):
+                print(f"{label}: {line.rstrip()}", flush=True)
+        returncode = proc.wait()
+        err.seek(0)
+        return returncode, results, err.read()
+
+
 def first_time(points: list[dict], threshold: float) -> float | None:
     hits = [p["wall_s"] for p in points if p["eval_return"] == p["eval_return"] and p["eval_return"] >= threshold]
     return min(hits) if hits else None
@@ -166,10 +184,9 @@ def main():
             cmd = [sys.executable, __file__, "--child", run, "--envs", env, "--budget-s", str(args.budget_s),
                    "--launched", str(time.time()), "--brax-eval-every", str(args.brax_eval_every),
                    "--set", *args.set]
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-            lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
-            if proc.returncode or not lines:
-                print(f"{env} {run}: failed (exit {proc.returncode})\n{proc.stderr[-2000:]}", flush=True)
+            returncode, lines, stderr = _run_child(cmd, f"{env} {run}")
+            if returncode or not lines:
+                print(f"{env} {run}: failed (exit {returncode})\n{stderr[-2000:]}", flush=True)
                 continue
             found = json.loads(lines[-1][len("RESULT "):])
             points = found["points"]
