@@ -113,6 +113,11 @@ class TrainConfig:
     ls_iterations: int = _field(0, "line-search iterations per MuJoCo solver iteration of the MJX tasks; 0 = the "
                                 "task's own (MuJoCo's 50; ant and humanoid 4). Under vmap every one is computed for every env, "
                                 "so the cap sets the step's cost (apaa_jax.envs.set_ls_iterations)", low=0)
+    start_pool: int = _field(0, "initial states each env draws once from the task's reset distribution and starts "
+                                "every later episode from, one picked uniformly; keeps the simulator's reset out of the "
+                                "training loop's program (a smaller compile, no batched reset when episodes end); "
+                                "0 = a fresh reset per episode. Evaluation always resets afresh "
+                                "(apaa_jax.envs.VectorEnv.auto_reset)", low=0)
     eval_every: int = _field(2_500, "environment steps per seed between evaluations (paper: 500)", low=1)
     eval_episodes: int = _field(10, "evaluation episodes per seed, run in parallel with the policy mean", low=1)
     run_dir: str = _field("", "where the run writes; '' = runs/<env>-<algo>-<time>")

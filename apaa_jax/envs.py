@@ -7,6 +7,11 @@ termination (``terminal``, no bootstrap) from a time-limit truncation (``truncat
 bootstrapped), and resets the finished envs. The reset runs under ``lax.cond`` on "any env
 finished", so a step where no episode ends pays no reset. Every carried leaf keeps the
 dtype it had after ``reset`` (no weak types), so a scan over steps compiles once.
+
+With ``start_pool=M`` each env draws M initial states from the task's reset distribution when
+it is first reset and starts every later episode from one of them, picked uniformly: the
+epoch's program then holds no reset of the simulator (for MJX's humanoid on a CPU, about a
+third of the epoch's compile; BENCHMARKS "Not measured yet"). 0, the default, resets afresh.
 """
 
 from __future__ import annotations
@@ -127,12 +132,14 @@ MJX_ENV_NAMES = tuple(name for name, spec in _SPECS.items() if spec.mjx)
 
 @struct.dataclass
 class EnvState:
-    """One env's carried state: the simulator state, its time in the episode and a reset key."""
+    """One env's carried state: the simulator state, its time in the episode and a reset key;
+    with a start pool (``VectorEnv(start_pool=M)``) also its M initial simulator states."""
 
     sim: Any
     time: jax.Array
     episode_return: jax.Array
     key: jax.Array
+    starts: Any = None
 
 
 @struct.dataclass
@@ -170,10 +177,13 @@ def select_envs(mask: jax.Array, on_true, on_false):
 class VectorEnv:
     """A batch of independent copies of one task with auto-reset (see the module docstring)."""
 
-    def __init__(self, env: Any, episode_length: int, name: str = ""):
+    def __init__(self, env: Any, episode_length: int, name: str = "", start_pool: int = 0):
+        if start_pool < 0:
+            raise ValueError(f"start_pool: must be >= 0 (0 = a fresh reset per episode), got {start_pool}")
         self.env = env
         self.name = name
         self.episode_length = int(episode_length)
+        self.start_pool = int(start_pool)
         self.action_size = int(env.action_size)
         self._obs_size: int | None = None  # see ``obs_size``
         self._batched = {}  # (function, batch rank) -> that function vmapped and jitted
@@ -206,9 +216,26 @@ class VectorEnv:
         sim = _strong(self.env.reset(k_reset))
         return EnvState(sim, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32), k_carry)
 
-    def reset(self, keys: jax.Array) -> EnvState:
-        """Fresh episodes, one per key; ``keys`` has shape [*batch, 2]."""
-        state = self._batched_fn(self._reset_one, keys.ndim - 1)(keys)
+    def reset(self, keys: jax.Array, pool: bool = True) -> EnvState:
+        """Fresh episodes, one per key; ``keys`` has shape [*batch, 2]. With a start pool (and
+        ``pool``), each env also draws its ``start_pool`` initial states, the first of which it
+        starts from (``auto_reset``); ``pool=False`` (evaluation, which never auto-resets) skips them."""
+        batch_ndim = keys.ndim - 1
+        if not (pool and self.start_pool):
+            state = self._batched_fn(self._reset_one, batch_ndim)(keys)
+        else:
+            split = _vmap_n(jax.random.split, batch_ndim)(keys)  # [*batch, 2, 2]
+            k_pool, k_carry = split[..., 0, :], split[..., 1, :]
+            pool_keys = _vmap_n(lambda k: jax.random.split(k, self.start_pool), batch_ndim)(k_pool)
+            # the pool folded into the last batch axis: MJX's reset batched at the batch's own rank
+            # (each rank of vmap batches its trace once more: ~3 s of host time for humanoid on a CPU)
+            flat = pool_keys.reshape(*keys.shape[:-2], -1, 2) if batch_ndim else pool_keys
+            starts = self._batched_fn(self._reset_one, flat.ndim - 1)(flat).sim
+            starts = jax.tree.map(lambda x: x.reshape(*keys.shape[:-1], self.start_pool, *x.shape[flat.ndim - 1:]),
+                                  starts)
+            first = jax.tree.map(lambda x: x[(slice(None),) * batch_ndim + (0,)], starts)
+            state = EnvState(first, jnp.zeros(keys.shape[:-1], jnp.int32), jnp.zeros(keys.shape[:-1], jnp.float32),
+                             k_carry, starts)
         self._obs_size = int(state.sim.obs.shape[-1])  # static, also inside a trace
         return state
 
@@ -236,7 +263,7 @@ class VectorEnv:
             truncated=truncated.astype(jnp.float32),
         )
         info = StepInfo(terminal=terminal, truncated=truncated, episode_return=episode_return)
-        stepped = EnvState(sim, time, episode_return, state.key)
+        stepped = EnvState(sim, time, episode_return, state.key, state.starts)
         if not auto_reset:
             return stepped, transition, info
         return self.auto_reset(done, stepped, state.key), transition, info
@@ -246,9 +273,30 @@ class VectorEnv:
 
         A ``cond`` on whether any env is done, so that the steps where none is skip the reset's
         work (on a GPU the host reads the predicate: ``experiments/bench_train.py --parts conds``
-        times this against resetting on every step).
+        times this against resetting on every step). With a start pool the new episode starts
+        from one of the env's pooled initial states, picked uniformly (``restart``), and the
+        task's reset is not part of the program at all.
         """
-        return jax.lax.cond(jnp.any(done), lambda: select_envs(done, self.reset(keys), stepped), lambda: stepped)
+        def fresh():
+            if stepped.starts is None:
+                return select_envs(done, self.reset(keys), stepped)
+            pooled = select_envs(done, self.restart(stepped), stepped.replace(starts=None))
+            return pooled.replace(starts=stepped.starts)  # the pool itself is never selected over
+
+        return jax.lax.cond(jnp.any(done), fresh, lambda: stepped)
+
+    def restart(self, state: EnvState) -> EnvState:
+        """New episodes from the start pool: each env's ``sim`` one of its ``starts``, picked
+        uniformly with its carried key; time and return zero. Returned without the pool."""
+        batch_ndim = state.time.ndim
+
+        def one(starts, key):
+            k_pick, k_carry = jax.random.split(key)
+            i = jax.random.randint(k_pick, (), 0, self.start_pool)
+            return EnvState(jax.tree.map(lambda x: x[i], starts), jnp.zeros((), jnp.int32),
+                            jnp.zeros((), jnp.float32), k_carry)
+
+        return _vmap_n(one, batch_ndim)(state.starts, state.key)
 
 
 def set_ls_iterations(env: Any, ls_iterations: int) -> None:
@@ -271,9 +319,10 @@ def ls_iterations_error(name: str, ls_iterations: int) -> str | None:
     return None
 
 
-def make_env(name: str, episode_length: int = 0, ls_iterations: int = 0) -> VectorEnv:
-    """The task ``name`` as a ``VectorEnv``; ``episode_length`` 0 keeps the task's own limit and
-    ``ls_iterations`` 0 its solver's line search (``set_ls_iterations``; MJX tasks only)."""
+def make_env(name: str, episode_length: int = 0, ls_iterations: int = 0, start_pool: int = 0) -> VectorEnv:
+    """The task ``name`` as a ``VectorEnv``; ``episode_length`` 0 keeps the task's own limit,
+    ``ls_iterations`` 0 its solver's line search (``set_ls_iterations``; MJX tasks only) and
+    ``start_pool`` 0 a fresh reset per episode (``VectorEnv.auto_reset``)."""
     if name not in _SPECS:
         raise ValueError(f"env: unknown env {name!r}; allowed: {', '.join(ENV_NAMES)}")
     spec = _SPECS[name]
@@ -282,4 +331,4 @@ def make_env(name: str, episode_length: int = 0, ls_iterations: int = 0) -> Vect
     env = spec.factory()
     if ls_iterations:
         set_ls_iterations(env, ls_iterations)
-    return VectorEnv(env, episode_length or spec.episode_length, name)
+    return VectorEnv(env, episode_length or spec.episode_length, name, start_pool)

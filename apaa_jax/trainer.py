@@ -95,7 +95,7 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, env: VectorEnv | None = None):
         self.cfg = cfg
-        self.env = env or make_env(cfg.env, cfg.episode_length, cfg.ls_iterations)
+        self.env = env or make_env(cfg.env, cfg.episode_length, cfg.ls_iterations, cfg.start_pool)
         self.agent = get_agent(cfg.algo)
         self.mesh = sharding.seed_mesh(cfg.num_seeds, cfg.devices)
         shapes = jax.eval_shape(self._init)  # traced once; checkpoints restore into it
@@ -271,7 +271,7 @@ class Trainer:
         cfg, env = self.cfg, self.env
         n = cfg.eval_episodes
         env_keys = jax.vmap(lambda k: jax.random.split(k, n))(key)
-        env_state = env.reset(env_keys)
+        env_state = env.reset(env_keys, pool=False)
         length = env.episode_length
 
         def step(carry, _):

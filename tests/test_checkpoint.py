@@ -321,3 +321,27 @@ def test_evaluate_names_run_dir_when_it_cannot_load(reference, tmp_path, capsys)
     assert evaluate_main([f"run_dir={run_dir}"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: run_dir:") and "no complete checkpoint" in err and "resume" not in err
+
+
+def test_a_start_pool_is_saved_and_a_resumed_epoch_equals_the_uninterrupted_one(tmp_path):
+    """The pooled initial states travel in the env state: restored, the next epoch is the same."""
+    cfg = build_config(ARGS + ["start_pool=3", "eval_every=100", "episode_length=40"])
+    trainer = Trainer(cfg)
+    state, _ = trainer.run_epoch(trainer.init())
+    saver = Checkpoints(tmp_path, keep=1)
+    try:
+        step = saver.save(trainer, state, epoch=0, rows=1)
+    finally:
+        saver.close()
+    reader = Checkpoints(tmp_path, write=False)
+    try:
+        restored, _ = reader.restore(step, Trainer(cfg))
+    finally:
+        reader.close()
+    assert restored.env.starts is not None
+    np.testing.assert_array_equal(np.asarray(restored.env.starts.obs), np.asarray(state.env.starts.obs))
+    want, _ = trainer.run_epoch(state)
+    got, _ = trainer.run_epoch(restored)
+    for (path, x), (_, y) in zip(jax.tree_util.tree_flatten_with_path(got)[0],
+                                 jax.tree_util.tree_flatten_with_path(want)[0]):
+        assert np.array_equal(np.asarray(x), np.asarray(y)), jax.tree_util.keystr(path)

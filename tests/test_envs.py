@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from apaa_jax.envs import Pendulum, VectorEnv, _SimpleState
 
@@ -136,3 +137,52 @@ def test_a_mujoco_that_does_not_match_mjx_is_named_in_one_error(monkeypatch):
     with pytest.raises(RuntimeError, match=r"env: hopper cannot be built: mujoco \S+ and mujoco-mjx \S+ do not match"):
         make_env("hopper")
 
+
+
+def test_a_start_pool_begins_every_episode_from_one_of_that_envs_pooled_starts():
+    pool = 4
+    env = VectorEnv(Pendulum(), episode_length=3, start_pool=pool)
+    state = env.reset(keys(5))
+    starts = np.asarray(state.starts.obs)  # [env, pool, obs]
+    assert starts.shape == (5, pool, 3)
+    np.testing.assert_array_equal(state.sim.obs, starts[:, 0])  # the first episode: the pool's first start
+    assert len({tuple(np.round(s, 6)) for s in starts.reshape(-1, 3)}) == 5 * pool  # independent draws
+    step = jax.jit(env.step)
+    picked = [set() for _ in range(5)]
+    for _ in range(3 * 40):
+        state, _, info = step(state, jnp.zeros((5, 1)))
+        if bool(info.truncated[0]):  # every env ends together at the time limit
+            for e in range(5):
+                match = np.flatnonzero(np.all(np.isclose(starts[e], np.asarray(state.sim.obs[e])), axis=-1))
+                assert match.size == 1, "a new episode starts from one of its own env's pooled states"
+                picked[e].add(int(match[0]))
+            np.testing.assert_array_equal(state.time, 0)
+            np.testing.assert_array_equal(state.episode_return, 0.0)
+    assert all(p == set(range(pool)) for p in picked)  # each start is picked, uniformly at random
+    np.testing.assert_array_equal(state.starts.obs, starts)  # the pool itself never changes
+    # evaluation's reset (pool=False) draws no pool; a batch of any rank gets one pool per env
+    assert env.reset(keys(2), pool=False).starts is None
+    assert env.reset(keys(6).reshape(2, 3, 2)).starts.obs.shape == (2, 3, pool, 3)
+
+
+class MarkedReset(Pendulum):
+    """A pendulum whose reset, alone, holds a ``cosh`` (a marker to find in a program's jaxpr)."""
+
+    def reset(self, key):
+        state = super().reset(key)
+        return state.replace(obs=state.obs * (1.0 + 0.0 * jnp.cosh(state.obs[0])))
+
+
+def test_with_a_start_pool_the_stepping_program_holds_no_reset_of_the_task():
+    def stepping_jaxpr(start_pool):
+        env = VectorEnv(MarkedReset(), episode_length=3, start_pool=start_pool)
+        state = env.reset(keys(2))
+        return str(jax.make_jaxpr(lambda s: env.step(s, jnp.zeros((2, 1))))(state))
+
+    assert "cosh" in stepping_jaxpr(0)  # the control: auto-reset runs the task's reset
+    assert "cosh" not in stepping_jaxpr(3)
+
+
+def test_a_negative_start_pool_is_refused():
+    with pytest.raises(ValueError, match="start_pool"):
+        VectorEnv(Pendulum(), episode_length=3, start_pool=-1)

@@ -209,8 +209,9 @@ def test_an_env_not_yet_reset_traces_one_reset_for_its_observation_size():
     assert env.obs_size == 3 and task.traced["reset"] == 1  # kept
 
 
-def test_trainer_init_is_type_stable():
-    trainer = Trainer(build_config(dict(TINY, eval_every=10)))
+@pytest.mark.parametrize("start_pool", [0, 3])
+def test_trainer_init_is_type_stable(start_pool):
+    trainer = Trainer(build_config(dict(TINY, eval_every=10, start_pool=start_pool)))
     state = trainer.init()
     shapes = jax.tree.map(lambda x: (x.shape, x.dtype, getattr(x, "weak_type", False)), state)
     state2, _ = trainer.run_epoch(state)
