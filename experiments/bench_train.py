@@ -49,6 +49,9 @@ Parts (run all by default, in one process, same card):
            ``ahead`` launches as the CLI does (``apaa_jax.compile_ahead``: init, the epoch and
            the evaluation compiled at once on worker threads).
 
+``--set key=value ...`` overrides the fast settings in every part that uses them (fast, profile,
+trace, startup, and their child processes), e.g. ``--set start_pool=8``; the rows record it.
+
     python experiments/bench_train.py --env humanoid --out train.json
 """
 
@@ -156,14 +159,19 @@ def part_collect(env: str, iterations: int) -> dict:
     return dict(part="collect", env=env, xla_flags=os.environ.get("XLA_FLAGS", ""), **time_epochs(cfg, require_learning=False))
 
 
+FAST_SET: list[str] = []  # --set: key=value overrides of every fast-settings config, children's too
+
+
 def fast_config(env: str, iterations: int, warmup: int = 8192):
-    return build_config(dict(env=env, algo="apaa", num_seeds=1, num_envs=128, updates_per_step=32, batch_size=512,
-                             buffer_size=1_000_000, warmup_steps=warmup, eval_every=128 * iterations))
+    base = dict(env=env, algo="apaa", num_seeds=1, num_envs=128, updates_per_step=32, batch_size=512,
+                buffer_size=1_000_000, warmup_steps=warmup, eval_every=128 * iterations)
+    return build_config([f"{key}={value}" for key, value in base.items()] + FAST_SET)
 
 
 def part_fast(env: str, iterations: int, algo: str = "apaa") -> dict:
     cfg = dataclasses.replace(fast_config(env, iterations, warmup=128), algo=algo)
-    return dict(part="fast", env=env, algo=algo, xla_flags=os.environ.get("XLA_FLAGS", ""), **time_epochs(cfg))
+    return dict(part="fast", env=env, algo=algo, xla_flags=os.environ.get("XLA_FLAGS", ""), set=FAST_SET,
+                **time_epochs(cfg))
 
 
 def select_instead_of_conds(trainer: Trainer) -> Trainer:
@@ -319,7 +327,7 @@ def part_profile(env: str, iterations: int, algo: str = "apaa", hlo_dir: str = "
         with open(os.path.join(hlo_dir, f"update_{algo}.hlo.txt"), "w") as fh:
             fh.write(one_update.as_text())
     ms = 1e3 / iterations
-    return dict(part="profile", env=env, algo=algo, num_envs=cfg.num_envs, updates_per_step=cfg.updates_per_step,
+    return dict(part="profile", env=env, algo=algo, set=FAST_SET, num_envs=cfg.num_envs, updates_per_step=cfg.updates_per_step,
                 batch_size=cfg.batch_size,
                 step_ms=step_s * ms, collect_ms=collect["epoch_s"] * ms, learn_ms=learn_s * ms,
                 updates_ms=updates_s * ms, sampling_ms=(learn_s - updates_s) * ms,
@@ -452,15 +460,16 @@ def _child_row(args: list[str], child_env: dict | None = None) -> dict:
 
 def part_trace(env: str) -> dict:
     """``trace_child`` in a fresh process; the row it prints."""
-    return _child_row(["--trace-child", "--env", env])
+    return dict(_child_row(["--trace-child", "--env", env, "--set", *FAST_SET]), set=FAST_SET)
 
 
 def part_startup(env: str, cache_dir: str, cache: str, ahead: bool) -> dict:
     """One launch in a fresh process; ``cache`` labels the state of ``cache_dir`` (empty or filled)."""
     child_env = {**os.environ, "APAA_JAX_CACHE_DIR": cache_dir}
     child_env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    row = _child_row(["--startup-child", str(time.time()), "--env", env] + ["--startup-ahead"] * ahead, child_env)
-    return dict(row, compile_cache=cache, xla_flags=os.environ.get("XLA_FLAGS", ""))
+    row = _child_row(["--startup-child", str(time.time()), "--env", env, "--set", *FAST_SET]
+                     + ["--startup-ahead"] * ahead, child_env)
+    return dict(row, compile_cache=cache, xla_flags=os.environ.get("XLA_FLAGS", ""), set=FAST_SET)
 
 
 def main():
@@ -485,8 +494,12 @@ def main():
     parser.add_argument("--startup-ahead", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--trace-child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--hlo-dir", default="", help="profile: write each compiled update's HLO text here")
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="overrides of the fast settings (fast, profile, trace, startup parts), "
+                             "e.g. start_pool=8")
     parser.add_argument("--out", default="")
     args = parser.parse_args()
+    FAST_SET[:] = args.set
     if args.startup_child:
         startup_child(args.env, args.startup_child, args.startup_ahead)
         return
