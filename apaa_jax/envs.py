@@ -25,7 +25,7 @@ from flax import struct
 
 from apaa_jax.types import Transition
 
-__all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "EnvState", "StepInfo", "VectorEnv", "make_env", "set_ls_iterations",
+__all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "EnvState", "PooledEnvState", "StepInfo", "VectorEnv", "make_env", "set_ls_iterations",
            "ls_iterations_error", "select_envs", "Pendulum"]
 
 
@@ -132,14 +132,21 @@ MJX_ENV_NAMES = tuple(name for name, spec in _SPECS.items() if spec.mjx)
 
 @struct.dataclass
 class EnvState:
-    """One env's carried state: the simulator state, its time in the episode and a reset key;
-    with a start pool (``VectorEnv(start_pool=M)``) also its M initial simulator states."""
+    """One env's carried state: the simulator state, its time in the episode and a reset key."""
 
     sim: Any
     time: jax.Array
     episode_return: jax.Array
     key: jax.Array
-    starts: Any = None
+
+
+@struct.dataclass
+class PooledEnvState(EnvState):
+    """An ``EnvState`` with its env's start pool (``VectorEnv(start_pool=M)``): M initial simulator
+    states. A subclass, not a field of ``EnvState``, so that a state without a pool keeps the tree
+    that checkpoints written before the pool existed hold."""
+
+    starts: Any
 
 
 @struct.dataclass
@@ -234,8 +241,8 @@ class VectorEnv:
             starts = jax.tree.map(lambda x: x.reshape(*keys.shape[:-1], self.start_pool, *x.shape[flat.ndim - 1:]),
                                   starts)
             first = jax.tree.map(lambda x: x[(slice(None),) * batch_ndim + (0,)], starts)
-            state = EnvState(first, jnp.zeros(keys.shape[:-1], jnp.int32), jnp.zeros(keys.shape[:-1], jnp.float32),
-                             k_carry, starts)
+            state = PooledEnvState(first, jnp.zeros(keys.shape[:-1], jnp.int32),
+                                   jnp.zeros(keys.shape[:-1], jnp.float32), k_carry, starts)
         self._obs_size = int(state.sim.obs.shape[-1])  # static, also inside a trace
         return state
 
@@ -263,7 +270,7 @@ class VectorEnv:
             truncated=truncated.astype(jnp.float32),
         )
         info = StepInfo(terminal=terminal, truncated=truncated, episode_return=episode_return)
-        stepped = EnvState(sim, time, episode_return, state.key, state.starts)
+        stepped = state.replace(sim=sim, time=time, episode_return=episode_return)  # the pool, if any, kept
         if not auto_reset:
             return stepped, transition, info
         return self.auto_reset(done, stepped, state.key), transition, info
@@ -278,14 +285,15 @@ class VectorEnv:
         task's reset is not part of the program at all.
         """
         def fresh():
-            if stepped.starts is None:
+            if not isinstance(stepped, PooledEnvState):
                 return select_envs(done, self.reset(keys), stepped)
-            pooled = select_envs(done, self.restart(stepped), stepped.replace(starts=None))
-            return pooled.replace(starts=stepped.starts)  # the pool itself is never selected over
+            episodes = EnvState(stepped.sim, stepped.time, stepped.episode_return, stepped.key)
+            new = select_envs(done, self.restart(stepped), episodes)  # the pool itself is never selected over
+            return PooledEnvState(new.sim, new.time, new.episode_return, new.key, stepped.starts)
 
         return jax.lax.cond(jnp.any(done), fresh, lambda: stepped)
 
-    def restart(self, state: EnvState) -> EnvState:
+    def restart(self, state: PooledEnvState) -> EnvState:
         """New episodes from the start pool: each env's ``sim`` one of its ``starts``, picked
         uniformly with its carried key; time and return zero. Returned without the pool."""
         batch_ndim = state.time.ndim

@@ -339,6 +339,9 @@ def test_a_start_pool_is_saved_and_a_resumed_epoch_equals_the_uninterrupted_one(
     finally:
         reader.close()
     assert restored.env.starts is not None
+    # without a pool the env state is the tree of checkpoints written before the pool existed
+    plain = Trainer(build_config(ARGS)).abstract_state.env
+    assert not any("starts" in jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_flatten_with_path(plain)[0])
     np.testing.assert_array_equal(np.asarray(restored.env.starts.obs), np.asarray(state.env.starts.obs))
     want, _ = trainer.run_epoch(state)
     got, _ = trainer.run_epoch(restored)

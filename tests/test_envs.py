@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from apaa_jax.envs import Pendulum, VectorEnv, _SimpleState
+from apaa_jax.envs import Pendulum, PooledEnvState, VectorEnv, _SimpleState
 
 
 class FallsOver:
@@ -161,7 +161,7 @@ def test_a_start_pool_begins_every_episode_from_one_of_that_envs_pooled_starts()
     assert all(p == set(range(pool)) for p in picked)  # each start is picked, uniformly at random
     np.testing.assert_array_equal(state.starts.obs, starts)  # the pool itself never changes
     # evaluation's reset (pool=False) draws no pool; a batch of any rank gets one pool per env
-    assert env.reset(keys(2), pool=False).starts is None
+    assert not isinstance(env.reset(keys(2), pool=False), PooledEnvState)
     assert env.reset(keys(6).reshape(2, 3, 2)).starts.obs.shape == (2, 3, pool, 3)
 
 
