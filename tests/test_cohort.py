@@ -14,9 +14,9 @@ from apaa_jax.trainer import Trainer
 LOOP = dict(TINY, num_envs=2, total_steps=600, eval_every=300, warmup_steps=200)
 
 
-def configs():
-    return [build_config(dict(LOOP, algo="apaa", seed=0, num_seeds=2)),
-            build_config(dict(LOOP, algo="sac", seed=7, num_seeds=3, updates_per_step=2))]
+def configs(**shared):
+    return [build_config(dict(LOOP, algo="apaa", seed=0, num_seeds=2, **shared)),
+            build_config(dict(LOOP, algo="sac", seed=7, num_seeds=3, updates_per_step=2, **shared))]
 
 
 def alone(cfg, epochs):
@@ -28,8 +28,9 @@ def alone(cfg, epochs):
     return jax.device_get(state), summaries
 
 
-def test_each_member_of_a_cohort_ends_where_it_would_alone():
-    cfgs = configs()
+@pytest.mark.parametrize("start_pool", [0, 3])
+def test_each_member_of_a_cohort_ends_where_it_would_alone(start_pool):
+    cfgs = configs(start_pool=start_pool)
     cohort = Cohort(cfgs)
     states, together = cohort.init(), []
     for _ in range(2):
@@ -49,7 +50,8 @@ def test_each_member_of_a_cohort_ends_where_it_would_alone():
 
 
 @pytest.mark.parametrize("change, key", [({"num_envs": 4}, "num_envs"), ({"eval_every": 400}, "eval_every"),
-                                         ({"env": "hopper"}, "env"), ({"total_steps": 900}, "total_steps")])
+                                         ({"env": "hopper"}, "env"), ({"total_steps": 900}, "total_steps"),
+                                         ({"start_pool": 3}, "start_pool")])
 def test_a_cohort_refuses_members_that_cannot_share_one_env_step(change, key):
     cfgs = configs()
     other = build_config(dict(LOOP, algo="sac", **change))
