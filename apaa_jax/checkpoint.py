@@ -6,7 +6,7 @@
   optimiser states, counters, env states, loop keys, ``env_steps``;
 * ``buffer``: the replay buffers (left out when ``checkpoint_buffer=false``);
 * ``meta``: JSON with the epoch index, the metrics rows written, the env steps, the config,
-  a signature of the state's layout and a checksum of every saved array.
+  signatures of the state's layout and tree and a checksum of every saved array.
 
 Saves are synchronous. ``run_epoch`` donates the state, so the next epoch overwrites the
 buffers in place, and on CPU the host view orbax would write from asynchronously *is* that
@@ -121,14 +121,22 @@ def _describe(cfg: TrainConfig, trainer: Trainer) -> str:
             f"num_envs={cfg.num_envs}, buffer_size={cfg.buffer_size}")
 
 
-def _layout_mismatch(path: Path, meta: Mapping[str, Any], trainer: Trainer) -> str:
-    """Why checkpoint ``path`` cannot restore into ``trainer``: the config it was written for, or, where
-    that reads the same, the state layout of another apaa_jax version (a leaf added or reshaped)."""
+def _layout_mismatch(path: Path, meta: Mapping[str, Any], trainer: Trainer) -> str | None:
+    """Why checkpoint ``path`` cannot restore into ``trainer``, or None if it can: the config it was
+    written for, or, where that reads the same, the state layout of another apaa_jax version (a leaf
+    added or reshaped: ``layout``; an empty field added or dropped, which holds no leaf but changes
+    the tree orbax restores into: ``structure``, in the meta of checkpoints written since 2026-12-17)."""
+    abstract = trainer.abstract_state
+    hashes = dict(layout=_layout(abstract), structure=_structure(abstract))
+    differ = [name for name, mine in hashes.items() if name in meta and meta[name] != mine]
+    if not differ:
+        return None
     asked = _describe(trainer.cfg, trainer)
     if meta["holds"] != asked:
         return f"resume: checkpoint {path} holds {meta['holds']}, but this run asks for {asked}"
+    name = differ[0]
     return (f"resume: checkpoint {path} holds {asked} as asked, but in the state layout of another apaa_jax "
-            f"version (layout hash {meta['layout'][:12]}, this version's {_layout(trainer.abstract_state)[:12]}); "
+            f"version ({name} hash {meta[name][:12]}, this version's {hashes[name][:12]}); "
             f"load it with the version that wrote it, or train anew")
 
 
@@ -140,6 +148,12 @@ def _layout(tree: Any) -> str:
     lines = [f"{jax.tree_util.keystr(path)} {tuple(x.shape)} {x.dtype}"
              for path, x in jax.tree_util.tree_flatten_with_path(tree)[0]]
     return hashlib.sha256("\n".join(lines).encode()).hexdigest()
+
+
+def _structure(tree: Any) -> str:
+    """A hash of the paths of the tree orbax saves (``_savable``), its empty entries (None) included."""
+    paths = jax.tree_util.tree_flatten_with_path(_savable(tree), is_leaf=lambda x: x is None)[0]
+    return hashlib.sha256("\n".join(jax.tree_util.keystr(path) for path, _ in paths).encode()).hexdigest()
 
 
 def _words(x: jax.Array) -> jax.Array:
@@ -216,7 +230,8 @@ class Checkpoints:
             items["buffer"] = ocp.args.StandardSave(_savable(state.buffer))
             digest["buffer"] = _checksum(state.buffer)
         meta = dict(format=FORMAT, epoch=epoch, rows=rows, env_steps=step, buffer=cfg.checkpoint_buffer,
-                    holds=_describe(cfg, trainer), layout=_layout(state), checksum=digest,
+                    holds=_describe(cfg, trainer), layout=_layout(state), structure=_structure(state),
+                    checksum=digest,
                     config=config_to_dict(cfg), saved_at=time.strftime("%Y-%m-%d %H:%M:%S"))
         if not self.manager.save(step, args=ocp.args.Composite(meta=ocp.args.JsonSave(meta), **items)):
             raise RuntimeError(f"orbax declined to save checkpoint {step} in {self.directory}")
@@ -243,8 +258,9 @@ class Checkpoints:
         """
         meta = self.read_meta(step)
         abstract = trainer.abstract_state
-        if meta["layout"] != _layout(abstract):
-            raise ConfigError(_layout_mismatch(self.directory / str(step), meta, trainer))
+        mismatch = _layout_mismatch(self.directory / str(step), meta, trainer)
+        if mismatch:
+            raise ConfigError(mismatch)
         items = dict(state=ocp.args.StandardRestore(_savable(abstract.replace(buffer=None))))
         with_buffer = buffer and meta["buffer"]
         if with_buffer:

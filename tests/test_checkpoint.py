@@ -245,20 +245,42 @@ def test_refuses_a_checkpoint_of_another_shape(refused):
     assert "holds env=pendulum algo=apaa" in err and "hidden_sizes=32,32" in err and "hidden_sizes=64,64" in err
 
 
-def test_refuses_the_state_layout_of_another_version_saying_so(refused):
-    """Same config, but the state saved in another layout (as by a version with another AgentState):
-    the message must not read as two identical descriptions."""
-    def edit(run_dir):
-        metas = [p for p in (run_dir / "checkpoints").glob("*/meta/*") if '"layout"' in p.read_text()]
-        assert metas, "no meta item found"
-        for path in metas:
-            meta = json.loads(path.read_text())
-            meta["layout"] = "0" * 64
-            path.write_text(json.dumps(meta))
+def edit_meta(run_dir: Path, change) -> None:
+    """Apply ``change`` to the meta item of every checkpoint in ``run_dir``."""
+    metas = [p for p in (run_dir / "checkpoints").glob("*/meta/*") if '"layout"' in p.read_text()]
+    assert metas, "no meta item found"
+    for path in metas:
+        meta = json.loads(path.read_text())
+        change(meta)
+        path.write_text(json.dumps(meta))
 
-    err = refused("resume={run_dir}", edit=edit)
+
+@pytest.mark.parametrize("field", ["layout", "structure"])
+def test_refuses_the_state_layout_of_another_version_saying_so(refused, field):
+    """Same config, but the state saved in another layout (as by a version with another AgentState):
+    the message must not read as two identical descriptions, nor as a damaged checkpoint."""
+    err = refused("resume={run_dir}", edit=lambda run_dir: edit_meta(run_dir, lambda m: m.update({field: "0" * 64})))
     assert "holds env=pendulum algo=apaa" in err and "as asked" in err
-    assert "state layout of another apaa_jax version (layout hash 000000000000" in err
+    assert f"state layout of another apaa_jax version ({field} hash 000000000000" in err
+    assert "damaged" not in err
+
+
+def test_structure_tells_an_empty_field_apart_where_the_leaves_read_the_same():
+    """An empty field (None: no leaf) changes the tree orbax restores into, not the leaves' layout."""
+    plain = dict(a=np.zeros(2), b=dict(c=np.ones(3)))
+    with_empty = dict(plain, starts=None)
+    assert checkpoint._layout(plain) == checkpoint._layout(with_empty)
+    assert checkpoint._structure(plain) != checkpoint._structure(with_empty)
+    assert checkpoint._structure(plain) == checkpoint._structure(jax.tree.map(np.asarray, plain))
+
+
+def test_a_checkpoint_written_before_the_structure_hash_restores(reference, tmp_path):
+    run_dir = copy_run(reference, tmp_path / "run")
+    edit_meta(run_dir, lambda meta: meta.pop("structure"))
+    state, meta = restore(run_dir)
+    assert "structure" not in meta and meta["env_steps"] == FINAL
+    want, _ = restore(reference)
+    assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(state), jax.tree.leaves(want)))
 
 
 def test_resume_checks_total_steps_and_reads_only(reference, tmp_path):
