@@ -42,6 +42,9 @@ Parts (run all by default, in one process, same card):
   trace    a fresh subprocess: the host-side seconds of a launch that no compile cache removes
            (build the task and the trainer, trace and lower init, an epoch and an evaluation;
            nothing compiled), fast settings. Runs on a CPU as on a GPU.
+  compile  the same, and the lowered epoch compiled too with no persistent cache: XLA's seconds
+           for the launch's longest compile and its HLO text's size (``--set start_pool=8`` shows
+           what the simulator's reset in the epoch costs; ~50 s a row on an H100's host).
   startup  a fresh subprocess: seconds from its launch to the end of the first gradient
            update, fast settings with 8,192 warm-up steps (Brax SAC's min replay), with an
            empty and then a filled persistent compilation cache (what the CLI uses); for each
@@ -428,12 +431,14 @@ def startup_child(env: str, launched: float, ahead: bool) -> None:
                           launch_to_first_evaluation_s=first_evaluation, **phases)))
 
 
-def trace_child(env: str) -> None:
+def trace_child(env: str, compile_epoch: bool = False) -> None:
     """Host-side seconds of a launch that no compile cache removes: building the task and the
     trainer (which traces the state's shapes), then tracing and lowering init, an epoch and an
     evaluation to XLA's input, compiling nothing. Run in a fresh process (``part_trace``), since
-    JAX keeps traces for the rest of a process."""
-    phases = {}
+    JAX keeps traces for the rest of a process. With ``compile_epoch`` (the ``compile`` part) the
+    lowered epoch is also compiled, with no persistent cache: XLA's seconds for the launch's
+    longest compile, and the size of its HLO text, outside ``total_s``."""
+    phases, epoch = {}, {}
     t = time.time()
     cfg = fast_config(env, iterations=8192 // 128)
     trainer = Trainer(cfg)
@@ -443,9 +448,14 @@ def trace_child(env: str) -> None:
                         ("evaluate", lambda: trainer.evaluate.lower(trainer.abstract_state.agent,
                                                                     trainer.abstract_state.key))):
         t = time.time()
-        lower()
+        lowered = lower()
         phases[f"lower_{name}_s"] = time.time() - t
-    print(json.dumps(dict(part="trace", env=env, total_s=sum(phases.values()), **phases)))
+        if name == "epoch" and compile_epoch:
+            t = time.time()
+            lowered.compile()
+            epoch = dict(compile_epoch_s=time.time() - t, epoch_hlo_chars=len(lowered.as_text()))
+    print(json.dumps(dict(part="compile" if compile_epoch else "trace", env=env, total_s=sum(phases.values()),
+                          **phases, **epoch)))
 
 
 def _child_row(args: list[str], child_env: dict | None = None) -> dict:
@@ -458,9 +468,12 @@ def _child_row(args: list[str], child_env: dict | None = None) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def part_trace(env: str) -> dict:
-    """``trace_child`` in a fresh process; the row it prints."""
-    return dict(_child_row(["--trace-child", "--env", env, "--set", *FAST_SET]), set=FAST_SET)
+def part_trace(env: str, compile_epoch: bool = False) -> dict:
+    """``trace_child`` in a fresh process (for ``compile_epoch`` with no persistent compile cache); its row."""
+    child_env = {**os.environ, "APAA_JAX_CACHE_DIR": "off"}
+    child_env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    args = ["--trace-child", "--env", env, "--set", *FAST_SET] + ["--trace-compile"] * compile_epoch
+    return dict(_child_row(args, child_env), set=FAST_SET)
 
 
 def part_startup(env: str, cache_dir: str, cache: str, ahead: bool) -> dict:
@@ -493,6 +506,7 @@ def main():
                              "ahead: as the CLI, all compiled at once), then each mode once more with its cache filled")
     parser.add_argument("--startup-ahead", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--trace-child", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--trace-compile", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--hlo-dir", default="", help="profile: write each compiled update's HLO text here")
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                         help="overrides of the fast settings (fast, profile, trace, startup parts), "
@@ -504,7 +518,7 @@ def main():
         startup_child(args.env, args.startup_child, args.startup_ahead)
         return
     if args.trace_child:
-        trace_child(args.env)
+        trace_child(args.env, args.trace_compile)
         return
     rows = []
     if "startup" in args.parts:  # first, before this process takes the GPU
@@ -516,6 +530,9 @@ def main():
         for mode, cache_dir in cache_dirs.items():
             rows.append(part_startup(args.env, cache_dir, "filled", mode == "ahead"))
             print(json.dumps(rows[-1]), flush=True)
+    if "compile" in args.parts:  # also in a child before this process takes the GPU
+        rows.append(part_trace(args.env, compile_epoch=True))
+        print(json.dumps(rows[-1]), flush=True)
     print(f"device: {jax.devices()[0].device_kind}  jax {jax.__version__}", flush=True)
     jobs = {"paper": lambda: [part_paper(args.env, args.paper_iterations)],
             "collect": lambda: [part_collect(args.env, args.paper_iterations)],
@@ -527,9 +544,9 @@ def main():
             "cohort": lambda: part_cohort(args.env, args.paper_iterations, args.cohort_algos),
             "trace": lambda: [part_trace(args.env)],
             "seeds": lambda: (part_seeds(args.env, args.seeds_iterations, n, args.devices) for n in args.seed_counts)}
-    for part in [p for p in args.parts if p != "startup"]:
+    for part in [p for p in args.parts if p not in ("startup", "compile")]:
         if part not in jobs:
-            raise SystemExit(f"--parts: unknown part {part!r}; allowed: startup, {', '.join(jobs)}")
+            raise SystemExit(f"--parts: unknown part {part!r}; allowed: startup, compile, {', '.join(jobs)}")
         for row in jobs[part]():
             rows.append(row)
             print(json.dumps(row), flush=True)

@@ -119,3 +119,10 @@ def test_the_trace_part_times_each_host_side_phase_in_a_fresh_process(bench):
     assert set(phases) == {"build_env_and_trainer_s", "lower_init_s", "lower_epoch_s", "lower_evaluate_s"}
     assert all(v > 0 for v in phases.values())
     assert row["total_s"] == pytest.approx(sum(phases.values()))
+
+
+def test_the_compile_part_also_compiles_the_epoch_outside_the_trace_total(bench):
+    row = bench.part_trace("pendulum", compile_epoch=True)
+    assert row["part"] == "compile" and row["compile_epoch_s"] > 0 and row["epoch_hlo_chars"] > 1000
+    traced = {k: v for k, v in row.items() if k.endswith("_s") and k not in ("total_s", "compile_epoch_s")}
+    assert row["total_s"] == pytest.approx(sum(traced.values()))
