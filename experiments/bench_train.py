@@ -52,7 +52,7 @@ Parts (run all by default, in one process, same card):
            ``ahead`` launches as the CLI does (``apaa_jax.compile_ahead``: init, the epoch and
            the evaluation compiled at once on worker threads).
 
-``--set key=value ...`` overrides the fast settings in every part that uses them (fast, profile,
+``--set key=value ...`` overrides the fast settings in every part that uses them (fast, profile, compile,
 trace, startup, and their child processes), e.g. ``--set start_pool=8``; the rows record it.
 
     python experiments/bench_train.py --env humanoid --out train.json
@@ -509,7 +509,7 @@ def main():
     parser.add_argument("--trace-compile", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--hlo-dir", default="", help="profile: write each compiled update's HLO text here")
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
-                        help="overrides of the fast settings (fast, profile, trace, startup parts), "
+                        help="overrides of the fast settings (fast, profile, trace, compile, startup parts), "
                              "e.g. start_pool=8")
     parser.add_argument("--out", default="")
     args = parser.parse_args()
