@@ -468,21 +468,23 @@ def _child_row(args: list[str], child_env: dict | None = None) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def part_trace(env: str, compile_epoch: bool = False) -> dict:
-    """``trace_child`` in a fresh process (for ``compile_epoch`` with no persistent compile cache); its row."""
-    child_env = {**os.environ, "APAA_JAX_CACHE_DIR": "off"}
+def _fast_child_row(args: list[str], cache_dir: str) -> dict:
+    """This script in a fresh process with ``args`` and the fast settings' ``--set``, its persistent
+    compile cache in ``cache_dir`` (``off``: none); the row it prints, with the overrides."""
+    child_env = {**os.environ, "APAA_JAX_CACHE_DIR": cache_dir}
     child_env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    args = ["--trace-child", "--env", env, "--set", *FAST_SET] + ["--trace-compile"] * compile_epoch
-    return dict(_child_row(args, child_env), set=FAST_SET)
+    return dict(_child_row([*args, "--set", *FAST_SET], child_env), set=FAST_SET)
+
+
+def part_trace(env: str, compile_epoch: bool = False) -> dict:
+    """``trace_child`` in a fresh process with no persistent compile cache; its row."""
+    return _fast_child_row(["--trace-child", "--env", env] + ["--trace-compile"] * compile_epoch, "off")
 
 
 def part_startup(env: str, cache_dir: str, cache: str, ahead: bool) -> dict:
     """One launch in a fresh process; ``cache`` labels the state of ``cache_dir`` (empty or filled)."""
-    child_env = {**os.environ, "APAA_JAX_CACHE_DIR": cache_dir}
-    child_env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    row = _child_row(["--startup-child", str(time.time()), "--env", env, "--set", *FAST_SET]
-                     + ["--startup-ahead"] * ahead, child_env)
-    return dict(row, compile_cache=cache, xla_flags=os.environ.get("XLA_FLAGS", ""), set=FAST_SET)
+    row = _fast_child_row(["--startup-child", str(time.time()), "--env", env] + ["--startup-ahead"] * ahead, cache_dir)
+    return dict(row, compile_cache=cache, xla_flags=os.environ.get("XLA_FLAGS", ""))
 
 
 def main():
