@@ -15,7 +15,7 @@ episode_length: 0
 ls_iterations: 0
 eval_every: 8192
 eval_episodes: 4
-run_dir: /tmp/cpuexp/runs/cpu-ant-n-step/sac
+run_dir: runs/cpu-ant-n-step/sac
 overwrite: true
 tensorboard: false
 checkpoint_every: 100000

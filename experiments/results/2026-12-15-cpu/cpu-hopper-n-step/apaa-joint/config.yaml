@@ -15,7 +15,7 @@ episode_length: 0
 ls_iterations: 4
 eval_every: 8192
 eval_episodes: 4
-run_dir: /tmp/cpuexp/runs/cpu-hopper-n-step/apaa-joint
+run_dir: runs/cpu-hopper-n-step/apaa-joint
 overwrite: true
 tensorboard: false
 checkpoint_every: 100000

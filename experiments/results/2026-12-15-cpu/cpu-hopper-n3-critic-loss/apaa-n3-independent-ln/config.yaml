@@ -15,7 +15,7 @@ episode_length: 0
 ls_iterations: 4
 eval_every: 8192
 eval_episodes: 4
-run_dir: /tmp/cpuexp/runs/cpu-hopper-n3-critic-loss/apaa-n3-independent-ln
+run_dir: runs/cpu-hopper-n3-critic-loss/apaa-n3-independent-ln
 overwrite: true
 tensorboard: false
 checkpoint_every: 100000
