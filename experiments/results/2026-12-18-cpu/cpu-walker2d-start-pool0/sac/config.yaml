@@ -1,0 +1,48 @@
+env: walker2d
+algo: sac
+preset: fast
+seed: 0
+num_seeds: 2
+devices: []
+num_envs: 16
+total_steps: 40960
+warmup_steps: 4096
+updates_per_step: 16
+batch_size: 256
+buffer_size: 100000
+n_step: 3
+episode_length: 0
+ls_iterations: 4
+start_pool: 0
+eval_every: 8192
+eval_episodes: 4
+run_dir: runs/cpu-walker2d-start-pool0/sac
+overwrite: true
+tensorboard: false
+checkpoint_every: 100000
+keep_checkpoints: 2
+checkpoint_buffer: true
+resume: ''
+agent:
+  hidden_sizes:
+  - 256
+  - 256
+  actor_lr: 0.0006
+  critic_lr: 0.0006
+  discount: 0.99
+  tau_critic: 0.005
+  tau_actor: 1.0
+  alpha: 0.1
+  beta: 0.9995
+  exploration_noise_std: 0.0
+  min_scale: 0.0001
+  squash: true
+  critic_loss: joint
+  critic_layer_norm: true
+  normalize_observations: true
+  target_noise: 0.2
+  target_noise_clip: 0.5
+  policy_delay: 2
+  target_entropy: -3.0
+  alpha_lr: 0.0003
+  kl_weight: 0.1
