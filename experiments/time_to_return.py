@@ -16,6 +16,8 @@ every run steps the same physics at the same cost.
 The JSON holds every run's points, the card and the package versions (read in the runs' own
 processes, so that this parent never takes the GPU); ``--plot ttr.json`` draws it as
 ``ttr.png`` (return against wall-clock, ``apaa_jax.plots.time_to_return_figure``), on a CPU.
+Runs of one task measured in several calls are drawn together from their files, with no merged
+copy: ``--plot a.json b.json --envs hopper --png ttr_hopper.png`` (``--envs`` keeps those tasks).
 """
 
 from __future__ import annotations
@@ -147,19 +149,41 @@ def first_time(points: list[dict], threshold: float) -> float | None:
     return min(hits) if hits else None
 
 
-def plot(path: Path, thresholds: list[float]) -> Path:
-    """``path``'s results as a PNG beside it."""
+def plot_results(paths: list[Path], envs: list[str] | None) -> list[dict]:
+    """The runs of ``paths`` (``--out`` files) on ``envs`` (all when None), in file order. A task
+    and run found in two files, or a task in none, exits with the files named: a figure must not
+    quietly draw one of two measurements, nor an empty panel."""
+    results, seen = [], {}
+    for path in paths:
+        for row in json.loads(path.read_text())["results"]:
+            if envs is not None and row["env"] not in envs:
+                continue
+            key = (row["env"], row["run"])
+            if key in seen:
+                raise SystemExit(f"--plot: {row['env']} {row['run']} is in both {seen[key]} and {path}; "
+                                 "give one file per measurement")
+            seen[key] = path
+            results.append(row)
+    drawn = {env for env, _ in seen}
+    missing = [env for env in envs or () if env not in drawn]
+    if missing or not results:
+        raise SystemExit(f"--plot: no runs of {', '.join(missing) or 'any task'} in {', '.join(map(str, paths))}")
+    return results
+
+
+def plot(paths: list[Path], thresholds: list[float], envs: list[str] | None = None, png: Path | None = None) -> Path:
+    """The results of ``paths`` on ``envs`` as a PNG: ``png``, or beside the first file."""
     from apaa_jax.plots import time_to_return_figure
 
-    results = json.loads(path.read_text())["results"]
-    out = path.with_suffix(".png")
-    time_to_return_figure(results, thresholds).savefig(out, dpi=130)
+    out = png or paths[0].with_suffix(".png")
+    time_to_return_figure(plot_results(paths, envs), thresholds).savefig(out, dpi=130)
     return out
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--envs", nargs="+", default=["humanoid"])
+    parser.add_argument("--envs", nargs="+", default=None,
+                        help="tasks to run (default humanoid); with --plot, the tasks to draw (default all)")
     parser.add_argument("--runs", nargs="+", default=list(RUNS), choices=RUNS)
     parser.add_argument("--budget-s", type=float, default=600.0)
     parser.add_argument("--thresholds", type=float, nargs="+", default=[1000, 4000, 8000])
@@ -168,7 +192,9 @@ def main():
                         help="env steps between Brax's evaluations (default 500,000: its notebooks' 200 over 100M); "
                              "a short budget needs fewer to see more than its first")
     parser.add_argument("--out", default="")
-    parser.add_argument("--plot", default="", metavar="JSON", help="draw an --out file as a PNG beside it, and exit")
+    parser.add_argument("--plot", nargs="+", default=[], metavar="JSON",
+                        help="draw --out files (several: runs of one task from several calls) as a PNG, and exit")
+    parser.add_argument("--png", default="", help="where --plot writes (default: beside its first file)")
     parser.add_argument("--child", default="", help=argparse.SUPPRESS)
     parser.add_argument("--launched", type=float, default=0.0, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -176,8 +202,9 @@ def main():
         child(args)
         return
     if args.plot:
-        print(f"wrote {plot(Path(args.plot), args.thresholds)}")
+        print(f"wrote {plot([Path(p) for p in args.plot], args.thresholds, args.envs, Path(args.png) if args.png else None)}")
         return
+    args.envs = args.envs or ["humanoid"]
     results = []
     for env in args.envs:
         for run in args.runs:

@@ -309,6 +309,36 @@ def test_time_to_return_plot_draws_each_run_as_steps_and_first_time_finds_the_fi
     assert {t.get_text() for t in ax.texts} == {"APAA", "Brax SAC"}
 
 
+def test_time_to_return_plot_joins_runs_of_one_task_from_several_calls_and_refuses_a_run_found_twice(tmp_path):
+    sys.path.insert(0, str(REPO / "experiments"))
+    import time_to_return
+
+    def call(name, *rows):
+        path = tmp_path / name
+        path.write_text(json.dumps(dict(results=[dict(env=env, run=run, points=[dict(wall_s=w, env_steps=0,
+                                                                                    eval_return=r)])
+                                                 for env, run, w, r in rows])))
+        return path
+
+    first = call("hopper_apaa_brax.json", ("hopper", "apaa", 10.0, 100.0), ("hopper", "brax_sac", 20.0, 200.0))
+    second = call("both_sac.json", ("hopper", "sac", 30.0, 300.0), ("walker2d", "sac", 40.0, 400.0))
+    joined = time_to_return.plot_results([first, second], ["hopper"])
+    assert [(r["env"], r["run"]) for r in joined] == [("hopper", "apaa"), ("hopper", "brax_sac"), ("hopper", "sac")]
+    assert len(time_to_return.plot_results([first, second], None)) == 4  # no --envs: every task drawn
+    with pytest.raises(SystemExit, match="no runs of ant"):
+        time_to_return.plot_results([first, second], ["hopper", "ant"])
+    again = call("again.json", ("hopper", "sac", 50.0, 500.0))
+    with pytest.raises(SystemExit, match="hopper sac is in both .*both_sac.json and .*again.json"):
+        time_to_return.plot_results([first, second, again], ["hopper"])
+
+    png = tmp_path / "ttr_hopper.png"
+    proc = subprocess.run([sys.executable, str(REPO / "experiments" / "time_to_return.py"), "--plot", str(first),
+                           str(second), "--envs", "hopper", "--png", str(png)], env=subprocess_env(),
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and not first.with_suffix(".png").exists()
+
+
 def test_brax_eval_interval_maps_to_num_evals_and_keeps_the_notebooks_200_by_default():
     sys.path.insert(0, str(REPO / "experiments"))
     import time_to_return
