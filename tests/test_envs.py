@@ -104,6 +104,27 @@ def test_fast_preset_gives_sac_t_brax_target_entropy_minus_half_the_action_size(
         assert (agent.actor_lr, agent.critic_lr, agent.exploration_noise_std) == (6e-4, 6e-4, 0.0), name
 
 
+def test_fast_preset_gives_every_algorithm_of_a_task_the_same_loop_and_critics():
+    """The fast preset's comparison is fair (issue 9): per task, every algorithm gets the same loop
+    shape, n-step returns and critic LayerNorm; only APAA's critic loss (a key no other learner
+    reads) and SAC-t's initial α differ. Ant, halfcheetah and walker2d take LayerNorm and APAA's
+    independent loss (BENCHMARKS §9's CPU checks), hopper and humanoid neither."""
+    from apaa_jax.agents import ALGORITHMS
+    from apaa_jax.config import build_config
+    from apaa_jax.envs import ENV_NAMES
+
+    for name in ENV_NAMES:
+        configs = {algo: build_config(["preset=fast", f"env={name}", f"algo={algo}"]) for algo in ALGORITHMS}
+        shared = {(c.num_envs, c.updates_per_step, c.batch_size, c.n_step, c.agent.critic_layer_norm,
+                   c.agent.normalize_observations, c.agent.squash) for c in configs.values()}
+        assert len(shared) == 1, (name, shared)
+        assert {c.agent.critic_loss for a, c in configs.items() if a != "apaa"} == {"joint"}, name
+    for name, with_options in [("ant", True), ("halfcheetah", True), ("walker2d", True),
+                               ("hopper", False), ("humanoid", False)]:
+        apaa = build_config(["preset=fast", f"env={name}", "algo=apaa"]).agent
+        assert (apaa.critic_layer_norm, apaa.critic_loss == "independent") == (with_options, with_options), name
+
+
 def test_hopper_line_search_cap_of_the_presets_leaves_its_physics_unchanged():
     """The paper and fast presets cap hopper's MJX line search at 4 steps (``ls_iterations``) because
     the cap, not the steps a line search needs, sets the step's cost. That is only sound while the
