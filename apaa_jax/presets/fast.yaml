@@ -34,7 +34,7 @@ description: >
   halfcheetah APAA's mean return 4.1x and SAC's 1.56x, on walker2d APAA's 2.6x and SAC's 2.7x,
   APAA's over-estimate gone on both. Ant takes both too, by the same rule (the 2-core CPU, one seed
   per variant, one cohort, 64 envs and 16 updates per vectorised step, 163,840 env steps,
-  2026-12-19): APAA's mean return 3.1x (its Λ no longer falls to 0, so its policy no longer
+  2026-12-19): APAA's mean return 3.1x (its Λ no longer falls to 0 and its policy no longer
   collapses) and SAC's 1.55x, though APAA stays far below SAC there. Hopper keeps neither (LayerNorm lowered SAC's mean to
   0.73x there), nor humanoid: on an H100 (one seed, 852k env steps,
   2026-12-17) they lowered APAA's mean return to 0.71x and SAC-t's to 0.79x.
