@@ -2,13 +2,14 @@
 
 Each run is a fresh subprocess given ``--budget-s`` seconds from its launch (imports, env
 build and compiles included); every evaluation is recorded as (wall seconds, env steps,
-return), and the table gives, per threshold, the first wall time at which the evaluation
-return reached it. Ours run through ``apaa_jax.loop.train(..., time_limit_s=)`` (``preset=fast``,
-one seed); Brax's through its own ``train`` functions with the settings of its notebooks
-(SAC: ``experiments/peer_brax_sac.py``'s; PPO: the humanoid settings of Brax's training
-notebook), stopped from their progress callback once the budget is spent. Brax's env gets the
-same MJX line-search cap as ours (``ls_iterations`` of the fast preset, or of ``--set``), so
-every run steps the same physics at the same cost.
+return; for ours also the metrics row's learner figures: value bias, Γ, Λ, losses, α), and
+the table gives, per threshold, the first wall time at which the evaluation return reached it.
+Ours run through ``apaa_jax.loop.train(..., time_limit_s=)`` (``preset=fast``, one seed);
+Brax's through its own ``train`` functions with the settings of its notebooks (SAC:
+``experiments/peer_brax_sac.py``'s; PPO: the humanoid settings of Brax's training notebook),
+stopped from their progress callback once the budget is spent. Brax's env gets the same MJX
+line-search cap as ours (``ls_iterations`` of the fast preset, or of ``--set``), so every run
+steps the same physics at the same cost.
 
     python experiments/time_to_return.py --envs humanoid --runs apaa sac brax_sac brax_ppo \
         --budget-s 600 --thresholds 1000 4000 8000 --out ttr.json
@@ -47,6 +48,16 @@ def fast_config(env: str, overrides: list[str], algo: str = "apaa"):
     return build_config(["preset=fast", f"env={env}", f"algo={algo}", "total_steps=100000000", *overrides])
 
 
+def our_point(row: dict, wall_s: float) -> dict:
+    """One evaluation of our runs as a point: wall-clock from launch, env steps, the mean eval return,
+    and under ``learner`` the metrics row's other scalars (``apaa_jax.loop``; means over seeds): value
+    bias, losses, Q, Γ (``gate``), Λ (``lam``), k_t, log π, σ, SAC-t's α, env steps/s. The runs write no
+    run directory (``write=False``), so these are what says why a curve rose or fell."""
+    learner = {key: value for key, value in row.items()
+               if isinstance(value, float) and key not in ("wall_s", "eval_return_mean")}
+    return dict(wall_s=wall_s, env_steps=row["env_steps"], eval_return=row["eval_return_mean"], learner=learner)
+
+
 def ours(env: str, algo: str, budget_s: float, launched: float, overrides: list[str]) -> list[dict]:
     from apaa_jax.loop import train
 
@@ -54,8 +65,7 @@ def ours(env: str, algo: str, budget_s: float, launched: float, overrides: list[
     points = []
 
     def record(row):
-        points.append(dict(wall_s=time.time() - launched, env_steps=row["env_steps"],
-                           eval_return=row["eval_return_mean"]))
+        points.append(our_point(row, time.time() - launched))
         print(json.dumps(points[-1]), flush=True)
 
     train(cfg, write=False, progress=False, on_epoch=record, time_limit_s=budget_s - (time.time() - launched))
