@@ -125,18 +125,20 @@ def test_fast_preset_gives_every_algorithm_of_a_task_the_same_loop_and_critics()
         assert (apaa.critic_layer_norm, apaa.critic_loss == "independent") == (with_options, with_options), name
 
 
-def test_hopper_line_search_cap_of_the_presets_leaves_its_physics_unchanged():
-    """The paper and fast presets cap hopper's MJX line search at 4 steps (``ls_iterations``) because
-    the cap, not the steps a line search needs, sets the step's cost. That is only sound while the
-    line search needs no more: from the same states and actions, the capped and the own (50-step)
-    physics must give the same next observations, over enough random steps for hopper to fall and
-    touch the ground. A cap of 1 must not (else the comparison could not see a cap that bites)."""
+@pytest.mark.parametrize("name", ["hopper", "halfcheetah"])
+def test_line_search_cap_of_the_presets_leaves_the_physics_unchanged(name):
+    """The paper and fast presets cap hopper's and halfcheetah's MJX line search at 4 steps
+    (``ls_iterations``) because the cap, not the steps a line search needs, sets the step's cost.
+    That is only sound while the line search needs no more: from the same states and actions, the
+    capped and the own (50-step) physics must give the same next observations, over enough random
+    steps for the body to fall and touch the ground. A cap of 1 must not (else the comparison could
+    not see a cap that bites)."""
     from apaa_jax.config import build_config
     from apaa_jax.envs import make_env
     from apaa_jax.testing import step_deviations
 
-    assert {build_config([f"preset={p}", "env=hopper"]).ls_iterations for p in ("paper", "fast")} == {4}
-    own, capped, tight = make_env("hopper"), make_env("hopper", ls_iterations=4), make_env("hopper", ls_iterations=1)
+    assert {build_config([f"preset={p}", f"env={name}"]).ls_iterations for p in ("paper", "fast")} == {4}
+    own, capped, tight = make_env(name), make_env(name, ls_iterations=4), make_env(name, ls_iterations=1)
     assert own.env.sys.opt.ls_iterations == 50 and capped.env.sys.opt.ls_iterations == 4
 
     obs = step_deviations(own, [capped, tight], 4, 300, jax.random.PRNGKey(0))["obs"]

@@ -4,9 +4,11 @@ description: >
   normalisation (Brax SAC's settings on humanoid). The learner's math is the paper's; only
   the loop's shape and the inputs' scaling differ. The same keys apply to every algorithm,
   so `algo=sac preset=fast` is the fair comparison. Not yet tuned per task (no per-env
-  learning settings until they are measured: experiments/time_to_return.py). Hopper and
-  walker2d cap MJX's line search at 4 steps (ls_iterations, as in the paper preset: the same
-  physics along random rollouts, a fraction of the step's work); time_to_return.py gives
+  learning settings until they are measured: experiments/time_to_return.py). Hopper,
+  walker2d and halfcheetah cap MJX's line search at 4 steps (ls_iterations, as in the paper preset:
+  the same physics along random rollouts, a fraction of the step's work; halfcheetah's since
+  2026-12-20, when its first 131,072 env steps, compile included, ran at 3,900 env steps/s on an
+  H200 against capped hopper's 8,970, BENCHMARKS §12); time_to_return.py gives
   Brax's runs the same cap. The policy head is tanh-squashed (agent.squash, SPEC §1's option;
   Brax SAC's head): with the literal unsquashed head σ runs away within ~1,000 updates on
   humanoid and hopper (docs/results.md). Evaluation every 131,072 env steps (1,024 vectorised
@@ -68,6 +70,7 @@ envs:
         agent:
           critic_loss: independent
   halfcheetah:
+    ls_iterations: 4
     n_step: 3
     agent:
       target_entropy: -3.0
