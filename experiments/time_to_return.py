@@ -7,7 +7,11 @@ the table gives, per threshold, the first wall time at which the evaluation retu
 Ours run through ``apaa_jax.loop.train(..., time_limit_s=)`` (``preset=fast``, one seed);
 Brax's through its own ``train`` functions with the settings of its notebooks (SAC:
 ``experiments/peer_brax_sac.py``'s; PPO: the humanoid settings of Brax's training notebook),
-stopped from their progress callback once the budget is spent. Brax's env gets the same MJX
+stopped from their progress callback once the budget is spent: that callback comes only at an
+evaluation, so a Brax run ends at its first evaluation past the budget, which can be minutes later.
+``--grace-s`` bounds that: a run still going ``--grace-s`` seconds past its budget is killed, and
+its row keeps the evaluations it had printed, marked ``cut_off`` (every run then takes at most
+budget + grace, so a call of N runs can be planned to fit a time limit). Brax's env gets the same MJX
 line-search cap as ours (``ls_iterations`` of the fast preset, or of ``--set``), so every run
 steps the same physics at the same cost.
 
@@ -24,10 +28,12 @@ copy: ``--plot a.json b.json --envs hopper --png ttr_hopper.png`` (``--envs`` ke
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -125,33 +131,71 @@ def brax(env: str, which: str, budget_s: float, launched: float, overrides: list
 
 def child(args) -> None:
     launched = args.launched
-    if args.child in OURS:
-        points = ours(args.envs[0], args.child, args.budget_s, launched, args.set)
-    else:
-        points = brax(args.envs[0], args.child, args.budget_s, launched, args.set, args.brax_eval_every)
     import jax
 
     from apaa_jax.results import package_versions
 
-    print("RESULT " + json.dumps(dict(device=jax.devices()[0].device_kind, versions=package_versions(),
-                                      points=points)), flush=True)
+    # First, so that a run killed at its deadline still names its card and versions.
+    print("INFO " + json.dumps(dict(device=jax.devices()[0].device_kind, versions=package_versions())), flush=True)
+    if args.child in OURS:
+        points = ours(args.envs[0], args.child, args.budget_s, launched, args.set)
+    else:
+        points = brax(args.envs[0], args.child, args.budget_s, launched, args.set, args.brax_eval_every)
+    print("RESULT " + json.dumps(dict(points=points)), flush=True)
 
 
-def _run_child(cmd: list[str], label: str) -> tuple[int, list[str], str]:
+def _point(line: str) -> dict | None:
+    """The evaluation point a child's output line holds, or None for any other line."""
+    try:
+        point = json.loads(line)
+    except json.JSONDecodeError:
+        return None
+    return point if isinstance(point, dict) and {"wall_s", "env_steps", "eval_return"} <= set(point) else None
+
+
+@dataclasses.dataclass
+class ChildRun:
+    """What ``_run_child`` saw of one run: its exit code (negative: killed by that signal), the
+    ``INFO`` line's card and versions, the evaluation points it printed, whether its ``RESULT``
+    line came, whether the deadline killed it, and its standard error."""
+
+    returncode: int
+    info: dict
+    points: list[dict]
+    finished: bool
+    cut_off: bool
+    stderr: str
+
+
+def _run_child(cmd: list[str], label: str, deadline_s: float | None = None) -> ChildRun:
     """Run one child, echoing each evaluation point as it comes (prefixed by ``label``), so that a
-    run cut off from outside still shows what it reached; returns its exit code, its ``RESULT``
-    lines and its standard error."""
+    run cut off from outside still shows what it reached; kill it once ``deadline_s`` seconds have
+    passed since this call (None: no deadline). The points are those it printed, one JSON object a
+    line, so a killed run keeps every evaluation it reached."""
     with tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True)
-        results = []
-        for line in proc.stdout:
-            if line.startswith("RESULT "):
-                results.append(line)
-            elif line.startswith("{"):
-                print(f"{label}: {line.rstrip()}", flush=True)
-        returncode = proc.wait()
+        timer = threading.Timer(deadline_s, proc.kill) if deadline_s is not None else None
+        if timer:
+            timer.start()
+        info, points, finished = {}, [], False
+        try:
+            for line in proc.stdout:
+                if line.startswith("INFO "):
+                    info = json.loads(line[len("INFO "):])
+                elif line.startswith("RESULT "):
+                    finished = True
+                elif line.startswith("{"):
+                    point = _point(line)
+                    if point is not None:
+                        points.append(point)
+                    print(f"{label}: {line.rstrip()}", flush=True)
+            returncode = proc.wait()
+        finally:
+            if timer:
+                timer.cancel()
+        cut_off = bool(timer) and not finished and returncode < 0
         err.seek(0)
-        return returncode, results, err.read()
+        return ChildRun(returncode, info, points, finished, cut_off, err.read())
 
 
 def first_time(points: list[dict], threshold: float) -> float | None:
@@ -201,6 +245,9 @@ def main():
     parser.add_argument("--brax-eval-every", type=int, default=500_000, metavar="STEPS",
                         help="env steps between Brax's evaluations (default 500,000: its notebooks' 200 over 100M); "
                              "a short budget needs fewer to see more than its first")
+    parser.add_argument("--grace-s", type=float, default=120.0,
+                        help="kill a run this long past its budget, keeping the evaluations it printed "
+                             "(Brax's runs stop only at an evaluation); a negative value: never")
     parser.add_argument("--out", default="")
     parser.add_argument("--plot", nargs="+", default=[], metavar="JSON",
                         help="draw --out files (several: runs of one task from several calls) as a PNG, and exit")
@@ -221,16 +268,18 @@ def main():
             cmd = [sys.executable, __file__, "--child", run, "--envs", env, "--budget-s", str(args.budget_s),
                    "--launched", str(time.time()), "--brax-eval-every", str(args.brax_eval_every),
                    "--set", *args.set]
-            returncode, lines, stderr = _run_child(cmd, f"{env} {run}")
-            if returncode or not lines:
-                print(f"{env} {run}: failed (exit {returncode})\n{stderr[-2000:]}", flush=True)
+            deadline = args.budget_s + args.grace_s if args.grace_s >= 0 else None
+            child_run = _run_child(cmd, f"{env} {run}", deadline)
+            if not (child_run.finished and child_run.returncode == 0) and not (child_run.cut_off and child_run.points):
+                print(f"{env} {run}: failed (exit {child_run.returncode})\n{child_run.stderr[-2000:]}", flush=True)
                 continue
-            found = json.loads(lines[-1][len("RESULT "):])
-            points = found["points"]
+            points = child_run.points
             best = max((p["eval_return"] for p in points if p["eval_return"] == p["eval_return"]), default=None)
             row = dict(env=env, run=run, budget_s=args.budget_s, best_return=best,
                        time_to={str(t): first_time(points, t) for t in args.thresholds},
-                       device=found["device"], versions=found["versions"], points=points)
+                       device=child_run.info.get("device"), versions=child_run.info.get("versions"), points=points)
+            if child_run.cut_off:
+                row["cut_off"] = f"killed {args.grace_s:g} s past the budget (--grace-s)"
             results.append(row)
             print(json.dumps({k: v for k, v in row.items() if k not in ("points", "versions")}), flush=True)
             if args.out:

@@ -2,10 +2,12 @@
 the cheap env). Its table's first-hit rule and its plots are tests/test_plots.py's."""
 
 import json
+import subprocess
+import sys
 import time
 
 import numpy as np
-from conftest import load_experiment
+from conftest import EXPERIMENTS, load_experiment
 
 TINY_FAST = ["num_envs=2", "updates_per_step=1", "batch_size=64", "buffer_size=5000", "warmup_steps=100",
              "eval_every=200", "eval_episodes=2", "agent.hidden_sizes=32,32", "tensorboard=false",
@@ -26,3 +28,60 @@ def test_each_of_our_points_keeps_the_learners_figures_of_its_metrics_row():
     assert not {"wall_s", "eval_return_mean", "env_steps"} & set(learner)  # the point's own fields stay single
     assert 0.0 <= learner["gate"] <= 1.0 and 0.0 < learner["k"] < 1.0
     assert json.loads(json.dumps(points)) == points  # what the JSON file and the child's RESULT line carry
+
+
+FAKE_CHILD = """
+import json, sys, time
+print("INFO " + json.dumps(dict(device="fake card", versions={"jax": "0"})), flush=True)
+print("a line of a library's own", flush=True)
+for i in range(2):
+    print(json.dumps(dict(wall_s=float(i), env_steps=100 * i, eval_return=10.0 * i)), flush=True)
+if sys.argv[1] == "hang":
+    time.sleep(120)  # a Brax run between two evaluations, long past its budget
+print("RESULT {}", flush=True)
+"""
+
+
+def test_a_run_past_its_deadline_is_killed_and_keeps_the_evaluations_it_printed():
+    """Brax's runs stop only at an evaluation, which can come minutes past the budget: the parent kills a
+    run at budget + grace, and the row keeps what it printed (a call of N runs then fits N x (budget + grace))."""
+    script = load_experiment("time_to_return")
+    started = time.time()
+    cut = script._run_child([sys.executable, "-c", FAKE_CHILD, "hang"], "fake", deadline_s=3.0)
+    assert time.time() - started < 60
+    assert cut.cut_off and not cut.finished and cut.returncode < 0
+    assert [p["env_steps"] for p in cut.points] == [0, 100] and cut.info["device"] == "fake card"
+
+    done = script._run_child([sys.executable, "-c", FAKE_CHILD, "finish"], "fake", deadline_s=60.0)
+    assert done.finished and not done.cut_off and done.returncode == 0 and len(done.points) == 2
+
+
+def test_a_cut_off_run_is_a_row_of_the_results_file_marked_so(tmp_path, monkeypatch):
+    script = load_experiment("time_to_return")
+    seen = {}
+
+    def fake_run_child(cmd, label, deadline_s=None):
+        seen["deadline_s"] = deadline_s
+        points = [dict(wall_s=50.0, env_steps=0, eval_return=-3.0), dict(wall_s=140.0, env_steps=9, eval_return=7.0)]
+        return script.ChildRun(-9, dict(device="fake card", versions={}), points, finished=False, cut_off=True, stderr="")
+
+    monkeypatch.setattr(script, "_run_child", fake_run_child)
+    out = tmp_path / "ttr.json"
+    monkeypatch.setattr(sys, "argv", ["time_to_return.py", "--envs", "hopper", "--runs", "brax_sac", "--budget-s", "100",
+                                      "--grace-s", "30", "--thresholds", "5", "--out", str(out)])
+    script.main()
+    assert seen["deadline_s"] == 130.0
+    (row,) = json.loads(out.read_text())["results"]
+    assert row["cut_off"] == "killed 30 s past the budget (--grace-s)" and row["device"] == "fake card"
+    assert row["best_return"] == 7.0 and row["time_to"] == {"5.0": 140.0} and len(row["points"]) == 2
+
+
+def test_a_whole_run_of_ours_through_the_parent_names_its_card_and_versions(tmp_path):
+    """The child's INFO line (card, versions) and RESULT line, end to end: one short pendulum run."""
+    out = tmp_path / "ttr.json"
+    subprocess.run([sys.executable, str(EXPERIMENTS / "time_to_return.py"), "--envs", "pendulum", "--runs", "apaa",
+                    "--budget-s", "1", "--thresholds=-1e9", "--out", str(out), "--set", *TINY_FAST],
+                   check=True, capture_output=True, text=True, timeout=600)
+    (row,) = json.loads(out.read_text())["results"]
+    assert row["device"] == "cpu" and row["versions"]["jax"] and "cut_off" not in row
+    assert len(row["points"]) == 1 and row["time_to"]["-1000000000.0"] == row["points"][0]["wall_s"]
