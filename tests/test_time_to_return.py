@@ -34,6 +34,8 @@ FAKE_CHILD = """
 import json, sys, time
 print("INFO " + json.dumps(dict(device="fake card", versions={"jax": "0"})), flush=True)
 print("a line of a library's own", flush=True)
+print(json.dumps({"a library's": "own JSON"}), flush=True)  # not a point: no wall_s, env_steps, eval_return
+print("{not JSON at all", flush=True)
 for i in range(2):
     print(json.dumps(dict(wall_s=float(i), env_steps=100 * i, eval_return=10.0 * i)), flush=True)
 if sys.argv[1] == "hang":
