@@ -141,7 +141,8 @@ def child(args) -> None:
         points = ours(args.envs[0], args.child, args.budget_s, launched, args.set)
     else:
         points = brax(args.envs[0], args.child, args.budget_s, launched, args.set, args.brax_eval_every)
-    print("RESULT " + json.dumps(dict(points=points)), flush=True)
+    # The parent keeps the points from the lines printed as they came; this line only says the run ended.
+    print("RESULT " + json.dumps(dict(evaluations=len(points))), flush=True)
 
 
 def _point(line: str) -> dict | None:

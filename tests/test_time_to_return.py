@@ -27,7 +27,7 @@ def test_each_of_our_points_keeps_the_learners_figures_of_its_metrics_row():
     assert all(isinstance(v, float) and np.isfinite(v) for v in learner.values()), learner
     assert not {"wall_s", "eval_return_mean", "env_steps"} & set(learner)  # the point's own fields stay single
     assert 0.0 <= learner["gate"] <= 1.0 and 0.0 < learner["k"] < 1.0
-    assert json.loads(json.dumps(points)) == points  # what the JSON file and the child's RESULT line carry
+    assert json.loads(json.dumps(points)) == points  # what the child's point lines and the JSON file carry
 
 
 FAKE_CHILD = """
