@@ -128,15 +128,16 @@ def _spread(ys: Sequence[float], gap: float) -> list[float]:
     return out.tolist()
 
 
-def _direct_labels(ax, ends: list[tuple[str, float, float]]) -> None:
-    """Each line's name at its right end, in its colour, pulled apart where they would overlap."""
+def _direct_labels(ax, ends: list[tuple[str, float, float]], texts: Sequence[str] | None = None) -> None:
+    """Each line's name (or ``texts``) at its right end, in its colour, pulled apart where they would overlap."""
     if not ends:
         return
     low, high = ax.get_ylim()
     ys = _spread([y for _, _, y in ends], 0.07 * (high - low))
     x_max = max(x for _, x, _ in ends)
-    for (algo, _, _), y in zip(ends, ys):
-        ax.annotate(label(algo), xy=(x_max, y), xytext=(4, 0), textcoords="offset points", va="center",
+    texts = texts or [label(algo) for algo, _, _ in ends]
+    for (algo, _, _), y, text in zip(ends, ys, texts):
+        ax.annotate(text, xy=(x_max, y), xytext=(4, 0), textcoords="offset points", va="center",
                     ha="left", color=color(algo), fontsize=9, fontweight="bold", annotation_clip=False)
 
 
@@ -320,23 +321,26 @@ def time_to_return_figure(results: Sequence[dict[str, Any]], thresholds: Sequenc
     """Evaluation return against wall-clock seconds from launch (imports and compiles included),
     one panel per env and one line per run, from ``experiments/time_to_return.py``'s ``results``
     (each ``env``, ``run`` and ``points`` of ``wall_s`` / ``eval_return``); ``thresholds`` dotted.
-    Each evaluation's return holds until the next one (steps, not lines: between two evaluations
+    A run with a ``variant`` (its call's ``--set``) is dashed, in its run's colour, the variant in its
+    label. Each evaluation's return holds until the next one (steps, not lines: between two evaluations
     the return is unknown, and the last one measured is what a run stopped then is known to have)."""
     envs = list(dict.fromkeys(r["env"] for r in results))
     fig, axes = _new_figure(len(envs))
     for ax, env in zip(axes, envs):
-        ends = []
+        ends, texts = [], []
         for r in (r for r in results if r["env"] == env):
             points = [p for p in r["points"] if math.isfinite(p["eval_return"])]
             if not points:
                 continue
             x, y = [p["wall_s"] for p in points], [p["eval_return"] for p in points]
+            variant = r.get("variant", "")
             ax.plot(x, y, marker="o", markersize=3, color=color(r["run"]), lw=1.8 if r["run"] == "apaa" else 1.3,
-                    drawstyle="steps-post")
+                    ls="--" if variant else "-", drawstyle="steps-post")
             ends.append((r["run"], x[-1], y[-1]))
+            texts.append(f"{label(r['run'])} ({variant})" if variant else label(r["run"]))
         for t in thresholds:
             ax.axhline(t, color="0.6", lw=0.8, ls=":")
-        _direct_labels(ax, ends)
+        _direct_labels(ax, ends, texts)
         ax.set_title(env)
         ax.set_xlabel("wall-clock from launch, s (compiles included)")
         ax.set_ylabel("evaluation return")

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import subprocess
 import sys
@@ -204,22 +205,36 @@ def first_time(points: list[dict], threshold: float) -> float | None:
     return min(hits) if hits else None
 
 
+def set_overrides(command: list[str]) -> list[str]:
+    """The ``--set`` values of a recorded ``command`` (this script's argv): what our runs of that call
+    changed from the ``fast`` preset."""
+    if "--set" not in command:
+        return []
+    rest = command[command.index("--set") + 1:]
+    return list(itertools.takewhile(lambda arg: not arg.startswith("--"), rest))
+
+
 def plot_results(paths: list[Path], envs: list[str] | None) -> list[dict]:
-    """The runs of ``paths`` (``--out`` files) on ``envs`` (all when None), in file order. A task
-    and run found in two files, or a task in none, exits with the files named: a figure must not
+    """The runs of ``paths`` (``--out`` files) on ``envs`` (all when None), in file order; a row of
+    a call with ``--set`` carries its overrides as ``variant`` (so ``sac_t`` and ``sac_t`` with
+    ``start_pool=8`` are two lines; Brax's runs ignore ``--set`` and carry none). A task, run and
+    variant found in two files, or a task in none, exits with the files named: a figure must not
     quietly draw one of two measurements, nor an empty panel."""
     results, seen = [], {}
     for path in paths:
-        for row in json.loads(path.read_text())["results"]:
+        data = json.loads(path.read_text())
+        overrides = " ".join(set_overrides(data.get("command", [])))
+        for row in data["results"]:
             if envs is not None and row["env"] not in envs:
                 continue
-            key = (row["env"], row["run"])
+            variant = overrides if overrides and not row["run"].startswith("brax") else ""
+            key = (row["env"], row["run"], variant)
             if key in seen:
-                raise SystemExit(f"--plot: {row['env']} {row['run']} is in both {seen[key]} and {path}; "
-                                 "give one file per measurement")
+                name = " ".join(filter(None, key))
+                raise SystemExit(f"--plot: {name} is in both {seen[key]} and {path}; give one file per measurement")
             seen[key] = path
-            results.append(row)
-    drawn = {env for env, _ in seen}
+            results.append(dict(row, variant=variant) if variant else row)
+    drawn = {env for env, _, _ in seen}
     missing = [env for env in envs or () if env not in drawn]
     if missing or not results:
         raise SystemExit(f"--plot: no runs of {', '.join(missing) or 'any task'} in {', '.join(map(str, paths))}")

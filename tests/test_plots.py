@@ -331,6 +331,24 @@ def test_time_to_return_plot_joins_runs_of_one_task_from_several_calls_and_refus
     with pytest.raises(SystemExit, match="hopper sac is in both .*both_sac.json and .*again.json"):
         time_to_return.plot_results([first, second, again], ["hopper"])
 
+    # A call with --set is another measurement: its runs are a variant, its Brax runs (which ignore --set) are not.
+    pooled = tmp_path / "pooled.json"
+    pooled.write_text(json.dumps(dict(
+        command=["experiments/time_to_return.py", "--runs", "sac", "brax_sac", "--set", "start_pool=8", "n_step=1",
+                 "--out", "pooled.json"],
+        results=[dict(env="hopper", run=run, points=[dict(wall_s=60.0, env_steps=0, eval_return=600.0)])
+                 for run in ("sac", "brax_sac")])))
+    with pytest.raises(SystemExit, match="hopper brax_sac is in both"):
+        time_to_return.plot_results([first, second, pooled], ["hopper"])
+    both = time_to_return.plot_results([second, pooled], ["hopper"])
+    assert [(r["run"], r.get("variant", "")) for r in both] == [
+        ("sac", ""), ("sac", "start_pool=8 n_step=1"), ("brax_sac", "")]
+    from apaa_jax import plots
+
+    ax = plots.time_to_return_figure(both, []).axes[0]
+    assert [line.get_linestyle() for line in ax.get_lines()] == ["-", "--", "-"]
+    assert [t.get_text() for t in ax.texts] == ["SAC", "SAC (start_pool=8 n_step=1)", "Brax SAC"]
+
     png = tmp_path / "ttr_hopper.png"
     proc = subprocess.run([sys.executable, str(REPO / "experiments" / "time_to_return.py"), "--plot", str(first),
                            str(second), "--envs", "hopper", "--png", str(png)], env=subprocess_env(),
