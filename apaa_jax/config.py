@@ -104,10 +104,6 @@ class TrainConfig:
     warmup_steps: int = _field(2_000, "environment steps per seed of uniform random actions before learning "
                                       "(the paper names none)", low=0)
     updates_per_step: int = _field(1, "gradient iterations per vectorised environment step (paper: 1)", low=1)
-    update_unroll: int = _field(1, "gradient iterations per rolled iteration of the scan over a step's "
-                                   "updates_per_step (lax.scan's unroll): the same updates one after the other, "
-                                   "u of them in one loop body that XLA fuses across (fewer device operations, a "
-                                   "longer compile; BENCHMARKS §10); 1 = a rolled loop", low=1)
     batch_size: int = _field(256, "transitions per gradient iteration and seed", low=1)
     buffer_size: int = _field(1_000_000, "replay capacity per seed, in transitions", low=1)
     n_step: int = _field(1, "n-step returns: each target sums up to n rewards of the sampled transition's env "

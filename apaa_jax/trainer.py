@@ -171,8 +171,6 @@ class Trainer:
         (Brax SAC's way, one gather per leaf) gives the same results but was 2.6 % slower on an
         H100 (BENCHMARKS §10): it writes the batches out, where a gather in the iteration feeds
         the first layer directly.
-        ``update_unroll`` puts that many iterations in one loop body: the same updates in the same
-        order, which XLA may fuse across (the results agree to float rounding).
         """
         cfg = self.cfg
         keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, cfg.updates_per_step))(key), 0, 1)  # [U, S]
@@ -180,7 +178,7 @@ class Trainer:
         def one_update(agent, keys):
             return jax.vmap(self.agent.update)(agent, self.draw_batch(agent, buffer, keys), keys)
 
-        agent, metrics = jax.lax.scan(one_update, agent, keys, unroll=cfg.update_unroll)
+        agent, metrics = jax.lax.scan(one_update, agent, keys)
         return agent, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
 
     def learn_once_warm(self, learning: jax.Array, agent: AgentState, buffer: replay.ReplayBuffer, key: jax.Array,
