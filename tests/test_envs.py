@@ -115,7 +115,7 @@ def test_fast_preset_gives_every_algorithm_of_a_task_the_same_loop_and_critics()
 
     for name in ENV_NAMES:
         configs = {algo: build_config(["preset=fast", f"env={name}", f"algo={algo}"]) for algo in ALGORITHMS}
-        shared = {(c.num_envs, c.updates_per_step, c.batch_size, c.n_step, c.agent.critic_layer_norm,
+        shared = {(c.num_envs, c.updates_per_step, c.batch_size, c.n_step, c.start_pool, c.agent.critic_layer_norm,
                    c.agent.normalize_observations, c.agent.squash) for c in configs.values()}
         assert len(shared) == 1, (name, shared)
         assert {c.agent.critic_loss for a, c in configs.items() if a != "apaa"} == {"joint"}, name
@@ -123,6 +123,19 @@ def test_fast_preset_gives_every_algorithm_of_a_task_the_same_loop_and_critics()
                                ("hopper", False), ("humanoid", False)]:
         apaa = build_config(["preset=fast", f"env={name}", "algo=apaa"]).agent
         assert (apaa.critic_layer_norm, apaa.critic_loss == "independent") == (with_options, with_options), name
+
+
+def test_only_the_fast_presets_humanoid_starts_episodes_from_a_start_pool():
+    """``start_pool=8`` on humanoid in the fast preset (BENCHMARKS §2 and §11: 39 s from launch to
+    the first update on an H200 against 53 s, and SAC-t no worse for it); every other task and the
+    paper protocol keep a fresh reset per episode."""
+    from apaa_jax.config import build_config
+    from apaa_jax.envs import ENV_NAMES
+
+    pools = {(p, name): build_config([f"preset={p}", f"env={name}"]).start_pool
+             for p in ("paper", "fast") for name in ENV_NAMES}
+    assert {key for key, pool in pools.items() if pool} == {("fast", "humanoid")}
+    assert pools[("fast", "humanoid")] == 8
 
 
 @pytest.mark.parametrize("name", ["hopper", "halfcheetah"])

@@ -40,6 +40,14 @@ description: >
   collapses) and SAC's 1.55x, though APAA stays far below SAC there. Hopper keeps neither (LayerNorm lowered SAC's mean to
   0.73x there), nor humanoid: on an H100 (one seed, 852k env steps,
   2026-12-17) they lowered APAA's mean return to 0.71x and SAC-t's to 0.79x.
+  Humanoid starts its training episodes from a pool of 8 initial states per env (start_pool,
+  every algorithm; evaluation resets afresh), which keeps MJX's reset out of the training loop's
+  program: on an H200 (2026-12-20, one call, empty compile caches) 39.2 s from launch to the first
+  update against 52.8 s; SAC-t with it, one seed, reached 8,000 after 2.23M env steps (272 s)
+  where the run without it of 2026-12-17 needed 3.28M (423 s, on a machine that started slower),
+  so no sign that fixed starts hurt humanoid (BENCHMARKS §2 and §11). The other tasks keep a fresh
+  reset per episode: on hopper and walker2d (the shrunk CPU check) the pool moved APAA's and SAC's
+  mean returns 0.84-1.13x, three of four below 1, no effect two seeds tell from noise.
 defaults:
   num_seeds: 1
   num_envs: 128
@@ -96,6 +104,7 @@ envs:
           critic_loss: independent
   humanoid:
     n_step: 3
+    start_pool: 8
     agent:
       target_entropy: -8.5
   pendulum:
