@@ -53,7 +53,10 @@ Parts (run all by default, in one process, same card):
            the evaluation compiled at once on worker threads).
 
 ``--set key=value ...`` overrides the fast settings in every part that uses them (fast, profile, compile,
-trace, startup, and their child processes), e.g. ``--set start_pool=8``; the rows record it.
+trace, startup, and their child processes), e.g. ``--set start_pool=8``; the rows record it. The fast
+settings are Brax SAC's loop shape with fresh resets per episode, as every row since 2026-12-13 measured
+them; the ``fast`` preset's humanoid also starts episodes from a pool (``start_pool: 8`` since 2026-12-20),
+so a launch of ``preset=fast env=humanoid`` is ``--parts startup --set start_pool=8`` (BENCHMARKS §2).
 
     python experiments/bench_train.py --env humanoid --out train.json
 """
