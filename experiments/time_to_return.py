@@ -214,20 +214,28 @@ def set_overrides(command: list[str]) -> list[str]:
     return list(itertools.takewhile(lambda arg: not arg.startswith("--"), rest))
 
 
+def run_variant(run: str, overrides: list[str]) -> str:
+    """The ``--set`` overrides that reached ``run``: all of them for ours; for Brax's, only the
+    line-search cap (``ls_iterations``, the one key ``brax`` reads)."""
+    if run.startswith("brax"):
+        overrides = [o for o in overrides if o.split("=", 1)[0] == "ls_iterations"]
+    return " ".join(overrides)
+
+
 def plot_results(paths: list[Path], envs: list[str] | None) -> list[dict]:
     """The runs of ``paths`` (``--out`` files) on ``envs`` (all when None), in file order; a row of
-    a call with ``--set`` carries its overrides as ``variant`` (so ``sac_t`` and ``sac_t`` with
-    ``start_pool=8`` are two lines; Brax's runs ignore ``--set`` and carry none). A task, run and
-    variant found in two files, or a task in none, exits with the files named: a figure must not
-    quietly draw one of two measurements, nor an empty panel."""
+    a call with ``--set`` carries the overrides that reached it as ``variant`` (``run_variant``: so
+    ``sac_t`` and ``sac_t`` with ``start_pool=8`` are two lines). A task, run and variant found in
+    two files, or a task in none, exits with the files named: a figure must not quietly draw one of
+    two measurements, nor an empty panel."""
     results, seen = [], {}
     for path in paths:
         data = json.loads(path.read_text())
-        overrides = " ".join(set_overrides(data.get("command", [])))
+        overrides = set_overrides(data.get("command", []))
         for row in data["results"]:
             if envs is not None and row["env"] not in envs:
                 continue
-            variant = overrides if overrides and not row["run"].startswith("brax") else ""
+            variant = run_variant(row["run"], overrides)
             key = (row["env"], row["run"], variant)
             if key in seen:
                 name = " ".join(filter(None, key))

@@ -331,7 +331,8 @@ def test_time_to_return_plot_joins_runs_of_one_task_from_several_calls_and_refus
     with pytest.raises(SystemExit, match="hopper sac is in both .*both_sac.json and .*again.json"):
         time_to_return.plot_results([first, second, again], ["hopper"])
 
-    # A call with --set is another measurement: its runs are a variant, its Brax runs (which ignore --set) are not.
+    # A call with --set is another measurement: its runs are a variant, its Brax runs only by the one key they read.
+    assert time_to_return.run_variant("brax_sac", ["start_pool=8", "ls_iterations=2"]) == "ls_iterations=2"
     pooled = tmp_path / "pooled.json"
     pooled.write_text(json.dumps(dict(
         command=["experiments/time_to_return.py", "--runs", "sac", "brax_sac", "--set", "start_pool=8", "n_step=1",
