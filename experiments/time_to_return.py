@@ -223,8 +223,8 @@ def run_variant(run: str, overrides: list[str]) -> str:
 
 
 def plot_results(paths: list[Path], envs: list[str] | None) -> list[dict]:
-    """The runs of ``paths`` (``--out`` files) on ``envs`` (all when None), in file order; a row of
-    a call with ``--set`` carries the overrides that reached it as ``variant`` (``run_variant``: so
+    """The runs of ``paths`` (``--out`` files) on ``envs`` (all when None), in file order; each row
+    carries the ``--set`` overrides of its call that reached it as ``variant`` (``run_variant``; '' for none: so
     ``sac_t`` and ``sac_t`` with ``start_pool=8`` are two lines). A task, run and variant found in
     two files, or a task in none, exits with the files named: a figure must not quietly draw one of
     two measurements, nor an empty panel."""
@@ -241,7 +241,7 @@ def plot_results(paths: list[Path], envs: list[str] | None) -> list[dict]:
                 name = " ".join(filter(None, key))
                 raise SystemExit(f"--plot: {name} is in both {seen[key]} and {path}; give one file per measurement")
             seen[key] = path
-            results.append(dict(row, variant=variant) if variant else row)
+            results.append(dict(row, variant=variant))
     drawn = {env for env, _, _ in seen}
     missing = [env for env in envs or () if env not in drawn]
     if missing or not results:
