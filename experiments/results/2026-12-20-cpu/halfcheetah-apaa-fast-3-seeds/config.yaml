@@ -16,7 +16,7 @@ ls_iterations: 4
 start_pool: 0
 eval_every: 131072
 eval_episodes: 10
-run_dir: /tmp/hc3
+run_dir: RUN
 overwrite: false
 tensorboard: false
 checkpoint_every: 0
