@@ -1,0 +1,48 @@
+env: ant
+algo: apaa
+preset: fast
+seed: 0
+num_seeds: 3
+devices: []
+num_envs: 128
+total_steps: 131072
+warmup_steps: 8192
+updates_per_step: 32
+batch_size: 512
+buffer_size: 1000000
+n_step: 1
+episode_length: 0
+ls_iterations: 0
+start_pool: 0
+eval_every: 131072
+eval_episodes: 10
+run_dir: RUN
+overwrite: false
+tensorboard: false
+checkpoint_every: 0
+keep_checkpoints: 2
+checkpoint_buffer: true
+resume: ''
+agent:
+  hidden_sizes:
+  - 256
+  - 256
+  actor_lr: 0.0006
+  critic_lr: 0.0006
+  discount: 0.99
+  tau_critic: 0.005
+  tau_actor: 1.0
+  alpha: 0.1
+  beta: 0.9995
+  exploration_noise_std: 0.0
+  min_scale: 0.0001
+  squash: true
+  critic_loss: independent
+  critic_layer_norm: true
+  normalize_observations: true
+  target_noise: 0.2
+  target_noise_clip: 0.5
+  policy_delay: 2
+  target_entropy: -4.0
+  alpha_lr: 0.0003
+  kl_weight: 0.1
