@@ -28,7 +28,9 @@ description: >
   preset (2-core CPU, 2 seeds, 40,960 env steps) APAA 3.1x and SAC 2.0x on hopper, APAA 1.27x
   and SAC 1.53x on walker2d, APAA 2.1x and SAC 0.98x on halfcheetah; on humanoid (H200, one
   seed, 1M env steps) APAA 1.7x, its over-estimate down from thousands to about +200. Ant keeps
-  one-step targets: in the same CPU check neither learner got anywhere, SAC less with n = 3.
+  one-step targets: in the same CPU check neither learner got anywhere, SAC less with n = 3, and
+  with ant's entry below (a 64-env version of this preset, 163,840 env steps, 2026-12-20) n = 3
+  lowered APAA's mean return to 0.71x (its Λ fell to 0) while it raised SAC's 1.27x.
   Halfcheetah and walker2d also take LayerNorm in the critics (critic_layer_norm, every
   algorithm) and, for APAA (their algos sections), SPEC §2's independent critic loss
   (critic_loss: Q1 and Q2 each regressed on the target; other algorithms have no such loss), by
