@@ -8,7 +8,10 @@ each iteration, every member acts for its own envs (``Trainer.act``), the envs o
 take one vectorised step, and every member stores its transitions and learns
 (``Trainer.absorb``). A member's run is the same as alone — same keys, same envs, same updates —
 only the envs of the others ride in the same step (``tests/test_cohort.py`` checks the states
-are equal).
+are equal, on pendulum). On the MJX tasks "the same" holds to float rounding only: MJX's step
+is not bitwise the same at another batch size (ant on a CPU: next observations 7e-7 apart after
+one step of 8 envs alone and as half of 16), and a chaotic task grows that to a different run
+(2.8 apart after 40 steps), so a member's curve depends on the cohort's size like a reseed.
 
 Members must agree on what the shared step and epoch are made of (``SHARED_KEYS``); their
 learners, seeds and update settings may differ. One device: the members' states are not

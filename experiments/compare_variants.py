@@ -8,7 +8,9 @@
 The variants are the members of one cohort (``apaa_jax.loop.train_cohort``): their envs take one
 vectorised step and each variant its own updates, so all reach the same env steps in the same
 call and the comparison is per env step, not per second (each runs at about 1/n of its speed
-alone). Each variant is a normal run directory ``RUNS_ROOT/NAME/<label>/`` (resumable: the same
+alone; on the MJX tasks a variant's run is its run alone only up to float rounding, which
+a chaotic task grows, so the same variant in a cohort of another size is like another seed:
+``apaa_jax.cohort``). Each variant is a normal run directory ``RUNS_ROOT/NAME/<label>/`` (resumable: the same
 command continues them) and is exported to ``RESULTS_ROOT/NAME/<label>/<env>-<algo>.json``
 (``apaa_jax.results``, so ``experiments/plot.py`` reads one folder per variant). At the end a
 table prints each variant's mean eval return at every evaluation and ``summary.json`` records it
