@@ -21,6 +21,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+import orbax.checkpoint as ocp
 import pytest
 import yaml
 
@@ -168,12 +169,27 @@ def truncate_files(directory: Path) -> None:
             path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
 
 
-def flip_a_bit(directory: Path) -> None:
-    """One flipped bit in the largest array file: damage that only the checksum sees."""
-    data = max((p for p in directory.rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
-    damaged = bytearray(data.read_bytes())
-    damaged[len(damaged) // 2] ^= 0x01
-    data.write_bytes(bytes(damaged))
+def rewrite_with_a_flipped_bit(item: Path) -> None:
+    """Damage that only the checksum sees: the item written again by orbax with one bit of its largest array
+    flipped (as a bit flipped in memory or on the way to the disk would be), so that every file reads back.
+
+    A bit flipped in the files themselves is no such damage: where it lands in the compressed data files
+    varies from run to run (orbax writes the arrays concurrently), and it is caught either by the read or
+    by the checksum or touches no array restored (``test_a_bit_flipped_in_a_file_never_goes_unseen``).
+    """
+    checkpointer = ocp.StandardCheckpointer()
+    try:
+        leaves, treedef = jax.tree.flatten(checkpointer.restore(item))
+        leaves = [np.array(leaf) for leaf in leaves]
+        largest = max(leaves, key=lambda leaf: leaf.nbytes)
+        largest.reshape(-1).view(np.uint8)[largest.nbytes // 2] ^= 0x01
+        rewritten = item.with_name(item.name + "-rewritten")
+        checkpointer.save(rewritten, jax.tree.unflatten(treedef, leaves))
+        checkpointer.wait_until_finished()
+    finally:
+        checkpointer.close()
+    shutil.rmtree(item)
+    rewritten.rename(item)
 
 
 def test_interrupted_save_and_damaged_checkpoint_fall_back(env, reference, tmp_path):
@@ -181,7 +197,7 @@ def test_interrupted_save_and_damaged_checkpoint_fall_back(env, reference, tmp_p
     ckpts = run_dir / "checkpoints"
     (ckpts / "2000").rename(ckpts / "2000.orbax-checkpoint-tmp")  # a save cut off half-way ...
     truncate_files(ckpts / "2000.orbax-checkpoint-tmp")
-    flip_a_bit(ckpts / "1600" / "state")  # ... and a complete checkpoint damaged afterwards
+    rewrite_with_a_flipped_bit(ckpts / "1600" / "state")  # ... and a complete checkpoint damaged afterwards
 
     resumed = cli(env, f"resume={run_dir}")
     assert resumed.returncode == 0, resumed.stderr
@@ -203,6 +219,31 @@ def test_truncated_newest_checkpoint_is_skipped(reference, tmp_path, capsys):
         reader.close()
     assert meta["env_steps"] == 1600
     assert "checkpoints/2000 is damaged" in capsys.readouterr().err
+
+
+def test_a_bit_flipped_in_a_file_never_goes_unseen(reference, tmp_path):
+    """A bit flipped anywhere in the largest array file: the restore refuses it, or returns exactly the saved arrays."""
+    want, _ = restore(reference, 1600)
+    run_dir = copy_run(reference, tmp_path / "run")
+    state_dir = run_dir / "checkpoints" / "1600" / "state"
+    data = max((p for p in state_dir.rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
+    saved = data.read_bytes()
+    outcomes = []
+    for eighth in range(1, 8):
+        damaged = bytearray(saved)
+        damaged[len(saved) * eighth // 8] ^= 0x01
+        data.write_bytes(bytes(damaged))
+        try:
+            state, _ = restore(run_dir, 1600)
+        except checkpoint.CorruptCheckpoint as err:
+            outcomes.append(str(err).split(" (")[0])
+            continue
+        for x, y in zip(jax.tree.leaves(state), jax.tree.leaves(want)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        outcomes.append("unchanged")
+    data.write_bytes(saved)
+    assert set(outcomes) <= {"its arrays fail their checksum", "its arrays are unreadable", "unchanged"}, outcomes
+    assert set(outcomes) != {"unchanged"}, "no flipped bit reached an array: the test damaged nothing"
 
 
 # --------------------------------------------------------------------------- (3) refusals
