@@ -222,7 +222,8 @@ def test_truncated_newest_checkpoint_is_skipped(reference, tmp_path, capsys):
 
 
 def test_a_bit_flipped_in_a_file_never_goes_unseen(reference, tmp_path):
-    """A bit flipped anywhere in the largest array file: the restore refuses it, or returns exactly the saved arrays."""
+    """A bit flipped at each eighth of the state's largest data file, one at a time: each restore refuses the
+    checkpoint or returns exactly the saved arrays, never other values."""
     want, _ = restore(reference, 1600)
     run_dir = copy_run(reference, tmp_path / "run")
     state_dir = run_dir / "checkpoints" / "1600" / "state"
