@@ -84,6 +84,11 @@ def restore(run_dir: Path, step: int = FINAL):
 def assert_same_final_state(run_dir: Path, reference: Path) -> None:
     (state, meta), (want, want_meta) = restore(run_dir), restore(reference)
     assert (meta["epoch"], meta["rows"]) == (want_meta["epoch"], want_meta["rows"]) == (9, 10)
+    assert_same_arrays(state, want)
+
+
+def assert_same_arrays(state, want) -> None:
+    """The same tree, and every leaf the same dtype and bits."""
     assert jax.tree.structure(state) == jax.tree.structure(want)
     for (path, x), (_, y) in zip(jax.tree_util.tree_flatten_with_path(state)[0],
                                  jax.tree_util.tree_flatten_with_path(want)[0]):
@@ -239,8 +244,7 @@ def test_a_bit_flipped_in_a_file_never_goes_unseen(reference, tmp_path):
         except checkpoint.CorruptCheckpoint as err:
             outcomes.append(str(err).split(" (")[0])
             continue
-        for x, y in zip(jax.tree.leaves(state), jax.tree.leaves(want)):
-            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        assert_same_arrays(state, want)
         outcomes.append("unchanged")
     data.write_bytes(saved)
     assert set(outcomes) <= {"its arrays fail their checksum", "its arrays are unreadable", "unchanged"}, outcomes
