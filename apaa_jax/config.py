@@ -35,6 +35,8 @@ __all__ = [
 ]
 
 PRESET_DIR = Path(__file__).parent / "presets"
+DEFAULT_PRESET = "fast"  # the recipe every run gets unless it names another preset
+NO_PRESET = "none"  # the bare field values below, with no preset under them
 
 
 class ConfigError(ValueError):
@@ -73,7 +75,8 @@ class AgentConfig:
                                                "(paper's 'var 0.2' read as the scale)", low=0.0)
     min_scale: float = _field(1e-4, "floor added to the policy scale σ_θ(s) so log π stays finite",
                               low=0.0, low_open=True)
-    squash: bool = _field(False, "tanh-squash the Gaussian policy (standard SAC head) instead of a tanh mean")
+    squash: bool = _field(True, "tanh-squash the Gaussian policy (SAC's head); false = the paper's literal head (tanh "
+                                "mean, σ unbounded), whose σ runs away on the MJX tasks")
     critic_loss: str = _field("joint", "APAA critic loss: 'joint' regresses the pairwise Q (Eq. 9-10), "
                                        "'independent' regresses Q1 and Q2 each", choices=("joint", "independent"))
     critic_layer_norm: bool = _field(False, "LayerNorm after each hidden layer of the critics (off in the paper)")
@@ -91,9 +94,10 @@ class AgentConfig:
 class TrainConfig:
     """One training run: environment, seeds, budget and loop shape. Steps count per seed."""
 
-    env: str = _field("hopper", "task name (see apaa_jax.envs.ENV_NAMES)")
+    env: str = _field("pendulum", "task name (see apaa_jax.envs.ENV_NAMES); pendulum, the default, is a CPU-sized demo")
     algo: str = _field("apaa", "algorithm (see apaa_jax.agents.ALGORITHMS)")
-    preset: str = _field("", "preset applied under the overrides (a file in apaa_jax/presets/); '' for none")
+    preset: str = _field(DEFAULT_PRESET, "preset applied under the overrides (a file in apaa_jax/presets/): fast, the "
+                                         "default recipe with a budget per task; paper, the paper protocol; none")
     seed: int = _field(0, "first seed; seed index i of the run uses seed + i", low=0)
     num_seeds: int = _field(1, "independent seeds trained side by side (vmapped)", low=1)
     devices: tuple[int, ...] = _field((), "ids of the local devices the seeds are spread over (num_seeds must be a "
@@ -298,7 +302,8 @@ def _apply(cfg: TrainConfig, flat: Mapping[str, Any]) -> TrainConfig:
 
 
 def available_presets() -> list[str]:
-    return sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
+    """The preset names ``preset=`` takes: the files in ``apaa_jax/presets/``, and ``none``."""
+    return sorted(p.stem for p in PRESET_DIR.glob("*.yaml")) + [NO_PRESET]
 
 
 def _load_preset(name: str) -> dict[str, Any]:
@@ -326,12 +331,15 @@ def build_config(overrides: Mapping[str, Any] | Sequence[str] = ()) -> TrainConf
     """Defaults < preset < the preset's section for the algorithm < its section for the env < that
     env section's own section for the algorithm < overrides; validated.
 
+    The preset is ``DEFAULT_PRESET`` unless the overrides name another; ``preset=none`` (or an
+    empty value) leaves the field values bare, as ``TrainConfig()`` has them.
+
     ``overrides`` is a mapping of dotted keys or a list of ``key=value`` strings.
     """
     flat = _flatten(overrides) if isinstance(overrides, Mapping) else parse_overrides(overrides)
     cfg = TrainConfig()
-    preset = str(flat.get("preset", "") or "")
-    if preset:
+    preset = str(flat.get("preset", DEFAULT_PRESET) or NO_PRESET)
+    if preset != NO_PRESET:
         data = _load_preset(preset)
         cfg = _apply(cfg, _flatten(data.get("defaults") or {}))
         algo, env = str(flat.get("algo", cfg.algo)), str(flat.get("env", cfg.env))
@@ -339,7 +347,7 @@ def build_config(overrides: Mapping[str, Any] | Sequence[str] = ()) -> TrainConf
         env_algos = env_section.pop("algos", None) or {}
         for section in ((data.get("algos") or {}).get(algo), env_section, env_algos.get(algo)):
             cfg = _apply(cfg, _flatten(section or {}))
-    cfg = _apply(cfg, flat)
+    cfg = dataclasses.replace(_apply(cfg, flat), preset=preset)  # the preset applied, by name
     validate(cfg)
     return cfg
 

@@ -31,7 +31,7 @@ def _dir_bytes(path: Path) -> int:
 
 
 def bench(env: str, seeds: int, buffer: int, iterations: int, directory: Path) -> dict:
-    cfg = build_config(dict(env=env, num_seeds=seeds, buffer_size=buffer, warmup_steps=0, eval_every=iterations))
+    cfg = build_config(dict(preset="none", env=env, num_seeds=seeds, buffer_size=buffer, warmup_steps=0, eval_every=iterations))
     trainer = Trainer(cfg)
     state = trainer.init()
     state, _ = jax.block_until_ready(trainer.run_epoch(state))  # compile

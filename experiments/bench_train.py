@@ -351,7 +351,7 @@ def part_seeds(env: str, iterations: int, seeds: int, devices: str = "") -> dict
 
     The seeds are sharded over every visible device unless ``devices`` (e.g. "0") picks some.
     """
-    cfg = build_config(dict(env=env, algo="apaa", num_seeds=seeds, num_envs=1, updates_per_step=1, batch_size=256,
+    cfg = build_config(dict(preset="none", env=env, algo="apaa", num_seeds=seeds, num_envs=1, updates_per_step=1, batch_size=256,
                             buffer_size=200_000, warmup_steps=256, eval_every=iterations, devices=devices))
     used = len(cfg.devices) or jax.device_count()
     row = dict(part="seeds", env=env, num_seeds=seeds, devices=used, **time_epochs(cfg), **_memory_gib())

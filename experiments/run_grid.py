@@ -86,7 +86,7 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--algos", type=_names, default=list(ALGORITHMS),
                    help=f"comma-separated algorithms (default: all of {','.join(ALGORITHMS)})")
     p.add_argument("--seeds", type=int, default=None, help="num_seeds of every cell (default: the preset's)")
-    p.add_argument("--preset", default="", help="preset of every cell, e.g. paper")
+    p.add_argument("--preset", default="", help="preset of every cell, e.g. paper (default: the library's, fast)")
     p.add_argument("--set", dest="sets", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                    help="config overrides of every cell (as for python -m apaa_jax.train)")
     p.add_argument("--name", required=True, help="the grid's name: RUNS_ROOT/NAME and RESULTS_ROOT/NAME")
@@ -149,7 +149,7 @@ def plan(args: argparse.Namespace) -> list[Cell]:
     for key in sets:
         if key in GRID_KEYS:
             raise ConfigError(f"{key}: set by the grid ({GRID_KEYS[key]}), not by --set")
-    base = dict(sets, preset=args.preset, **({} if args.seeds is None else {"num_seeds": str(args.seeds)}))
+    base = dict(sets, **({"preset": args.preset} if args.preset else {}), **({} if args.seeds is None else {"num_seeds": str(args.seeds)}))
     cells = []
     for env in args.envs:
         for algo in args.algos:

@@ -47,6 +47,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs",
                   float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 TINY = {
+    "preset": "none",  # the bare field values: every test names what it changes
     "env": "pendulum",
     "agent.hidden_sizes": "32,32",
     "batch_size": 64,
@@ -57,6 +58,7 @@ TINY = {
 
 # The learning test's settings: APAA reaches about -250 in 8,000 steps (~40 s on 2 CPU cores).
 LEARN = {
+    "preset": "none",
     "env": "pendulum",
     "total_steps": 8000,
     "warmup_steps": 1000,
@@ -72,7 +74,7 @@ LEARNED_RETURN = -600.0
 
 # The tiny MJX run of every task test (tests/test_tasks.py); render's tests and the quickstart
 # notebook's tiny mode train exactly this hopper, so CI compiles its programs once.
-TINY_TASK = {"num_envs": 2, "total_steps": 200, "warmup_steps": 100, "eval_every": 100, "eval_episodes": 2,
+TINY_TASK = {"preset": "none", "num_envs": 2, "total_steps": 200, "warmup_steps": 100, "eval_every": 100, "eval_episodes": 2,
              "episode_length": 50, "batch_size": 32, "buffer_size": 1000, "tensorboard": False,
              "agent.hidden_sizes": "32,32"}
 

@@ -57,7 +57,7 @@ def test_the_loop_with_selects_for_its_conds_gives_the_conds_results(bench):
     from apaa_jax.config import build_config
     from apaa_jax.trainer import Trainer
 
-    cfg = build_config(dict(env="pendulum", algo="apaa", num_seeds=2, num_envs=3, episode_length=8,
+    cfg = build_config(dict(preset="none", env="pendulum", algo="apaa", num_seeds=2, num_envs=3, episode_length=8,
                             warmup_steps=12, eval_every=36, updates_per_step=2, batch_size=8, buffer_size=64,
                             total_steps=36))
     results = []
@@ -81,7 +81,7 @@ def test_the_overlapped_loop_learns_from_the_steps_before_and_stores_every_trans
     from apaa_jax.config import build_config
     from apaa_jax.trainer import Trainer
 
-    cfg = build_config(dict(env="pendulum", algo="apaa", num_seeds=2, num_envs=3, episode_length=8,
+    cfg = build_config(dict(preset="none", env="pendulum", algo="apaa", num_seeds=2, num_envs=3, episode_length=8,
                             warmup_steps=12, eval_every=36, updates_per_step=2, batch_size=8, buffer_size=64,
                             total_steps=36))
     reference = bench.select_instead_of_conds(Trainer(cfg))

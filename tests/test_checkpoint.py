@@ -31,7 +31,7 @@ from apaa_jax.config import ConfigError, build_config
 from apaa_jax.trainer import Trainer
 from apaa_jax.train import main as train_main
 
-ARGS = ["env=pendulum", "agent.hidden_sizes=32,32", "batch_size=64", "buffer_size=5000", "total_steps=2000",
+ARGS = ["preset=none", "env=pendulum", "agent.hidden_sizes=32,32", "batch_size=64", "buffer_size=5000", "total_steps=2000",
         "eval_every=200", "eval_episodes=2", "warmup_steps=300", "checkpoint_every=400", "keep_checkpoints=3",
         "tensorboard=false"]
 FINAL = 2000

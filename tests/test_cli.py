@@ -111,7 +111,7 @@ def test_a_presets_algorithm_section_applies_to_that_algorithm_only(tmp_path, mo
 
 def test_a_successful_run_writes_the_documented_layout(tmp_path):
     run_dir = tmp_path / "run"
-    args = ["env=pendulum", "total_steps=200", "warmup_steps=100", "eval_every=100", "eval_episodes=2",
+    args = ["preset=none", "env=pendulum", "total_steps=200", "warmup_steps=100", "eval_every=100", "eval_episodes=2",
             "agent.hidden_sizes=16,16", "batch_size=32", "buffer_size=1000", f"run_dir={run_dir}"]
     assert main(args) == 0
     names = sorted(p.name for p in run_dir.iterdir())

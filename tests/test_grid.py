@@ -30,7 +30,7 @@ from apaa_jax.config import config_to_dict
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "experiments" / "run_grid.py"
 CELLS = ("pendulum-apaa", "pendulum-ddpg")
-ARGS = ["--envs", "pendulum", "--algos", "apaa,ddpg", "--seeds", "2", "--name", "tiny",
+ARGS = ["--envs", "pendulum", "--algos", "apaa,ddpg", "--seeds", "2", "--name", "tiny", "--preset", "none",
         "--set", "agent.hidden_sizes=32,32", "batch_size=64", "buffer_size=5000", "total_steps=600",
         "eval_every=200", "eval_episodes=2", "warmup_steps=200", "checkpoint_every=200", "tensorboard=false"]
 

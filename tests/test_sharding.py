@@ -17,7 +17,7 @@ import sys
 import numpy as np
 import pytest
 
-ARGS = ["env=pendulum", "agent.hidden_sizes=32,32", "batch_size=64", "buffer_size=2000", "eval_episodes=2",
+ARGS = ["preset=none", "env=pendulum", "agent.hidden_sizes=32,32", "batch_size=64", "buffer_size=2000", "eval_episodes=2",
         "tensorboard=false", "total_steps=600", "warmup_steps=200", "eval_every=200", "checkpoint_every=400"]
 
 FOUR_DEVICES = r"""

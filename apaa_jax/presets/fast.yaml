@@ -53,7 +53,7 @@ description: >
 defaults:
   num_seeds: 1
   num_envs: 128
-  total_steps: 1000000
+  total_steps: 1048576
   warmup_steps: 8192
   updates_per_step: 32
   batch_size: 512
@@ -72,6 +72,7 @@ algos:
       alpha: 1.0
 envs:
   ant:
+    total_steps: 3145728
     agent:
       target_entropy: -4.0
       critic_layer_norm: true
@@ -80,6 +81,7 @@ envs:
         agent:
           critic_loss: independent
   halfcheetah:
+    total_steps: 2097152
     ls_iterations: 4
     n_step: 3
     agent:
@@ -90,11 +92,13 @@ envs:
         agent:
           critic_loss: independent
   hopper:
+    total_steps: 1048576
     ls_iterations: 4
     n_step: 3
     agent:
       target_entropy: -1.5
   walker2d:
+    total_steps: 2097152
     ls_iterations: 4
     n_step: 3
     agent:
@@ -105,10 +109,18 @@ envs:
         agent:
           critic_loss: independent
   humanoid:
+    total_steps: 3145728
     n_step: 3
     start_pool: 8
     agent:
       target_entropy: -8.5
-  pendulum:
+  pendulum:  # the no-argument demo: sized for a 2-core CPU
+    total_steps: 20480
+    num_envs: 16
+    updates_per_step: 8
+    batch_size: 256
+    buffer_size: 100000
+    warmup_steps: 2048
+    eval_every: 2048
     agent:
       target_entropy: -0.5
