@@ -1,4 +1,4 @@
-"""The typed configuration: every number of the paper's Table 1 and every SPEC choice is a field.
+"""The typed configuration: every number of the paper's Table 1 and every choice of docs/algorithm.md is a field.
 
 ``TrainConfig`` holds the run (env, seeds, budget, loop shape); its ``agent`` field, an
 ``AgentConfig``, holds the learner's hyperparameters. Both are frozen dataclasses, so a
@@ -57,7 +57,7 @@ def _field(default: Any, doc: str, *, low: float | None = None, high: float | No
 
 @dataclasses.dataclass(frozen=True)
 class AgentConfig:
-    """Learner hyperparameters (paper Table 1 and SPEC §1–§6)."""
+    """Learner hyperparameters (paper Table 1; docs/algorithm.md)."""
 
     hidden_sizes: tuple[int, ...] = _field((256, 256), "hidden layer sizes of every network (paper: 256, 256)")
     actor_lr: float = _field(3e-4, "LR_a, Adam learning rate of the actor (policy, Λ and Γ heads)", low=0.0, low_open=True)

@@ -144,9 +144,9 @@ DIVERGING_SCALE = 100.0
 def _diverging_scale_warning(cfg: TrainConfig, summary: dict[str, np.ndarray], env_steps: int) -> str | None:
     """A one-line warning when some seed's mean policy scale σ_θ(s) passed ``DIVERGING_SCALE``, else None.
 
-    SPEC §1's head (unsquashed Gaussian, softplus σ with a floor and no ceiling) lets the entropy
-    bonus grow σ without bound once the critics stop opposing it: measured on humanoid (paper
-    preset, APAA and SAC alike), σ reached ~10^5 and Q ~10^6 within 1,000 updates.
+    The paper's literal head (``agent.squash=false``: unsquashed Gaussian, softplus σ with a floor
+    and no ceiling) lets the entropy bonus grow σ without bound once the critics stop opposing it
+    (docs/algorithm.md#the-policy-head; measurements in docs/results.md).
     """
     scale = summary.get("policy_scale")
     if scale is None:

@@ -3,7 +3,7 @@
 Every function takes arrays of shape [B] (scalars where named), reads no global state and
 works under ``jit``, ``vmap`` and ``grad``. Equation numbers refer to the APAA paper
 ("Deep Reinforcement Learning on Adaptive Pairwise Critic and Asymptotic Actor"); the
-resolved reading of each equation is in the project's APAA specification.
+project's reading of each equation is docs/algorithm.md.
 
 Names follow rlax: ``*_next`` is the successor state s', ``discount`` is γ·(1 − terminal)
 already multiplied, so a time-limit truncation keeps its bootstrap.
@@ -73,7 +73,7 @@ def apaa_target(
     """Soft pairwise target of Eq. 8.
 
     y = r + discount·[(1 − Γ'(s'))·Q'1(s',a') + Γ'(s')·Q'2(s',a') − α(Λ'(s') + k_t)·log π'(a'|s')]
-    with a' ~ π'(·|s') and the target critics Q'1, Q'2 (the specification's choice).
+    with a' ~ π'(·|s') and the target critics Q'1, Q'2 (docs/algorithm.md#the-critic-loss says why).
     ``k`` and ``alpha`` are scalars.
     """
     chex.assert_rank([reward, discount, q1_next, q2_next, gate_next, lam_next, logp_next], 1)
@@ -115,7 +115,7 @@ def apaa_actor_loss(q1: Array, q2: Array, gate: Array, lam: Array, logp: Array, 
     return -jnp.mean(pairwise_q(q1, q2, gate) - alpha * (lam + k) * logp)
 
 
-# --------------------------------------------------------------------------- baselines (SPEC §6)
+# --------------------------------------------------------------------------- baselines (docs/algorithm.md#baselines)
 
 
 def twin_critic_loss(q1: Array, q2: Array, target: Array) -> Array:
@@ -177,7 +177,7 @@ def sac_actor_loss(q: Array, logp: Array, alpha: Array) -> Array:
 def brac_actor_loss(q: Array, logp: Array, alpha: Array, kl: Array, kl_weight: Array) -> Array:
     """BRAC-style regularised SAC actor loss: ``sac_actor_loss`` + α_d·mean KL(π_θ(·|s) ‖ π_θ_old(·|s)).
 
-    SPEC §6 (the APAA paper's BRAC baseline, after Wu et al. 2019's policy regularisation);
+    docs/algorithm.md#baselines (the APAA paper's BRAC baseline, after Wu et al. 2019's policy regularisation);
     ``kl`` [B] is per-state, e.g. from ``gaussian_kl``; ``kl_weight`` is the scalar α_d.
     """
     chex.assert_equal_shape([q, kl])

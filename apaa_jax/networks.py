@@ -1,4 +1,4 @@
-"""Flax linen modules of the APAA paper, Appendix E (SPEC §1).
+"""Flax linen modules of the APAA paper, Appendix E (docs/algorithm.md, 'The networks').
 
 Every network is an MLP of ``hidden_sizes`` (paper: two layers of 256) with ReLU.
 """
@@ -120,9 +120,9 @@ def _gaussian_heads(h, action_size, min_scale, squash):
 class GaussianPolicy(nn.Module):
     """π_θ(·|s) = Normal(μ_θ(s), σ_θ(s)) with separate mean and scale MLPs (one 2-member ensemble).
 
-    The mean head is tanh (SPEC §1) unless ``squash`` is set, in which case it is linear and
-    the caller squashes the sample with tanh (the standard SAC head). The scale head is
-    softplus plus ``min_scale``, a floor that keeps log π finite. Returns (mean, scale).
+    The mean head is tanh (the paper's) unless ``squash`` is set, in which case it is linear and
+    the caller squashes the sample with tanh (the standard SAC head; docs/algorithm.md#the-policy-head).
+    The scale head is softplus plus ``min_scale``, a floor that keeps log π finite. Returns (mean, scale).
     """
 
     hidden_sizes: Sequence[int]
@@ -139,7 +139,7 @@ class GaussianPolicy(nn.Module):
 class APAAActor(nn.Module):
     """The APAA actor (θ, λ, μ): policy mean and scale MLPs, the ARV Λ_λ(s) and the ARW Γ_μ(s).
 
-    Four independent MLPs on s (SPEC §1) computed as one 4-member ensemble; heads: tanh mean
+    Four independent MLPs on s (paper, Appendix E) computed as one 4-member ensemble; heads: tanh mean
     (linear if ``squash``), softplus scale + ``min_scale``, sigmoid Λ, sigmoid Γ.
     Returns (mean [..., A], scale [..., A], lam [...], gate [...]).
     """

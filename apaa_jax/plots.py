@@ -3,7 +3,7 @@
 * Fig. 2 ``learning_curves``: evaluation return against env steps, the mean over seeds and its
   bootstrap confidence band, every algorithm, one panel per env;
 * Fig. 3 ``apaa_vs_sac_t``: the same for APAA and SAC-t only;
-* Fig. 5 ``value_bias``: the value bias (mean Q − discounted return-to-go, SPEC §7) over
+* Fig. 5 ``value_bias``: the value bias (mean Q − discounted return-to-go, docs/algorithm.md#value-bias) over
   training, zero marked, so over- and under-estimation read off directly;
 * the table (``apaa_jax.stats.summary_table``): final return and normalised AUC with
   bootstrap intervals and APAA's difference from each baseline; ``table_markdown`` renders it;
@@ -231,7 +231,7 @@ def apaa_vs_sac_t(cells: Iterable[CellResult], *, bands: Sequence[Band] | None =
 def value_bias(cells: Iterable[CellResult], *, algos: Sequence[str] | None = None,
                bands: Sequence[Band] | None = None, **band_options):
     """Fig. 5: value bias (mean Q − discounted return-to-go over the qualifying evaluation steps,
-    SPEC §7) over training per algorithm, zero marked: above it the critic over-estimates."""
+    docs/algorithm.md#value-bias) over training per algorithm, zero marked: above it the critic over-estimates."""
     bands = bands if bands is not None else curve_bands(cells, "value_bias", algos=algos, **band_options)
     return curves_figure(bands, figure="Fig. 5: value estimate against true discounted return",
                          ylabel=_FIELD_LABEL["value_bias"], zero_line=True)

@@ -5,7 +5,7 @@ folder (e.g. ``results/<grid name>/``):
 
 * ``<env>-<algo>.json``: ``env``, ``algo``, ``seeds`` (the seed of each row), ``env_steps``
   ``[E]``, ``eval_return`` and ``value_bias`` ``[seeds][E]`` (null = no step qualified for the
-  bias, SPEC §7), ``wall_s`` ``[E]`` (wall-clock seconds of the run at each evaluation),
+  bias, docs/algorithm.md#value-bias), ``wall_s`` ``[E]`` (wall-clock seconds of the run at each evaluation),
   ``total_steps`` (the env steps per seed the run is to reach) and ``finished``, the run's
   full ``config``, the package ``versions``, the ``git`` commit of the code, the ``device``;
 * ``<env>-<algo>.csv``: the same curves as a tidy table, one row per (seed, evaluation).

@@ -4,7 +4,7 @@ bootstrap confidence intervals and the comparison of two algorithms.
 Conventions. A *curve* array is ``[seeds, evaluations]`` (more leading axes are allowed where
 said); ``env_steps`` is the matching ``[evaluations]`` axis. A per-seed *score* is one number
 per seed. Non-finite values (NaN) are *missing*: a seed's value bias is NaN at an evaluation
-where no step qualified (SPEC §7); the bootstrap and the tests leave them out, so each mean
+where no step qualified (docs/algorithm.md#value-bias); the bootstrap and the tests leave them out, so each mean
 is over the seeds present. Every random draw comes from a ``numpy.random.Generator`` seeded
 by the caller, so the same inputs give the same intervals.
 

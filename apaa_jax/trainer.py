@@ -263,7 +263,7 @@ class Trainer:
         """``eval_episodes`` rollouts per seed with the policy mean, all in parallel.
 
         Returns per-seed mean undiscounted returns [S], every episode's return [S, N], and the
-        value bias of SPEC §7: mean and spread of Q(s_t, a_t) − G_t over the steps whose
+        value bias (docs/algorithm.md#value-bias): mean and spread of Q(s_t, a_t) − G_t over the steps whose
         discounted return-to-go G_t is exact up to γ^h < 1e-2 (the episode terminated, or at
         least h steps remained before the time limit); NaN where no step qualifies.
         """

@@ -32,7 +32,7 @@ class Transition:
 
     def bootstrap_discount(self, gamma: float) -> jax.Array:
         """The factor of the bootstrapped value in a target: γ·(1 − terminal) for one step
-        (SPEC §9's ``discount``, "already multiplied"; Eq. 8), γ^m·(1 − terminal) for m steps."""
+        (the ``discount`` of ``apaa_jax.losses``, "already multiplied"; Eq. 8), γ^m·(1 − terminal) for m steps."""
         if self.horizon is None:
             return gamma * (1.0 - self.terminal)
         return gamma ** self.horizon * (1.0 - self.terminal)

@@ -52,8 +52,8 @@ def test_update_changes_critics_and_every_actor_head(one_update):
 
 
 def test_the_actor_is_four_separate_mlps_on_s():
-    """Each output of the actor's 4-member ensemble is its own ReLU MLP on s (SPEC §1): member m of
-    every trunk layer, then its head (member j of a 2-member ``EnsembleHead``), recomputed here
+    """Each output of the actor's 4-member ensemble is its own ReLU MLP on s (docs/algorithm.md#the-networks):
+    member m of every trunk layer, then its head (member j of a 2-member ``EnsembleHead``), recomputed here
     with plain matmuls; a wiring error (a member fed another's features) fails it."""
     actor = APAAActor((8, 8), 3, min_scale=1e-4, squash=False)
     obs = jax.random.normal(jax.random.PRNGKey(1), (5, 4))

@@ -1,4 +1,4 @@
-"""The baselines' pure losses (SPEC §6, §9) against values worked by hand, under jit and vmap."""
+"""The baselines' pure losses (docs/algorithm.md#baselines) against values worked by hand, under jit and vmap."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""The five baselines of SPEC §6 behind the agent interface: updates on random data, the
+"""The five baselines of docs/algorithm.md#baselines behind the agent interface: updates on random data, the
 properties that tell each algorithm apart, seeds under vmap, and learning on the pendulum."""
 
 import dataclasses
@@ -291,7 +291,7 @@ def test_brac_with_zero_kl_weight_equals_sac_exactly():
 
 def test_brac_kl_term_has_zero_gradient_at_theta_old():
     """θ_old is the actor the update starts from, so KL(π_θ ‖ π_θ_old) and its gradient are 0 there:
-    with one gradient step per iteration the regulariser does not change BRAC's update (SPEC §6 as written)."""
+    with one gradient step per iteration the regulariser does not change BRAC's update (docs/algorithm.md#baselines)."""
     policy = gaussian_policy(CFG, ACT)
     params = jax.jit(policy.init)(jax.random.PRNGKey(0), jnp.zeros((1, OBS)))
     obs = random_batch(jax.random.PRNGKey(1)).obs

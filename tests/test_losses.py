@@ -1,4 +1,5 @@
-"""The pure functions of SPEC §9 and the baselines' losses, against values worked by hand."""
+"""The pure functions of docs/algorithm.md#the-pure-functions and the baselines' losses, against values worked by
+hand."""
 
 import chex
 import jax

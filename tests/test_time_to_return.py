@@ -11,7 +11,7 @@ from conftest import EXPERIMENTS, load_experiment
 
 TINY_FAST = ["num_envs=2", "updates_per_step=1", "batch_size=64", "buffer_size=5000", "warmup_steps=100",
              "eval_every=200", "eval_episodes=2", "agent.hidden_sizes=32,32", "tensorboard=false",
-             "agent.discount=0.9"]  # γ^h < 0.01 within pendulum's 200 steps, so the value bias has steps (SPEC §7)
+             "agent.discount=0.9"]  # γ^h < 0.01 within pendulum's 200 steps: value bias (docs/algorithm.md#value-bias)
 
 
 def test_each_of_our_points_keeps_the_learners_figures_of_its_metrics_row():

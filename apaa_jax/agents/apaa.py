@@ -1,4 +1,4 @@
-"""APAA: adaptive pairwise critics with adaptive asymptotic entropy (SPEC §1–§4, Algorithm 1).
+"""APAA: adaptive pairwise critics with adaptive asymptotic entropy (Algorithm 1; docs/algorithm.md).
 
 Actor parameters are (θ, λ, μ) together — the Gaussian policy, the ARV head Λ_λ and the ARW
 head Γ_μ, one ``APAAActor`` — under one Adam optimiser; the two critics (ω¹, ω²) under

@@ -1,4 +1,4 @@
-"""BRAC as the APAA paper runs it: SAC plus a KL policy regulariser in the actor loss (SPEC §6).
+"""BRAC as the APAA paper runs it: SAC plus a KL policy regulariser in the actor loss (docs/algorithm.md#baselines).
 
 Actor loss: ``losses.brac_actor_loss`` = mean[α·log π_θ(a|s) − min(Q1, Q2)(s, a)]
 + α_d·mean KL(π_θ(·|s) ‖ π_θ_old(·|s)), α_d = ``config.kl_weight`` (paper: 0.1), θ_old the actor

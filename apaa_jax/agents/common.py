@@ -102,9 +102,9 @@ def _separate_target_actor(config: AgentConfig) -> bool:
 
 def target_actor(state: AgentState) -> Params:
     """The target actor's parameters (θ' of Eq. 8, with λ', μ' for APAA): the Polyak-averaged
-    copy when τ_a < 1 (Eq. 15), the actor's own when τ_a = 1 (SPEC §1: the target actor *is*
-    the current actor). Not storing that copy keeps a jitted loop of updates from copying
-    every actor leaf into a second carried buffer on each iteration."""
+    copy when τ_a < 1 (Eq. 15), the actor's own when τ_a = 1 (the target actor *is* the current
+    actor; docs/algorithm.md#targets-and-polyak-averaging). Not storing that copy keeps a jitted
+    loop of updates from copying every actor leaf into a second carried buffer on each iteration."""
     return state.target_actor_params if _separate_target_actor(state.config) else state.actor_params
 
 
@@ -164,7 +164,7 @@ def gaussian_act(mean: jax.Array, scale: jax.Array, key: jax.Array, deterministi
 
 
 def explore(action: jax.Array, key: jax.Array, noise_std: float) -> jax.Array:
-    """The collected action clip(a + ε_x, −1, 1), ε_x ~ N(0, noise_std²) (SPEC §1)."""
+    """The collected action clip(a + ε_x, −1, 1), ε_x ~ N(0, noise_std²) (docs/algorithm.md#the-policy-head)."""
     noise = noise_std * jax.random.normal(key, action.shape, action.dtype)
     return jnp.clip(action + noise, -1.0, 1.0)
 

@@ -1,8 +1,10 @@
-"""DDPG (Lillicrap et al. 2015) and the deterministic actor-critic family it heads (SPEC §6).
+"""DDPG (Lillicrap et al. 2015) and the deterministic actor-critic family it heads.
 
-A deterministic actor μ(s) = tanh(MLP(s)) (``DeterministicPolicy``) and Q critics, trained by
-the deterministic policy gradient −mean Q(s, μ(s)). One ``update`` is one iteration in the
-order of SPEC §4: critic step, actor step (on the critics just updated), target update.
+See docs/algorithm.md#baselines. A deterministic actor μ(s) = tanh(MLP(s))
+(``DeterministicPolicy``) and Q critics, trained by the deterministic policy gradient
+−mean Q(s, μ(s)). One ``update`` is one iteration in the order of Algorithm 1
+(docs/algorithm.md#one-iteration-and-the-loop): critic step, actor step (on the critics just
+updated), target update.
 
 ``DeterministicVariant`` names the three things TD3 (Fujimoto et al. 2018) adds, so TD3 is
 this module's update with them switched on (``apaa_jax.agents.td3``):
@@ -17,7 +19,7 @@ this module's update with them switched on (``apaa_jax.agents.td3``):
   the update free of Python branches under ``jit`` and ``vmap``. ``actor_loss`` is the
   loss computed this iteration, also on iterations whose actor step is discarded.
 
-Collection acts with clip(μ(s) + N(0, ``exploration_noise_std``²), −1, 1) (SPEC §1);
+Collection acts with clip(μ(s) + N(0, ``exploration_noise_std``²), −1, 1) (docs/algorithm.md#the-policy-head);
 evaluation with μ(s). ``q`` and ``q_value`` are Q for one critic, min(Q1, Q2) for twins (the
 value the algorithm bootstraps from).
 """

@@ -1,14 +1,16 @@
-"""SAC (Haarnoja et al. 2018) with a fixed temperature, and the SAC family's shared update (SPEC §6).
+"""SAC (Haarnoja et al. 2018) with a fixed temperature, and the SAC family's shared update.
 
-The policy is the Gaussian head of SPEC §1 (``GaussianPolicy``: tanh mean, softplus scale +
-``min_scale``, not squashed unless ``config.squash``), the critics are twins (``TwinCritic``)
-regressed on the soft clipped double-Q target
+See docs/algorithm.md#baselines. The policy is the Gaussian head of
+docs/algorithm.md#the-policy-head (``GaussianPolicy``: tanh-squashed if ``config.squash``, else
+a tanh mean; softplus scale + ``min_scale``), the critics are twins (``TwinCritic``) regressed
+on the soft clipped double-Q target
 
     y = r + γ(1 − terminal)·[min(Q'1, Q'2)(s', a') − α·log π_θ'(a'|s')],  a' ~ π_θ'(·|s'),
 
 and the actor minimises mean[α·log π_θ(a|s) − min(Q1, Q2)(s, a)], a reparameterised, on the
-critics just updated. One ``update`` is one iteration in the order of SPEC §4: critic step,
-actor step, temperature step (if any), target update.
+critics just updated. One ``update`` is one iteration in the order of Algorithm 1
+(docs/algorithm.md#one-iteration-and-the-loop): critic step, actor step, temperature step (if
+any), target update.
 
 ``SacVariant`` holds the hooks by which SAC-t (``sac_t``: learned α) and BRAC (``brac``: a KL
 term in the actor loss) differ from SAC; each of those modules is this update with its hooks.

@@ -1,6 +1,6 @@
 """SAC-t: SAC with a learned temperature (Haarnoja et al. 2018b, §5 "automating entropy adjustment").
 
-SPEC §6: α = exp(log α), log α ∈ ``extra_params["log_alpha"]``, starts at log ``config.alpha``
+docs/algorithm.md#baselines: α = exp(log α), log α ∈ ``extra_params["log_alpha"]``, starts at log ``config.alpha``
 and takes one Adam(``alpha_lr``) step per iteration on ``losses.sac_alpha_loss`` with the
 target entropy H̄ = ``config.target_entropy`` (paper: 0.5), after the actor step and with that
 step's log π (so α rises while the policy entropy −log π is below H̄ and falls while above).

@@ -1,6 +1,6 @@
 """TD3 (Fujimoto et al. 2018): DDPG with clipped double Q, target policy smoothing and a delayed actor.
 
-SPEC §6: twin critics (``TwinCritic``), target y = r + γ(1 − terminal)·min(Q'1, Q'2)(s', ã') at
+docs/algorithm.md#baselines: twin critics (``TwinCritic``), target y = r + γ(1 − terminal)·min(Q'1, Q'2)(s', ã') at
 ã' = clip(μ'(s') + clip(N(0, ``target_noise``²), −c, c), −1, 1), c = ``target_noise_clip``; the
 actor (on Q1) and all targets update only when ``steps % policy_delay == 0`` (the first
 iteration updates), the critics every iteration. ``actor_loss`` is reported every iteration:
