@@ -1,8 +1,7 @@
 """Several runs of one task stepped as one env batch: a grid's cells of an env in one program.
 
-At the paper protocol's 1 env per seed the MJX step, not the update, is most of an iteration
-(hopper on an H100: ~3.6 ms per iteration at 10 seeds, of which the step is ~2.7), and the step
-is latency-bound: 30 envs cost little more than 10 (BENCHMARKS §3). The cells of one env in the
+At the paper protocol's 1 env per seed the MJX step, not the update, is most of an iteration,
+and the step is latency-bound: a few times more envs cost little more (BENCHMARKS.md). The cells of one env in the
 comparison grid differ only in the learner, so a ``Cohort`` steps all their envs together:
 each iteration, every member acts for its own envs (``Trainer.act``), the envs of all members
 take one vectorised step, and every member stores its transitions and learns

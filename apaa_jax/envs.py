@@ -10,8 +10,8 @@ dtype it had after ``reset`` (no weak types), so a scan over steps compiles once
 
 With ``start_pool=M`` each env draws M initial states from the task's reset distribution when
 it is first reset and starts every later episode from one of them, picked uniformly: the
-epoch's program then holds no reset of the simulator (for MJX's humanoid on a CPU, about a
-third of the epoch's compile; BENCHMARKS "Not measured yet"). 0, the default, resets afresh.
+epoch's program then holds no reset of the simulator (a large part of the epoch's compile for
+MJX's humanoid; BENCHMARKS.md). 0, the default, resets afresh.
 """
 
 from __future__ import annotations

@@ -168,9 +168,8 @@ class Trainer:
         """``updates_per_step`` gradient iterations for every seed; returns (agent, mean metrics).
 
         Each iteration draws its own batch inside the scan. Drawing all of them before the scan
-        (Brax SAC's way, one gather per leaf) gives the same results but was 2.6 % slower on an
-        H100 (BENCHMARKS §10): it writes the batches out, where a gather in the iteration feeds
-        the first layer directly.
+        (Brax SAC's way, one gather per leaf) gives the same results but is slower (BENCHMARKS.md):
+        it writes the batches out, where a gather in the iteration feeds the first layer directly.
         """
         cfg = self.cfg
         keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, cfg.updates_per_step))(key), 0, 1)  # [U, S]

@@ -24,8 +24,8 @@ Parts (run all by default, in one process, same card):
            buffer); the updates alone on one fixed batch; sampling is learning minus updates.
            Also one evaluation's seconds and the device kernels one update compiles to (the
            HLO instructions that launch work), which says whether an update is launch-bound.
-           It compiles five programs per algorithm: give it ~4 minutes per algorithm on a GPU
-           (on an H100 APAA's part alone took over 3), or run one algorithm per call.
+           It compiles five programs per algorithm: give it several minutes per algorithm on a
+           GPU, or run one algorithm per call.
   conds    APAA's ``fast`` loop, then the ``paper`` one (200k buffers), each as it is and with
            its two ``cond``s per step (auto-reset when any env is done, ``VectorEnv.auto_reset``;
            learning once warm-up is over, ``Trainer.learn_once_warm``) replaced by computing both
@@ -44,7 +44,7 @@ Parts (run all by default, in one process, same card):
            nothing compiled), fast settings. Runs on a CPU as on a GPU.
   compile  the same, and the lowered epoch compiled too with no persistent cache: XLA's seconds
            for the launch's longest compile and its HLO text's size (``--set start_pool=8`` shows
-           what the simulator's reset in the epoch costs; ~50 s a row on an H100's host).
+           what the simulator's reset in the epoch costs; slow: tens of seconds a row).
   startup  a fresh subprocess: seconds from its launch to the end of the first gradient
            update, fast settings with 8,192 warm-up steps (Brax SAC's min replay), with an
            empty and then a filled persistent compilation cache (what the CLI uses); for each
@@ -54,9 +54,9 @@ Parts (run all by default, in one process, same card):
 
 ``--set key=value ...`` overrides the fast settings in every part that uses them (fast, profile, compile,
 trace, startup, and their child processes), e.g. ``--set start_pool=8``; the rows record it. The fast
-settings are Brax SAC's loop shape with fresh resets per episode, as every row since 2026-12-13 measured
-them; the ``fast`` preset's humanoid also starts episodes from a pool (``start_pool: 8`` since 2026-12-20),
-so a launch of ``preset=fast env=humanoid`` is ``--parts startup --set start_pool=8`` (BENCHMARKS §2).
+settings are Brax SAC's loop shape with fresh resets per episode; the ``fast`` preset's humanoid also
+starts episodes from a pool (``start_pool: 8``), so a launch of ``preset=fast env=humanoid`` is
+``--parts startup --set start_pool=8`` (BENCHMARKS.md).
 
     python experiments/bench_train.py --env humanoid --out train.json
 """
@@ -239,7 +239,7 @@ def part_overlap(env: str, fast_iterations: int, paper_iterations: int, names=("
     cond in the step), with the env step and the updates made independent, and (``stream``) with
     the env step also on a second GPU stream; one row as each ends. 256 warm-up steps in both
     settings, so the overlapped updates never draw from an empty buffer. The stream loop is opt-in:
-    with jax 0.11.2 on an H100 XLA aborts the process compiling it (BENCHMARKS §10)."""
+    with jax 0.11.2 on a GPU XLA aborts the process compiling it (BENCHMARKS.md)."""
     flags = os.environ.get("XLA_FLAGS", "")
     settings = _loop_settings(env, fast_iterations, paper_iterations, names, fast_warmup=256)
     loops = {"selects": select_instead_of_conds, "overlap": lambda t: overlap_collection(t, on_stream=False)}
@@ -383,8 +383,7 @@ def startup_child(env: str, launched: float, ahead: bool) -> None:
     compiled at once on worker threads, init run when its compile is done, the epoch once both
     are, and the evaluation traced and compiled while the device runs that epoch. The first
     update's time is when the device finishes that epoch (``_ReadyTimer``), not when the host,
-    busy tracing the evaluation, next looks (``evaluation_traced_by_s``, from the epoch's call:
-    until 2026-12-15 the ``ahead`` rows counted that trace in their first update).
+    busy tracing the evaluation, next looks (``evaluation_traced_by_s``, from the epoch's call).
     """
     from apaa_jax.compile_ahead import CompileAhead
     from apaa_jax.compile_cache import enable_persistent_cache

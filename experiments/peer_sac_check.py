@@ -11,8 +11,8 @@ transitions with its initial policy, we with uniform random actions; our seeds a
 in one program, Brax's run one process each.
 
 The runs of one env are started at once (one process for our seeds, one per Brax seed,
-sharing the GPU), the envs one after another: eight processes at once on one H100 made
-Brax's compiles take over 200 s each. The wall times say little; the returns are the point.
+sharing the GPU), the envs one after another: more processes at once make Brax's compiles
+much slower. The wall times say little; the returns are the point.
 ``--workdir`` must be empty or new: our run refuses a run directory that already holds one.
 
     python experiments/peer_sac_check.py --envs hopper walker2d --seeds 3 --steps 300000 --out peer_sac.json

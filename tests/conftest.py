@@ -20,8 +20,7 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 # The suite is compile-bound (small programs, each run a few times), so LLVM's backend runs at -O0:
-# its kernels compile faster by more than they then run slower. Whole suite, 2-core CPU, jax 0.10.2,
-# 2026-12-18, two pairs, each run with a fresh cache: 602 and 594 s against 764 and 751 s without (0.79x).
+# its kernels compile faster by more than they then run slower (the whole suite takes about a fifth less).
 # Subprocesses inherit it (test_sharding's set XLA_FLAGS of their own, so they compile at the default level);
 # a level given in XLA_FLAGS is kept.
 if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):

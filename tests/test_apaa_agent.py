@@ -121,7 +121,7 @@ def test_tau_actor_one_updates_as_a_target_copy_equal_to_the_actor():
 
 def test_adam_on_one_flat_vector_is_adam_per_leaf():
     """``agents.common.adam`` keeps its moments as one vector (fewer device operations per update,
-    BENCHMARKS §10) and moves every parameter as Adam per leaf does, over several steps."""
+    BENCHMARKS.md) and moves every parameter as Adam per leaf does, over several steps."""
     params = apaa.init(jax.random.PRNGKey(0), OBS, ACT, CFG).actor_params
     flat, per_leaf = adam(1e-3), optax.adam(1e-3)
     p_flat, s_flat, p_leaf, s_leaf = params, flat.init(params), params, per_leaf.init(params)

@@ -325,9 +325,7 @@ def test_squashed_head_gives_finite_updates(name):
 # The APAA learning test's settings (conftest.LEARN: 8,000 pendulum steps, hidden 64,64, batch 128)
 # and bar (conftest.LEARNED_RETURN = −600), except that TD3 gets 12,000 steps: its delayed actor
 # and delayed target critics (τ_c = 0.005 applied every second iteration) learn more slowly on
-# this budget. Measured, eval return at 8,000 steps for seeds 0 / 1 / 2: TD3 −725 / −139 / −1,005;
-# TD3 at 12,000 steps: −158 (seed 0), −134 (seed 2); TD3 with policy_delay=1, seed 0: −181 at 8,000.
-# DDPG at 8,000: −201 / −384 / −197. On 2 CPU cores each run takes 10-20 s.
+# this budget, and at 8,000 steps some seeds stay below the bar. Each run takes seconds on a CPU.
 PENDULUM_STEPS = dict(td3=12_000)
 
 

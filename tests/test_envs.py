@@ -108,7 +108,7 @@ def test_fast_preset_gives_every_algorithm_of_a_task_the_same_loop_and_critics()
     """The fast preset's comparison is fair (issue 9): per task, every algorithm gets the same loop
     shape, n-step returns and critic LayerNorm; only APAA's critic loss (a key no other learner
     reads) and SAC-t's initial α differ. Ant, halfcheetah and walker2d take LayerNorm and APAA's
-    independent loss (BENCHMARKS §9's CPU checks), hopper and humanoid neither."""
+    independent loss, hopper and humanoid neither (docs/presets.md says why)."""
     from apaa_jax.agents import ALGORITHMS
     from apaa_jax.config import build_config
     from apaa_jax.envs import ENV_NAMES
@@ -126,9 +126,8 @@ def test_fast_preset_gives_every_algorithm_of_a_task_the_same_loop_and_critics()
 
 
 def test_only_the_fast_presets_humanoid_starts_episodes_from_a_start_pool():
-    """``start_pool=8`` on humanoid in the fast preset (BENCHMARKS §2 and §11: 39 s from launch to
-    the first update on an H200 against 53 s, and SAC-t no worse for it); every other task and the
-    paper protocol keep a fresh reset per episode."""
+    """``start_pool=8`` on humanoid in the fast preset (a faster start, and no worse learning: see
+    docs/presets.md); every other task and the paper protocol keep a fresh reset per episode."""
     from apaa_jax.config import build_config
     from apaa_jax.envs import ENV_NAMES
 

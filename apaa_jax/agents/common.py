@@ -76,8 +76,8 @@ def adam(learning_rate: float) -> optax.GradientTransformation:
 
     ``optax.flatten`` concatenates the parameter leaves, so Adam's arithmetic is a few device
     operations per update instead of a few per leaf; each element moves exactly as in
-    ``optax.adam`` (``tests/test_apaa_agent.py``). On an H100 it made the fast humanoid loop 1.07×
-    and 1.10× faster in two pairs of runs (BENCHMARKS §2, 2026-12-17); the update is launch-bound.
+    ``optax.adam`` (``tests/test_apaa_agent.py``). The update is launch-bound, so fewer operations
+    make the fast loop faster (BENCHMARKS.md).
     """
     return optax.flatten(optax.adam(learning_rate))
 
