@@ -49,7 +49,7 @@ def pairwise_q(q1: Array, q2: Array, gate: Array) -> Array:
 
 
 def asymptotic_k(step: Array, beta: Array) -> Array:
-    """Asymptotic variable k_t = 1 − β^t (Section 3.2): rises from 0 towards 1 with t.
+    """Asymptotic variable k_t = 1 − β^t (Section 4.1, Appendix F): rises from 0 towards 1 with t.
 
     Computed as −expm1(t·log β), which keeps float32 precision while k_t is small; a Python
     float β has its log taken in double precision (float32 cannot hold 1 − 0.9995 exactly).
