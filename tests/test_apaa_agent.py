@@ -52,8 +52,8 @@ def test_update_changes_critics_and_every_actor_head(one_update):
 
 
 def test_the_actor_is_four_separate_mlps_on_s():
-    """Each output of the actor's 4-member ensemble is its own ReLU MLP on s (SPEC §1): member m of
-    every trunk layer, then its head (member j of a 2-member ``EnsembleHead``), recomputed here
+    """Each output of the actor's 4-member ensemble is its own ReLU MLP on s (docs/algorithm.md#the-networks):
+    member m of every trunk layer, then its head (member j of a 2-member ``EnsembleHead``), recomputed here
     with plain matmuls; a wiring error (a member fed another's features) fails it."""
     actor = APAAActor((8, 8), 3, min_scale=1e-4, squash=False)
     obs = jax.random.normal(jax.random.PRNGKey(1), (5, 4))
@@ -121,7 +121,7 @@ def test_tau_actor_one_updates_as_a_target_copy_equal_to_the_actor():
 
 def test_adam_on_one_flat_vector_is_adam_per_leaf():
     """``agents.common.adam`` keeps its moments as one vector (fewer device operations per update,
-    BENCHMARKS §10) and moves every parameter as Adam per leaf does, over several steps."""
+    BENCHMARKS.md) and moves every parameter as Adam per leaf does, over several steps."""
     params = apaa.init(jax.random.PRNGKey(0), OBS, ACT, CFG).actor_params
     flat, per_leaf = adam(1e-3), optax.adam(1e-3)
     p_flat, s_flat, p_leaf, s_leaf = params, flat.init(params), params, per_leaf.init(params)
