@@ -7,7 +7,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 __all__ = ["MetricsLogger", "ProcessLog", "ProgressLine"]
 
@@ -81,30 +81,65 @@ class ProcessLog:
 
 
 class ProgressLine:
-    """``[#####.....] 40%  12,000/30,000 steps  1,234 steps/s  ETA 0:00:15  return -812.3`` on stderr."""
+    """``[#####.....] 40%  12,000/30,000 steps  1,234 steps/s  ETA 0:00:15  return -812.3`` on stderr.
 
-    def __init__(self, total_steps: int, stream=None, width: int = 24, first_steps: int = 0):
+    On a terminal (``stream.isatty()``) the line is redrawn in place (``\\r``) and ``close`` ends it
+    with a newline; anywhere else (a log file, a pipe) each update is a line of its own.
+
+    The ETA leaves out the first epoch this process ran, whose random warm-up steps make no
+    updates: from the second update on it is (wall time since the first update) / (steps
+    since then) x steps left, evaluation, logging and checkpoints included. At the first update
+    it comes from that epoch's own training time (``train_s``, its compile excluded) spread
+    over its steps past ``warmup_steps`` only (the random steps counted as free, so it errs
+    long); ``?`` if that epoch was all warm-up or ``train_s`` is not given.
+    """
+
+    def __init__(self, total_steps: int, stream=None, width: int = 24, first_steps: int = 0,
+                 warmup_steps: int = 0, clock: Callable[[], float] = time.perf_counter):
         self.total = total_steps
         self.first = first_steps  # steps done before this process started (a resumed run)
-        self.stream = stream or sys.stderr
+        self.warmup = warmup_steps
+        self.stream = stream if stream is not None else sys.stderr
         self.width = width
-        self.start = time.perf_counter()
-        self.tty = getattr(stream, "isatty", lambda: False)()
+        self.clock = clock
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.mark: tuple[float, int] | None = None  # (clock, steps) at the first update: its epoch's end
+        self._drawn = 0  # length of the line on screen (tty), padded over when a shorter one replaces it
 
-    def update(self, steps: int, steps_per_s: float, last_return: float | None) -> None:
+    def eta(self, steps: int, train_s: float | None = None) -> float:
+        """Seconds left after ``steps`` (NaN when unknown); the first call sets the mark."""
+        now, left = self.clock(), self.total - steps
+        if self.mark is None:
+            self.mark = (now, steps)
+            learning = steps - max(self.first, min(self.warmup, steps))  # this epoch's steps past the warm-up
+            return train_s * left / learning if train_s is not None and learning > 0 else float("nan")
+        since, steps_then = self.mark
+        done = steps - steps_then
+        return (now - since) * left / done if done > 0 else float("nan")
+
+    def update(self, steps: int, steps_per_s: float, last_return: float | None, train_s: float | None = None) -> None:
         frac = min(steps / self.total, 1.0)
         filled = int(frac * self.width)
-        elapsed = time.perf_counter() - self.start
-        done, left = steps - self.first, self.total - steps
-        eta = elapsed * left / done if done > 0 else float("nan")
-        eta_text = time.strftime("%H:%M:%S", time.gmtime(eta)) if math.isfinite(eta) else "?"
+        eta = self.eta(steps, train_s)
+        eta_text = _clock_text(eta) if math.isfinite(eta) else "?"
         ret = "?" if last_return is None or not math.isfinite(last_return) else f"{last_return:,.1f}"
         line = (f"[{'#' * filled}{'.' * (self.width - filled)}] {frac:4.0%}  {steps:,}/{self.total:,} steps  "
                 f"{steps_per_s:,.0f} steps/s  ETA {eta_text}  return {ret}")
-        self.stream.write(("\r" + line) if self.tty else (line + "\n"))
+        if self.tty:
+            self.stream.write("\r" + line.ljust(self._drawn))
+            self._drawn = len(line)
+        else:
+            self.stream.write(line + "\n")
         self.stream.flush()
 
     def close(self) -> None:
-        if self.tty:
+        if self.tty and self._drawn:
             self.stream.write("\n")
             self.stream.flush()
+            self._drawn = 0
+
+
+def _clock_text(seconds: float) -> str:
+    """``H:MM:SS`` (hours past 24 kept: ``27:03:00``)."""
+    seconds = max(0, round(seconds))
+    return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"

@@ -208,6 +208,7 @@ class _Run:
             check_run_dir(cfg)
         self.logger = self.shard_log = self.saver = self.bar = None
         self.warned_diverging = False
+        self.train_s = None  # the last epoch's training time, for the progress line's first ETA
 
     @property
     def needs_fresh(self) -> bool:
@@ -240,7 +241,8 @@ class _Run:
                                      local_seeds(self.trainer.mesh, cfg.num_seeds), self.first_epoch)
                           if path and jax.process_count() > 1 else None)
         self.saver = checkpoint.Checkpoints(path, cfg.keep_checkpoints) if path else None
-        self.bar = (ProgressLine(cfg.num_epochs * cfg.steps_per_epoch, first_steps=self.first_epoch * cfg.steps_per_epoch)
+        self.bar = (ProgressLine(cfg.num_epochs * cfg.steps_per_epoch, first_steps=self.first_epoch * cfg.steps_per_epoch,
+                                 warmup_steps=cfg.warmup_steps)
                     if progress and is_primary() else None)
 
     def record(self, epoch: int, summary: dict[str, Any], train_s: float) -> dict[str, Any]:
@@ -257,6 +259,7 @@ class _Run:
         evaluation = jax.device_get(trainer.evaluate(self.state.agent, trainer.eval_keys(epoch)))
         row = _row(cfg, epoch, env_steps, time.perf_counter() - self.start, train_s, summary, evaluation)
         self.rows.append(row)
+        self.train_s = train_s
         if self.logger:
             self.logger.write(row)
         if self.shard_log:
@@ -270,7 +273,7 @@ class _Run:
                            or stopping):
             self.saver.save(self.trainer, self.state, epoch=epoch, rows=len(self.rows))
         if self.bar:
-            self.bar.update(row["env_steps"], row["env_steps_per_s"], row["eval_return_mean"])
+            self.bar.update(row["env_steps"], row["env_steps_per_s"], row["eval_return_mean"], train_s=self.train_s)
         if on_epoch:
             on_epoch(row)
 
