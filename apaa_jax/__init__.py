@@ -1,5 +1,84 @@
 """apaa_jax: APAA and its baselines as a vectorised, on-device JAX trainer."""
 
+
+def _quiet_third_party() -> None:
+    """Silence, by their exact text, the messages brax and mujoco-mjx print at import and env build that a
+    user can do nothing about.
+
+    * Brax's ``UserWarning`` "Brax System, piplines and environments are not actively being
+      maintained. ..." (``warnings.warn`` in ``brax/io/mjcf.py``'s ``load_model``, brax 0.14, on
+      every MJX env built): a warnings filter on that message.
+    * ``Failed to import warp: No module named 'warp'`` and ``Failed to import mujoco_warp: No module
+      named 'warp'``: bare ``print()`` calls to stdout in ``mujoco/mjx/warp/__init__.py``
+      (mujoco-mjx 4.1) when the optional NVIDIA Warp backend is not installed; ``import brax``
+      and ``import mujoco.mjx`` run it. No filter reaches a print, so an import hook runs that one
+      module with stdout captured and writes back every captured line but those two (a Warp
+      that is installed and fails prints another reason, which is kept).
+
+    Installed once, when ``apaa_jax`` is imported, before anything imports brax or MuJoCo's MJX
+    (it imports neither)."""
+    import re
+    import sys
+    import warnings
+
+    warnings.filterwarnings("ignore", message=r"Brax System, piplines and environments are not actively being "
+                            r"maintained", category=UserWarning)
+
+    module = "mujoco.mjx.warp"
+    if module in sys.modules or any(isinstance(f, _QuietImport) for f in sys.meta_path):
+        return
+    sys.meta_path.insert(0, _QuietImport(module, re.compile(r"Failed to import (warp|mujoco_warp): "
+                                                            r"No module named 'warp'")))
+
+
+class _QuietImport:
+    """A meta path finder for one module: it is executed with stdout captured, and the captured lines
+    that ``drop`` matches in full are left out of what is then written back."""
+
+    def __init__(self, name: str, drop):
+        self.name, self.drop = name, drop
+
+    def find_spec(self, name, path, target=None):
+        if name != self.name:
+            return None
+        import importlib.machinery
+
+        spec = importlib.machinery.PathFinder.find_spec(name, path)
+        if spec is not None and spec.loader is not None and hasattr(spec.loader, "exec_module"):
+            spec.loader = _QuietLoader(spec.loader, self.drop)
+        return spec
+
+
+class _QuietLoader:
+    def __init__(self, inner, drop):
+        self.inner, self.drop = inner, drop
+
+    def create_module(self, spec):
+        return self.inner.create_module(spec)
+
+    def exec_module(self, module) -> None:
+        import contextlib
+        import io
+        import sys
+
+        captured = io.StringIO()
+        try:
+            with contextlib.redirect_stdout(captured):
+                self.inner.exec_module(module)
+        finally:
+            kept = [line for line in captured.getvalue().splitlines(keepends=True)
+                    if not self.drop.fullmatch(line.rstrip("\n"))]
+            if kept:
+                sys.stdout.write("".join(kept))
+
+    def __getattr__(self, name):  # get_code, get_source, is_package, ... of the wrapped loader
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+
+_quiet_third_party()
+
 from apaa_jax import losses, networks
 from apaa_jax.agents import ALGORITHMS, AgentState, get_agent
 from apaa_jax.config import AgentConfig, ConfigError, TrainConfig, build_config
