@@ -27,12 +27,13 @@ from apaa_jax.cohort import Cohort
 from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.config import ConfigError, TrainConfig, config_to_dict
 from apaa_jax.distributed import barrier, is_primary
+from apaa_jax.envs import MJX_ENV_NAMES
 from apaa_jax.logger import MetricsLogger, ProcessLog, ProgressLine
 from apaa_jax.sharding import local_seeds
 from apaa_jax.trainer import Trainer, TrainerState, check_memory
 
 __all__ = ["train", "train_cohort", "runs_in_dirs", "TrainResult", "NonFiniteError", "prepare_run_dir", "check_run_dir",
-           "default_run_dir"]
+           "default_run_dir", "run_summary", "cpu_budget_note", "CPU_BUDGET_STEPS"]
 
 # Per-seed training scalars averaged over seeds into each metrics row (and kept per seed in its ``per_seed``).
 _MEAN_KEYS = ("critic_loss", "actor_loss", "q", "critic_gap", "gate", "lam", "k", "logp", "policy_scale", "alpha",
@@ -55,6 +56,96 @@ class TrainResult:
     run_dir: Path | None
     trainer: Trainer
     finished: bool = True  # False: stopped early by ``time_limit_s`` after a checkpoint; resume to go on
+    diverged: bool = False  # some seed's policy scale σ passed DIVERGING_SCALE (warned once, during the run)
+
+
+# Env steps in all (per seed x seeds, those still to run) above which a run on a CPU gets a note that its
+# budget is GPU-sized: the 20,000-step pendulum demo (one seed) takes minutes on two CPU cores, while
+# e.g. humanoid's 3,145,728 steps per seed take hours there.
+CPU_BUDGET_STEPS = 500_000
+
+
+def cpu_budget_note(cfg: TrainConfig, *, first_epoch: int = 0, backend: str | None = None) -> str | None:
+    """One line saying that ``cfg``'s budget is sized for a GPU when it runs on a CPU (``backend``,
+    ``jax.default_backend()`` unless given) and the env steps it has left, over all seeds,
+    exceed ``CPU_BUDGET_STEPS``; else None. ``first_epoch``: where a resumed run goes on."""
+    backend = jax.default_backend() if backend is None else backend
+    left = max(0, cfg.num_epochs - first_epoch) * cfg.steps_per_epoch
+    if backend != "cpu" or left * cfg.num_seeds <= CPU_BUDGET_STEPS:
+        return None
+    seeds = f" x {cfg.num_seeds} seeds" if cfg.num_seeds > 1 else ""
+    still = f", {left:,} of them still to run" if first_epoch else ""
+    return (f"note: this budget ({cfg.total_steps:,} env steps per seed{seeds}{still}) is sized for a GPU; on this "
+            f"CPU it takes hours (ETA after the first evaluation). For a small job: python -m apaa_jax.train "
+            f"(pendulum, a few minutes) or set total_steps=...")
+
+
+def _duration(seconds: float) -> str:
+    seconds = max(0, round(seconds))
+    return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
+
+
+def _finite(value: Any) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and math.isfinite(value) else None
+
+
+def _return_text(value: float | None) -> str:
+    return "nan" if value is None else f"{value:,.1f}"
+
+
+def run_summary(result: "TrainResult", cfg: TrainConfig | None = None) -> str:
+    """The few lines that end a run (the CLI prints them): how far it got and in how long, its best and
+    final evaluation return (means over seeds), its training speed, its run directory and how to
+    watch its policy; a run stopped by the time limit says how to go on, one whose policy scale
+    diverged says so. ``cfg``: the run's config (``result.trainer.cfg`` unless given).
+
+    The speed is env steps over the epochs' training time (``env_steps_per_s`` of each row: compile,
+    evaluation and checkpoints left out), over every epoch in ``result.rows`` (a resumed run's
+    earlier launches included); the wall time is the last row's ``wall_s``, which a resumed run
+    carries on from its checkpoint.
+    """
+    cfg = result.trainer.cfg if cfg is None else cfg
+    rows, run_dir = result.rows, result.run_dir
+    if not rows:
+        lines = ["done: no epoch ran"]
+    else:
+        last = rows[-1]
+        steps, planned = int(last["env_steps"]), cfg.num_epochs * cfg.steps_per_epoch
+        seeds = f" ({cfg.num_seeds} seeds)" if cfg.num_seeds > 1 else ""
+        wall = _finite(last.get("wall_s"))
+        took = f" in {_duration(wall)}" if wall is not None else ""
+        head = (f"done: {steps:,} env steps per seed{seeds}{took}" if result.finished else
+                f"stopped by the time limit at {steps:,} of {planned:,} env steps per seed{seeds}{took}")
+        lines = [head + (" (counting the launches it resumed)" if cfg.resume else "")]
+        returns = [(_finite(row.get("eval_return_mean")), int(row["env_steps"])) for row in rows]
+        scored = [(value, at) for value, at in returns if value is not None]
+        final = returns[-1][0]
+        over = f" (mean over {cfg.num_seeds} seeds)" if cfg.num_seeds > 1 else ""
+        if scored:
+            best, best_at = max(scored, key=lambda pair: pair[0])  # the first of equal bests
+            lines.append(f"  eval return: best {_return_text(best)} at {best_at:,} env steps, "
+                         f"final {_return_text(final)}{over}")
+        else:
+            lines.append("  eval return: no finite evaluation")
+        rates = [rate for rate in (_finite(row.get("env_steps_per_s")) for row in rows) if rate]
+        if rates:
+            rate = len(rates) / sum(1 / r for r in rates)  # every epoch has steps_per_epoch steps: total / total time
+            in_all = f", {rate * cfg.num_seeds:,.0f} over all {cfg.num_seeds} seeds" if cfg.num_seeds > 1 else ""
+            lines.append(f"  speed: {rate:,.0f} env steps/s per seed{in_all} (training time: compile and "
+                         f"evaluation left out)")
+    if result.diverged:
+        lines.append("  warning: the policy scale σ diverged during this run (see the warning above); its returns "
+                     "are not those of a working policy")
+    if run_dir is not None:
+        lines.append(f"  run directory: {run_dir}")
+        if not result.finished:
+            lines.append(f"  go on from its checkpoint: python -m apaa_jax.train resume={run_dir}")
+        if cfg.env in MJX_ENV_NAMES:
+            lines.append(f"  watch the policy: python -m apaa_jax.render run_dir={run_dir} out=policy.html")
+        else:
+            lines.append(f"  ({cfg.env} has no renderer; an MJX task such as env=hopper can be watched with "
+                         f"python -m apaa_jax.render)")
+    return "\n".join(lines)
 
 
 def default_run_dir(cfg: TrainConfig) -> Path:
@@ -85,7 +176,7 @@ def prepare_run_dir(cfg: TrainConfig) -> Path:
         if used:
             for name in ("metrics.jsonl",):
                 (run_dir / name).unlink(missing_ok=True)
-            for name in (checkpoint.CHECKPOINT_DIR, checkpoint.SET_ASIDE_DIR, PROCESS_LOG_DIR):
+            for name in (checkpoint.CHECKPOINT_DIR, checkpoint.SET_ASIDE_DIR, PROCESS_LOG_DIR, TENSORBOARD_DIR):
                 shutil.rmtree(run_dir / name, ignore_errors=True)
         run_dir.mkdir(parents=True, exist_ok=True)
         _write_config(run_dir, cfg)
@@ -109,6 +200,7 @@ def _truncate_metrics(run_dir: Path, rows: int) -> None:
 
 
 PROCESS_LOG_DIR = "process_logs"
+TENSORBOARD_DIR = "tensorboard"  # MetricsLogger's events; cleared by overwrite, or TensorBoard mixes both runs' curves
 
 
 def _agreed(flag: bool) -> bool:
@@ -160,6 +252,16 @@ def _diverging_scale_warning(cfg: TrainConfig, summary: dict[str, np.ndarray], e
             f"{env_steps:,} (actions are in [-1, 1]): the policy is diverging; {fix}")
 
 
+def _rows_diverged(rows: Sequence[dict[str, Any]]) -> bool:
+    """Did some seed's policy scale pass ``DIVERGING_SCALE`` in ``rows`` (a resumed run's rows read back
+    from metrics.jsonl included, where a NaN is null)?"""
+    for row in rows:
+        scales = (row.get("per_seed") or {}).get("policy_scale") or []
+        if any(s is not None and s > DIVERGING_SCALE for s in scales):
+            return True
+    return False
+
+
 def _row(cfg: TrainConfig, epoch: int, env_steps: int, wall: float, train_s: float,
          summary: dict[str, np.ndarray], evaluation: dict[str, np.ndarray]) -> dict[str, Any]:
     row: dict[str, Any] = dict(
@@ -209,6 +311,10 @@ class _Run:
         self.logger = self.shard_log = self.saver = self.bar = None
         self.warned_diverging = False
         self.train_s = None  # the last epoch's training time, for the progress line's first ETA
+
+    @property
+    def diverged(self) -> bool:
+        return self.warned_diverging or _rows_diverged(self.rows)
 
     @property
     def needs_fresh(self) -> bool:
@@ -337,6 +443,10 @@ class _Alone:
         self.trainer.compile_ahead(ahead, *programs, prefix=prefix)
 
 
+# Printed when the compiles start: nothing else is printed while XLA compiles (minutes on a cold CPU cache).
+COMPILING = "compiling the training programs (minutes on a CPU the first time; cached on disk after) ..."
+
+
 def _launch_and_train(programs: _Alone | Cohort, runs: Sequence[_Run], num_epochs: int, launched: float,
                       time_limit_s: float | None, on_epoch: Sequence[Callable[[dict[str, Any]], None] | None],
                       progress: bool) -> bool:
@@ -356,6 +466,8 @@ def _launch_and_train(programs: _Alone | Cohort, runs: Sequence[_Run], num_epoch
     try:
         with CompileAhead() as ahead:
             if runs[0].first_epoch < num_epochs:
+                if progress and is_primary():
+                    print(COMPILING, file=sys.stderr, flush=True)
                 programs.compile_ahead(ahead, *(["init"] if any(r.needs_fresh for r in runs) else []), "run_epoch")
             for i, run in enumerate(runs):
                 run.begin(progress, ahead.then("init", functools.partial(run_fresh, i)))
@@ -391,10 +503,14 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
     trainer = Trainer(cfg)
     check_memory(cfg, trainer.env.obs_size, trainer.env.action_size, num_devices=trainer.num_devices)
     run = _Run(cfg, trainer, run_dir=run_dir, write=write, start=launched)
+    note = cpu_budget_note(cfg, first_epoch=run.first_epoch) if progress and is_primary() else None
+    if note:
+        print(note, file=sys.stderr, flush=True)
 
     finished = _launch_and_train(_Alone(trainer), [run], cfg.num_epochs, launched, time_limit_s, [on_epoch],
                                  progress)
-    return TrainResult(state=run.state, rows=run.rows, run_dir=run.path, trainer=trainer, finished=finished)
+    return TrainResult(state=run.state, rows=run.rows, run_dir=run.path, trainer=trainer, finished=finished,
+                       diverged=run.diverged)
 
 
 def runs_in_dirs(cfgs: Sequence[TrainConfig], run_dirs: Sequence[Path | str], *, resume: bool
@@ -433,5 +549,6 @@ def train_cohort(cfgs: Sequence[TrainConfig], *, run_dirs: Sequence[Path | str |
         raise ConfigError(f"resume: the runs of a cohort must continue from one epoch; their checkpoints are at "
                           f"epochs {[r.first_epoch for r in runs]}")
     finished = _launch_and_train(cohort, runs, cfgs[0].num_epochs, launched, time_limit_s, on_epoch, progress=False)
-    return [TrainResult(state=r.state, rows=r.rows, run_dir=r.path, trainer=r.trainer, finished=finished)
+    return [TrainResult(state=r.state, rows=r.rows, run_dir=r.path, trainer=r.trainer, finished=finished,
+                        diverged=r.diverged)
             for r in runs]

@@ -51,7 +51,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from apaa_jax.compile_cache import enable_persistent_cache  # imported after validation: jax is slow
     from apaa_jax.distributed import initialize_from_env
-    from apaa_jax.loop import NonFiniteError, train
+    from apaa_jax.loop import NonFiniteError, run_summary, train
 
     try:
         initialize_from_env()
@@ -61,10 +61,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return fail(err, 2)
     except NonFiniteError as err:
         return fail(err, 3)
-    last = result.rows[-1] if result.rows else {}
-    final = last.get("eval_return_mean")  # None in a row read back from a resumed run's metrics.jsonl if NaN
-    print(f"done: {last.get('env_steps', 0):,} env steps per seed, final eval return "
-          f"{float('nan') if final is None else final:.1f}; run directory {result.run_dir}")
+    print(run_summary(result, cfg))
     return 0
 
 
