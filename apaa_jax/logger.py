@@ -133,6 +133,8 @@ class ProgressLine:
         self.stream.flush()
 
     def close(self) -> None:
+        """End the line on screen (a terminal's); a later ``update`` starts a new one. Called before
+        another message is printed mid-run, so that it does not run on from the progress line."""
         if self.tty and self._drawn:
             self.stream.write("\n")
             self.stream.flush()

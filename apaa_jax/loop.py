@@ -361,6 +361,8 @@ class _Run:
             warning = _diverging_scale_warning(cfg, summary, env_steps)
             self.warned_diverging = warning is not None
             if warning and is_primary():
+                if self.bar:
+                    self.bar.close()  # a terminal's progress line ends first
                 print(warning, file=sys.stderr, flush=True)
         evaluation = jax.device_get(trainer.evaluate(self.state.agent, trainer.eval_keys(epoch)))
         row = _row(cfg, epoch, env_steps, time.perf_counter() - self.start, train_s, summary, evaluation)

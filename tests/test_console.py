@@ -296,3 +296,16 @@ def test_the_quiet_import_keeps_every_other_line(capsys):
     _QuietLoader(Printing(), re.compile(r"Failed to import (warp|mujoco_warp): No module named 'warp'")
                  ).exec_module(None)
     assert capsys.readouterr().out == "Failed to import warp: CUDA driver too old\nsomething else\n"
+
+
+def test_a_message_mid_run_starts_on_a_line_of_its_own():
+    stream = FakeStream(tty=True)
+    bar = ProgressLine(3000, stream=stream, clock=FakeClock())
+    bar.update(1000, 1.0, None)
+    bar.close()  # what the loop does before printing its divergence warning
+    stream.write("warning: ...\n")
+    bar.update(2000, 1.0, None)
+    bar.close()
+    bar.close()  # a second close adds nothing
+    text = stream.getvalue()
+    assert "\nwarning: ...\n\r" in text and text.endswith("\n") and text.count("\n") == 3
