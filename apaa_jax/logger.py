@@ -121,7 +121,7 @@ class ProgressLine:
         frac = min(steps / self.total, 1.0)
         filled = int(frac * self.width)
         eta = self.eta(steps, train_s)
-        eta_text = _clock_text(eta) if math.isfinite(eta) else "?"
+        eta_text = hms(eta) if math.isfinite(eta) else "?"
         ret = "?" if last_return is None or not math.isfinite(last_return) else f"{last_return:,.1f}"
         line = (f"[{'#' * filled}{'.' * (self.width - filled)}] {frac:4.0%}  {steps:,}/{self.total:,} steps  "
                 f"{steps_per_s:,.0f} steps/s  ETA {eta_text}  return {ret}")
@@ -141,7 +141,7 @@ class ProgressLine:
             self._drawn = 0
 
 
-def _clock_text(seconds: float) -> str:
-    """``H:MM:SS`` (hours past 24 kept: ``27:03:00``)."""
+def hms(seconds: float) -> str:
+    """``H:MM:SS`` of a duration, rounded to the second (hours past 24 kept: ``27:03:00``)."""
     seconds = max(0, round(seconds))
     return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"

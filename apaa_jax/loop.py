@@ -28,7 +28,7 @@ from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.config import ConfigError, TrainConfig, config_to_dict
 from apaa_jax.distributed import barrier, is_primary
 from apaa_jax.envs import MJX_ENV_NAMES
-from apaa_jax.logger import MetricsLogger, ProcessLog, ProgressLine
+from apaa_jax.logger import MetricsLogger, ProcessLog, ProgressLine, hms
 from apaa_jax.sharding import local_seeds
 from apaa_jax.trainer import Trainer, TrainerState, check_memory
 
@@ -76,13 +76,8 @@ def cpu_budget_note(cfg: TrainConfig, *, first_epoch: int = 0, backend: str | No
     seeds = f" x {cfg.num_seeds} seeds" if cfg.num_seeds > 1 else ""
     still = f", {left:,} of them still to run" if first_epoch else ""
     return (f"note: this budget ({cfg.total_steps:,} env steps per seed{seeds}{still}) is sized for a GPU; on this "
-            f"CPU it takes hours (ETA after the first evaluation). For a small job: python -m apaa_jax.train "
+            f"CPU it takes hours (the progress line's ETA follows the first evaluations). For a small job: python -m apaa_jax.train "
             f"(pendulum, a few minutes) or set total_steps=...")
-
-
-def _duration(seconds: float) -> str:
-    seconds = max(0, round(seconds))
-    return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
 
 
 def _finite(value: Any) -> float | None:
@@ -113,7 +108,7 @@ def run_summary(result: "TrainResult", cfg: TrainConfig | None = None) -> str:
         steps, planned = int(last["env_steps"]), cfg.num_epochs * cfg.steps_per_epoch
         seeds = f" ({cfg.num_seeds} seeds)" if cfg.num_seeds > 1 else ""
         wall = _finite(last.get("wall_s"))
-        took = f" in {_duration(wall)}" if wall is not None else ""
+        took = f" in {hms(wall)}" if wall is not None else ""
         head = (f"done: {steps:,} env steps per seed{seeds}{took}" if result.finished else
                 f"stopped by the time limit at {steps:,} of {planned:,} env steps per seed{seeds}{took}")
         lines = [head + (" (counting the launches it resumed)" if cfg.resume else "")]
