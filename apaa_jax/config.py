@@ -31,6 +31,7 @@ __all__ = [
     "config_to_dict",
     "config_from_dict",
     "describe_fields",
+    "key_table",
     "available_presets",
 ]
 
@@ -397,14 +398,50 @@ def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:
     return cfg
 
 
-def describe_fields() -> str:
-    """The ``--help`` table: every key with its type, default and doc."""
+def _shown(value: Any) -> str:
+    return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
+
+def _key_rows() -> list[tuple[str, str, str, str, str]]:
+    """(key, type, bare value, the default preset's value, doc) for every key, in field order.
+
+    The default preset's value is what its ``defaults`` set, followed by ``per task`` / ``per
+    algorithm`` where its ``envs`` / ``algos`` sections set the key too; empty where it leaves the key bare.
+    """
+    data = _load_preset(DEFAULT_PRESET)
+    in_defaults = _flatten(data.get("defaults") or {})
+    envs = data.get("envs") or {}
+    per_task = {k for section in envs.values() for k in _flatten({k: v for k, v in (section or {}).items()
+                                                                  if k != "algos"})}
+    per_algo = {k for section in (data.get("algos") or {}).values() for k in _flatten(section or {})}
+    per_algo |= {k for section in envs.values() for algo in ((section or {}).get("algos") or {}).values()
+                 for k in _flatten(algo or {})}
     rows = []
-    default = TrainConfig()
+    bare = TrainConfig()
     for key, f, owner in _leaf_fields(TrainConfig):
-        value = default
+        value = bare
         for part in key.split("."):
             value = getattr(value, part)
-        shown = ",".join(map(str, value)) if isinstance(value, tuple) else value
-        rows.append(f"  {key:<30} {_type_name(_field_type(owner, f)):<12} {shown!s:<12} {f.metadata['doc']}")
-    return "\n".join(rows)
+        preset_value = ", ".join(part for part in (_shown(in_defaults[key]) if key in in_defaults else "",
+                                                   "per task" if key in per_task else "",
+                                                   "per algorithm" if key in per_algo else "") if part)
+        if key == "preset":
+            value, preset_value = NO_PRESET, DEFAULT_PRESET
+        rows.append((key, _type_name(_field_type(owner, f)), _shown(value), preset_value, f.metadata["doc"]))
+    return rows
+
+
+def describe_fields() -> str:
+    """The ``--help`` table: every key with its type, bare value, the default preset's value and doc."""
+    head = f"  {'key':<30} {'type':<12} {'bare':<10} {DEFAULT_PRESET + ' (default)':<16} meaning"
+    return "\n".join([head] + [f"  {key:<30} {tp:<12} {value:<10} {preset:<16} {doc}"
+                               for key, tp, value, preset, doc in _key_rows()])
+
+
+def key_table() -> str:
+    """The README's key table (markdown), from the same rows as ``--help``; a test keeps README equal to it."""
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|")
+    lines = [f"| key | bare (`preset=none`) | `{DEFAULT_PRESET}` (default) | meaning |", "| --- | --- | --- | --- |"]
+    lines += [f"| `{key}` | {cell(value)} | {cell(preset)} | {cell(doc)} |" for key, _, value, preset, doc in _key_rows()]
+    return "\n".join(lines)
