@@ -1,7 +1,8 @@
 """Command line: ``python -m apaa_jax.train env=humanoid algo=apaa num_seeds=10 ...``.
 
 Every key of ``apaa_jax.config.TrainConfig`` can be set as ``key=value`` (nested keys as
-``agent.alpha=0.2``); ``preset=paper`` or ``preset=fast`` applies a preset underneath.
+``agent.alpha=0.2``) over a preset: ``fast``, the default recipe, unless ``preset=paper`` (the
+paper protocol) or ``preset=none`` names another.
 ``resume=RUN_DIR`` continues a run from its newest checkpoint: its config.yaml is the base
 and the other keys given override it (only ``total_steps`` and output keys may change).
 Under ``JAX_COORDINATOR_ADDRESS``/``JAX_NUM_PROCESSES``/``JAX_PROCESS_ID`` (one process per
@@ -22,13 +23,14 @@ USAGE = """usage: python -m apaa_jax.train [key=value ...]
 
 Train an off-policy agent on the device. Steps count per seed.
 Examples:
-  python -m apaa_jax.train                                   # hopper, small CPU budget
+  python -m apaa_jax.train                                   # a pendulum demo, minutes on a CPU
+  python -m apaa_jax.train env=humanoid                      # the default recipe, sized for one GPU
   python -m apaa_jax.train env=humanoid preset=paper num_seeds=10
   python -m apaa_jax.train env=ant agent.alpha=0.2 run_dir=runs/ant-alpha02
   python -m apaa_jax.train resume=runs/ant-alpha02            # continue it after a crash
 
 Presets: {presets}
-Keys (type, default, meaning):
+Keys (type, the bare field value, the default preset's, meaning):
 {fields}
 """
 
