@@ -42,6 +42,7 @@ import orbax.checkpoint as ocp
 import yaml
 
 from apaa_jax.config import ConfigError, TrainConfig, config_from_dict, config_to_dict
+from apaa_jax.faults import DiskError, disk_error, short
 from apaa_jax.sharding import host_value
 from apaa_jax.trainer import Trainer, TrainerState
 
@@ -52,6 +53,9 @@ __all__ = ["Checkpoints", "Resumed", "CorruptCheckpoint", "COSMETIC_FIELDS", "lo
 CHECKPOINT_DIR = "checkpoints"
 SET_ASIDE_DIR = "corrupt_checkpoints"
 FORMAT = 1
+# A run stopped before its first checkpoint has nothing to continue from.
+NO_CHECKPOINT_ADVICE = (" (the run stopped before its first checkpoint); start it again with the same "
+                        "settings and overwrite=true")
 
 # Fields a resumed run may change: they do not change what an epoch computes.
 COSMETIC_FIELDS = frozenset({"run_dir", "overwrite", "tensorboard", "resume", "checkpoint_every",
@@ -233,7 +237,14 @@ class Checkpoints:
                     holds=_describe(cfg, trainer), layout=_layout(state), structure=_structure(state),
                     checksum=digest,
                     config=config_to_dict(cfg), saved_at=time.strftime("%Y-%m-%d %H:%M:%S"))
-        if not self.manager.save(step, args=ocp.args.Composite(meta=ocp.args.JsonSave(meta), **items)):
+        try:
+            saved = self.manager.save(step, args=ocp.args.Composite(meta=ocp.args.JsonSave(meta), **items))
+        except Exception as err:  # a full or read-only disk: one line, and the older checkpoints stay
+            code = disk_error(err)
+            if code is None:
+                raise
+            raise DiskError(self.directory / str(step), code, "saving checkpoint") from err
+        if not saved:
             raise RuntimeError(f"orbax declined to save checkpoint {step} in {self.directory}")
         return step
 
@@ -242,7 +253,7 @@ class Checkpoints:
         try:
             meta = self.manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
         except Exception as err:  # orbax and tensorstore raise many kinds
-            raise CorruptCheckpoint(f"its meta item is unreadable ({type(err).__name__}: {err})") from None
+            raise CorruptCheckpoint(f"its meta item is unreadable ({short(err)})") from None
         required = ("format", "epoch", "rows", "env_steps", "buffer", "holds", "layout", "checksum", "config")
         if (not isinstance(meta, dict) or any(k not in meta for k in required) or meta["env_steps"] != step
                 or not isinstance(meta["checksum"], dict)):
@@ -268,7 +279,7 @@ class Checkpoints:
         try:
             restored = self.manager.restore(step, args=ocp.args.Composite(**items))
         except Exception as err:
-            raise CorruptCheckpoint(f"its arrays are unreadable ({type(err).__name__}: {err})") from None
+            raise CorruptCheckpoint(f"its arrays are unreadable ({short(err)})") from None
         restored_state = _refill(restored.state, abstract.replace(buffer=None))
         restored_buffer = _refill(restored.buffer, abstract.buffer) if with_buffer else None
         if _checksum(restored_state) != meta["checksum"]["state"] or (
@@ -351,9 +362,11 @@ def resume(cfg: TrainConfig, trainer: Trainer) -> Resumed:
         raise ConfigError(f"resume: the config differs from {run_dir / 'config.yaml'} in fields that change "
                           f"the computation: {'; '.join(differ)}")
     if not (run_dir / CHECKPOINT_DIR).is_dir():
-        raise ConfigError(f"resume: {run_dir} holds no checkpoints directory")
+        raise ConfigError(f"resume: {run_dir} holds no checkpoints directory{NO_CHECKPOINT_ADVICE}")
     reader = Checkpoints(run_dir, write=False)
     try:
+        if not reader.steps():
+            raise ConfigError(f"resume: {reader.directory} holds no complete checkpoint{NO_CHECKPOINT_ADVICE}")
         state, meta = reader.restore_newest(trainer)
     finally:
         reader.close()

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import typing
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -181,7 +182,9 @@ def _coerce(key: str, tp, value: Any, meta: Mapping[str, Any] | None = None) -> 
         try:
             value = yaml.safe_load(value)
         except yaml.YAMLError:
-            raise ConfigError(f"{key}: cannot parse {value!r} as {_type_name(tp)}") from None
+            raise ConfigError(f"{key}: cannot parse {_shown(value)} as {_type_name(tp)}") from None
+        except (ValueError, OverflowError):  # an integer of more than 4,300 digits
+            raise ConfigError(f"{key}: expected {_type_name(tp)} of at most {MAX_INT:,}; got {_shown(value)}") from None
     if tp is bool:
         if isinstance(value, bool):
             return value
@@ -200,7 +203,7 @@ def _coerce(key: str, tp, value: Any, meta: Mapping[str, Any] | None = None) -> 
                 return int(as_float)
         if isinstance(value, int):
             return value
-        raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        raise ConfigError(f"{key}: expected an integer, got {_shown(value)}")
     if tp is float:
         if isinstance(value, bool):
             raise ConfigError(f"{key}: expected a number, got {value!r}")
@@ -239,6 +242,30 @@ def _coerce(key: str, tp, value: Any, meta: Mapping[str, Any] | None = None) -> 
     raise TypeError(f"unsupported field type {tp} for {key}")
 
 
+# Integers the device counts in int32 (env steps, buffer slots, iterations); seeds are uint32 PRNG keys.
+MAX_INT = 2**31 - 1
+MAX_SEED = 2**32 - 1
+# Path limits of Linux filesystems: a name of at most 255 bytes, a path of at most 4,095.
+NAME_MAX, PATH_MAX = 255, 4095
+
+
+def _shown(value: Any, limit: int = 40) -> str:
+    """``repr(value)``, cut to ``limit`` characters with its length told (a 5,000-digit number must
+    not fill the error line)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit - 3]}... ({len(text):,} characters)"
+
+
+def _check_path(key: str, value: str) -> None:
+    if not value:
+        return
+    encoded = os.fsencode(value)
+    longest = max((len(part) for part in encoded.split(b"/")), default=0)
+    if len(encoded) > PATH_MAX or longest > NAME_MAX:
+        raise ConfigError(f"{key}: a path of at most {PATH_MAX:,} bytes whose names have at most {NAME_MAX} bytes "
+                          f"each; got {len(encoded):,} bytes, its longest name {longest:,}")
+
+
 def _check_range(key: str, f: dataclasses.Field, value: Any) -> None:
     m = f.metadata
     if m.get("choices") is not None and value not in m["choices"]:
@@ -251,12 +278,14 @@ def _check_range(key: str, f: dataclasses.Field, value: Any) -> None:
         ok &= value > low if m["low_open"] else value >= low
     if high is not None:
         ok &= value < high if m["high_open"] else value <= high
+    if isinstance(value, int) and high is None and value > (MAX_SEED if key == "seed" else MAX_INT):
+        raise ConfigError(f"{key}: must be in [{low:g}, {MAX_SEED if key == 'seed' else MAX_INT}]; got {_shown(value)}")
     if not ok or (isinstance(value, float) and not math.isfinite(value)):
         lo = "-inf" if low is None else f"{low:g}"
         hi = "inf" if high is None else f"{high:g}"
         interval = ("(" if m["low_open"] or low is None else "[") + f"{lo}, {hi}" + (
             ")" if m["high_open"] or high is None else "]")
-        raise ConfigError(f"{key}: must be in {interval}; got {value!r}")
+        raise ConfigError(f"{key}: must be in {interval}; got {_shown(value)}")
 
 
 def parse_overrides(args: Sequence[str]) -> dict[str, str]:
@@ -368,6 +397,14 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(f"algo: unknown algorithm {cfg.algo!r}; allowed: {', '.join(ALGORITHMS)}")
     if error := ls_iterations_error(cfg.env, cfg.ls_iterations):
         raise ConfigError(error)
+    _check_path("run_dir", cfg.run_dir)
+    _check_path("resume", cfg.resume)
+    if cfg.seed + cfg.num_seeds - 1 > MAX_SEED:  # PRNGKey(seed + i) of a uint32: past it, seeds would repeat
+        raise ConfigError(f"seed: seed + num_seeds - 1 must be at most {MAX_SEED} (the PRNG key is a uint32); "
+                          f"allowed: seed <= {MAX_SEED - cfg.num_seeds + 1} with num_seeds={cfg.num_seeds}; got {cfg.seed}")
+    if cfg.num_epochs * cfg.steps_per_epoch > MAX_INT:
+        raise ConfigError(f"total_steps: at most {MAX_INT:,} env steps per seed once rounded up to whole epochs of "
+                          f"{cfg.steps_per_epoch:,} (the device counts them in int32); got {cfg.total_steps:,}")
     if cfg.batch_size > cfg.buffer_size:
         raise ConfigError(f"batch_size: must not exceed buffer_size ({cfg.buffer_size}); got {cfg.batch_size}")
     if cfg.buffer_size < cfg.num_envs:

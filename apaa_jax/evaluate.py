@@ -78,7 +78,16 @@ def load_policy(path: Path | str, seed: int = 0) -> Callable[[jax.Array], jax.Ar
         action = trainer.policy_mean(agent, batch)
         return action if obs.ndim > 1 else action[0]
 
-    return lambda obs: act(agent, obs)
+    obs_size = trainer.env.obs_size
+
+    def checked(obs) -> jax.Array:
+        shape = np.shape(obs)
+        if len(shape) not in (1, 2) or shape[-1] != obs_size:
+            raise ValueError(f"obs: expected one observation of shape ({obs_size},) or a batch of shape "
+                             f"(N, {obs_size}) for {trainer.cfg.env}; got shape {tuple(shape)}")
+        return act(agent, obs)
+
+    return checked
 
 
 def main(argv: Sequence[str] | None = None) -> int:

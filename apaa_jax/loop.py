@@ -22,14 +22,14 @@ import jax
 import numpy as np
 import yaml
 
-from apaa_jax import checkpoint
+from apaa_jax import checkpoint, runlock, signals
 from apaa_jax.cohort import Cohort
 from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.config import ConfigError, TrainConfig, config_to_dict
 from apaa_jax.distributed import barrier, is_primary
 from apaa_jax.logger import MetricsLogger, ProcessLog, ProgressLine
 from apaa_jax.sharding import local_seeds
-from apaa_jax.trainer import Trainer, TrainerState, check_memory
+from apaa_jax.trainer import Trainer, TrainerState, check_memory, check_run_memory
 
 __all__ = ["train", "train_cohort", "runs_in_dirs", "TrainResult", "NonFiniteError", "prepare_run_dir", "check_run_dir",
            "default_run_dir"]
@@ -67,7 +67,10 @@ def check_run_dir(cfg: TrainConfig) -> tuple[Path, bool]:
     run_dir = Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
     if run_dir.exists() and not run_dir.is_dir():
         raise ConfigError(f"run_dir: {run_dir} exists and is not a directory")
-    used = run_dir.is_dir() and any(run_dir.iterdir())
+    try:
+        used = run_dir.is_dir() and any(p.name != runlock.LOCK_NAME for p in run_dir.iterdir())
+    except OSError as err:
+        raise ConfigError(f"run_dir: cannot read {run_dir} ({err.strerror})") from None
     if used and not cfg.overwrite:
         raise ConfigError(f"run_dir: {run_dir} already holds a run; pick another run_dir or pass overwrite=true")
     return run_dir, used
@@ -94,9 +97,12 @@ def prepare_run_dir(cfg: TrainConfig) -> Path:
 
 
 def _write_config(run_dir: Path, cfg: TrainConfig) -> None:
-    with (run_dir / "config.yaml").open("w") as fh:
+    """config.yaml, replaced atomically: a kill mid-write must not leave a resume without its config."""
+    tmp = run_dir / "config.yaml.tmp"
+    with tmp.open("w") as fh:
         yaml.safe_dump(config_to_dict(dataclasses.replace(cfg, run_dir=str(run_dir), resume="")), fh,
                        sort_keys=False)
+    os.replace(tmp, run_dir / "config.yaml")
 
 
 def _truncate_metrics(run_dir: Path, rows: int) -> None:
@@ -199,6 +205,9 @@ class _Run:
             cfg = dataclasses.replace(cfg, run_dir=str(run_dir or default_run_dir(cfg)))
         self.cfg, self.trainer, self.write, self.start = cfg, trainer, write, start
         self.path, self.rows, self.first_epoch, self.state, self.resumed = None, [], 0, None, None
+        self.lock = None
+        if write:  # a live writer's directory is refused first, naming its pid
+            runlock.check_unlocked(cfg.resume or cfg.run_dir, "resume" if cfg.resume else "run_dir")
         if cfg.resume:
             self.resumed = checkpoint.resume(cfg, trainer)  # refuses before anything is written
             self.rows, self.first_epoch, self.state = (self.resumed.rows, self.resumed.meta["epoch"] + 1,
@@ -208,6 +217,12 @@ class _Run:
             check_run_dir(cfg)
         self.logger = self.shard_log = self.saver = self.bar = None
         self.warned_diverging = False
+
+    def take_lock(self) -> None:
+        """Hold the run directory's lock (``apaa_jax.runlock``) until ``close``; ConfigError if another holds it."""
+        if self.write and is_primary():
+            where = self.resumed.run_dir if self.resumed is not None else Path(self.cfg.run_dir)
+            self.lock = runlock.RunLock(where, "resume" if self.resumed is not None else "run_dir")
 
     @property
     def needs_fresh(self) -> bool:
@@ -220,6 +235,9 @@ class _Run:
         cfg = self.cfg
         if self.resumed is not None and self.write:
             self.path = self.resumed.run_dir
+            if is_primary():
+                print(f"resuming from the checkpoint at {self.resumed.step:,} env steps per seed: "
+                      f"{self.path / checkpoint.CHECKPOINT_DIR / str(self.resumed.step)}", file=sys.stderr, flush=True)
             barrier("apaa_jax:resume_checked")
             if is_primary():
                 _truncate_metrics(self.path, len(self.rows))
@@ -278,6 +296,8 @@ class _Run:
         for part in (self.bar, self.logger, self.saver):
             if part:
                 part.close()
+        if self.lock:
+            self.lock.release()
 
 
 def _out_of_time(time_limit_s: float | None, launched: float, epoch_started: float, epoch: int,
@@ -309,6 +329,7 @@ def _epochs(runs: Sequence[_Run], run_epoch: Callable, num_epochs: int, launched
             run.state = state
             rows.append(run.record(epoch, summary, train_s))
         stopping = _out_of_time(time_limit_s, launched, t0, epoch, num_epochs)
+        stopping = stopping or (epoch + 1 < num_epochs and _agreed(signals.stop_requested()))  # SIGTERM/SIGINT
         for run, row, callback in zip(runs, rows, on_epoch):
             run.finish_epoch(epoch, row, stopping, callback)
         if stopping:
@@ -351,6 +372,8 @@ def _launch_and_train(programs: _Alone | Cohort, runs: Sequence[_Run], num_epoch
         return fresh[i]
 
     try:
+        for run in runs:
+            run.take_lock()
         with CompileAhead() as ahead:
             if runs[0].first_epoch < num_epochs:
                 programs.compile_ahead(ahead, *(["init"] if any(r.needs_fresh for r in runs) else []), "run_epoch")
@@ -387,6 +410,7 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
     launched = time.perf_counter()
     trainer = Trainer(cfg)
     check_memory(cfg, trainer.env.obs_size, trainer.env.action_size, num_devices=trainer.num_devices)
+    check_run_memory(trainer)
     run = _Run(cfg, trainer, run_dir=run_dir, write=write, start=launched)
 
     finished = _launch_and_train(_Alone(trainer), [run], cfg.num_epochs, launched, time_limit_s, [on_epoch],
@@ -424,6 +448,7 @@ def train_cohort(cfgs: Sequence[TrainConfig], *, run_dirs: Sequence[Path | str |
     cohort = Cohort(cfgs)
     for cfg, member in zip(cfgs, cohort.members):  # each its share of the device
         check_memory(cfg, cohort.env.obs_size, cohort.env.action_size, fraction=0.8 / len(cfgs))
+        check_run_memory(member, fraction=0.8 / len(cfgs))
     runs = [_Run(cfg, member, run_dir=d, write=write, start=launched)
             for cfg, member, d in zip(cfgs, cohort.members, run_dirs)]
     if len({r.first_epoch for r in runs}) > 1:

@@ -33,7 +33,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 import yaml
 
-__all__ = ["CellResult", "FORMAT", "read_metrics", "read_run", "final_env_steps", "export_run", "write_cell",
+__all__ = ["CellResult", "FORMAT", "read_metrics", "read_run", "load_run", "final_env_steps", "export_run", "write_cell",
            "read_cell", "load_results", "cell_path", "write_csv", "package_versions", "git_info",
            "synthetic_cells", "write_synthetic_results", "newest_grid", "find_results", "overview", "device_name",
            "DEFAULT_RESULTS_ROOT"]
@@ -126,6 +126,9 @@ def read_run(run_dir: Path | str) -> CellResult:
         value_bias=_per_seed(rows, "value_bias", cfg.num_seeds),
         wall_s=np.asarray([math.nan if row.get("wall_s") is None else row["wall_s"] for row in rows], dtype=float),
         total_steps=final_env_steps(cfg), config=config)
+
+
+load_run = read_run  # the name a run directory's reader also goes by (a torn last line is left out)
 
 
 def portable_config(config: dict[str, Any]) -> dict[str, Any]:

@@ -7,7 +7,9 @@ and the other keys given override it (only ``total_steps`` and output keys may c
 Under ``JAX_COORDINATOR_ADDRESS``/``JAX_NUM_PROCESSES``/``JAX_PROCESS_ID`` (one process per
 host) it joins ``jax.distributed`` first and spreads the seeds over all hosts' devices.
 Compiled programs are cached on disk (``apaa_jax.compile_cache``), so a relaunch skips them.
-Exit codes: 0 done, 2 bad configuration (nothing written), 3 a non-finite loss or parameter.
+Exit codes: 0 done, 2 bad configuration (nothing written), 3 a non-finite loss or parameter,
+74 a save failed (disk full or read-only; resume once it is fixed), 75 stopped by SIGTERM/SIGINT
+after a checkpoint (resume to go on). See docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -52,15 +54,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     from apaa_jax.compile_cache import enable_persistent_cache  # imported after validation: jax is slow
     from apaa_jax.distributed import initialize_from_env
     from apaa_jax.loop import NonFiniteError, train
+    from apaa_jax.signals import EXIT_INTERRUPTED, graceful_stop, signal_name, stop_requested
 
     try:
-        initialize_from_env()
-        enable_persistent_cache()
-        result = train(cfg)
+        with graceful_stop():
+            initialize_from_env()
+            enable_persistent_cache()
+            result = train(cfg)
     except ConfigError as err:
         return fail(err, 2)
     except NonFiniteError as err:
         return fail(err, 3)
+    except OSError as err:
+        from apaa_jax.faults import EXIT_DISK, as_disk_error
+
+        disk = as_disk_error(err, cfg.resume or cfg.run_dir)
+        if disk is None:
+            raise
+        return fail(disk, EXIT_DISK)
+    if not result.finished and stop_requested():
+        print(f"stopped by {signal_name()} after a checkpoint at {result.rows[-1]['env_steps']:,} env steps per seed; "
+              f"continue with: python -m apaa_jax.train resume={result.run_dir}", file=sys.stderr, flush=True)
+        return EXIT_INTERRUPTED
     last = result.rows[-1] if result.rows else {}
     final = last.get("eval_return_mean")  # None in a row read back from a resumed run's metrics.jsonl if NaN
     print(f"done: {last.get('env_steps', 0):,} env steps per seed, final eval return "

@@ -28,7 +28,7 @@ from apaa_jax.agents.common import observe, record_observations
 from apaa_jax.config import ConfigError, TrainConfig
 from apaa_jax.envs import EnvState, VectorEnv, make_env, _strong
 
-__all__ = ["TrainerState", "Trainer", "check_memory", "seed_keys"]
+__all__ = ["TrainerState", "Trainer", "check_memory", "check_run_memory", "run_memory", "seed_keys"]
 
 
 @struct.dataclass
@@ -72,6 +72,62 @@ def check_memory(cfg: TrainConfig, obs_size: int, action_size: int, fraction: fl
             f"lower buffer_size or num_seeds, or spread the seeds over more devices "
             f"(num_envs={cfg.num_envs} fills them faster)")
     return need
+
+
+# Copies of the env states an epoch holds at once: the carried one, the step's new one and what it
+# is built from (its observations, transitions and contacts); likewise for evaluation's rollout.
+ENV_COPIES = 3
+# Networks a gradient iteration runs forward and backward on its batch (actor, critics, targets), twice.
+LEARNER_NETWORKS = 12
+
+
+def _nbytes(tree: Any) -> int:
+    return sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree))
+
+
+def run_memory(trainer: "Trainer") -> dict[str, int]:
+    """Bytes per device of what a run of ``trainer`` holds, by the key that sizes each part: every
+    carried array (``abstract_state``, from ``jax.eval_shape`` of ``init``: nothing is allocated),
+    the epoch's working copies of the env states, and evaluation's env states and rollout records."""
+    cfg, state, devices = trainer.cfg, trainer.abstract_state, trainer.num_devices
+    n = cfg.eval_episodes
+    eval_env = jax.eval_shape(lambda k: trainer.env.reset(jax.vmap(lambda x: jax.random.split(x, n))(k), pool=False),
+                              trainer.abstract_eval_keys)
+    records = trainer.env.episode_length * cfg.num_seeds * n * 4 * 4  # reward, q, alive, terminal per step
+    # a network's activations (before and after each nonlinearity, float32) for one row of its input
+    row = 2 * 4 * sum(cfg.agent.hidden_sizes)
+    parts = {
+        "buffer_size": _nbytes(state.buffer),
+        # acting runs the policy over every env at once
+        "num_envs": _nbytes(state.env) * ENV_COPIES + _nbytes(state.key) + cfg.num_seeds * cfg.num_envs * row,
+        "agent.hidden_sizes": _nbytes(state.agent),
+        # a gradient iteration: actor and critics forward and backward on the batch (a few networks' worth)
+        "batch_size": cfg.num_seeds * cfg.batch_size * row * LEARNER_NETWORKS,
+        "eval_episodes": _nbytes(eval_env) * ENV_COPIES + records + 2 * cfg.num_seeds * n * row,  # policy and Q
+    }
+    return {key: -(-need // devices) for key, need in parts.items()}
+
+
+_PART_NAMES = {"buffer_size": "replay buffers", "num_envs": "env states and acting", "agent.hidden_sizes": "agents",
+               "batch_size": "learner", "eval_episodes": "evaluation"}
+
+
+def check_run_memory(trainer: "Trainer", fraction: float = 0.8) -> int:
+    """Bytes per device the run needs (``run_memory``); ConfigError naming the key of the largest
+    part and the largest value of it that fits, if they exceed ``fraction`` of one device."""
+    parts = run_memory(trainer)
+    need, have = sum(parts.values()), _device_memory_bytes()
+    if have is None or need <= fraction * have:
+        return need
+    key = max(parts, key=parts.get)
+    value = trainer.cfg.agent.hidden_sizes if key == "agent.hidden_sizes" else getattr(trainer.cfg, key)
+    room = fraction * have - (need - parts[key])
+    allowed = (f"at most about {int(value * room / parts[key]):,}" if room > 0 and not isinstance(value, tuple)
+               else "smaller")
+    listed = ", ".join(f"{_PART_NAMES[k]} {v / 2**30:.1f}" for k, v in parts.items())
+    raise ConfigError(f"{key}: the run needs {need / 2**30:.1f} GiB per device ({listed} GiB) but a device has "
+                      f"{have / 2**30:.1f} GiB; {key}={value if not isinstance(value, tuple) else ','.join(map(str, value))} "
+                      f"is too large: allowed {allowed} with the other settings")
 
 
 def _discount_horizon(discount: float, tolerance: float = 1e-2) -> int:

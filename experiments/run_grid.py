@@ -38,7 +38,10 @@ as without it. Cells of one env are grouped only if all are new or all continue 
 
 Exit codes: 0 every cell done, 2 bad input (nothing run or written), 3 a cell failed (a NaN/Inf,
 a crash; the others still ran), 75 cells left unfinished by the time limit (rerun to continue),
-130 interrupted.
+75 also when stopped by SIGTERM or SIGINT: each running cell stops at its next epoch boundary with a
+checkpoint (the signal is passed on to the --parallel workers, which run in sessions of their own so
+that only this process hears a terminal's Ctrl-C) and no further cell starts; a second signal stops
+them at once, each keeping its newest complete checkpoint. Rerun the same command to continue.
 """
 
 from __future__ import annotations
@@ -47,7 +50,6 @@ import argparse
 import dataclasses
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -55,12 +57,12 @@ import traceback
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
-from apaa_jax import results
+from apaa_jax import results, signals
 from apaa_jax.agents import ALGORITHMS
 from apaa_jax.cli import OneLineParser
 from apaa_jax.config import ConfigError, TrainConfig, build_config, parse_overrides
 
-EXIT_DONE, EXIT_CONFIG, EXIT_FAILED, EXIT_UNFINISHED, EXIT_INTERRUPTED = 0, 2, 3, 75, 130
+EXIT_DONE, EXIT_CONFIG, EXIT_FAILED, EXIT_UNFINISHED, EXIT_INTERRUPTED = 0, 2, 3, 75, 75
 # Keys the grid sets itself: they are not --set's to give.
 GRID_KEYS = {"env": "--envs", "algo": "--algos", "num_seeds": "--seeds", "preset": "--preset",
              "run_dir": "--runs-root", "resume": "(automatic)", "overwrite": "(automatic)"}
@@ -286,6 +288,9 @@ def run_here(cells: Sequence[Cell], deadline: float | None, grid: str, cohort: b
     statuses = {}
     first_epochs: list[float] = []
     for group in cohort_groups(cells) if cohort else [[c] for c in cells]:
+        if signals.stop_requested():  # SIGTERM/SIGINT: the cell before stopped at a checkpoint; start no other
+            statuses.update({c.name: "not started (stopped by a signal)" for c in group})
+            continue
         left = _time_left(deadline)
         if left is not None and left <= max(first_epochs, default=0.0) and any(cell_state(c) != "done" for c in group):
             statuses.update({c.name: "not started (time limit)" for c in group})
@@ -357,6 +362,9 @@ def run_workers(cells: Sequence[Cell], args: argparse.Namespace, deadline: float
     free_slots = list(range(args.parallel))
     try:
         while pending or running:
+            if signals.stop_requested() and pending:  # the running workers got the signal too
+                statuses.update({c.name: "not started (stopped by a signal)" for c in pending})
+                pending = []
             while pending and len(running) < args.parallel:
                 left = _time_left(deadline)
                 if left is not None and left <= 0:
@@ -368,12 +376,14 @@ def run_workers(cells: Sequence[Cell], args: argparse.Namespace, deadline: float
                 env = worker_environment(dict(os.environ), args.parallel, args.gpus, slot)
                 with log.open("a") as fh:
                     proc = subprocess.Popen(_worker_command(args, cell, deadline), env=env, stdout=fh,
-                                            stderr=subprocess.STDOUT)
+                                            stderr=subprocess.STDOUT, start_new_session=True)
                 running[proc] = (cell, log, slot)
+                _WORKERS.add(proc)
                 where = f" on GPU {env['CUDA_VISIBLE_DEVICES']}" if args.gpus else ""
                 print(f"[{cell.name}] worker {proc.pid} started{where}, log {log}", flush=True)
             for proc in [p for p in running if p.poll() is not None]:
                 cell, log, slot = running.pop(proc)
+                _WORKERS.discard(proc)
                 free_slots = sorted([*free_slots, slot])
                 status = _RC_STATUS.get(proc.returncode, f"failed (exit code {proc.returncode})")
                 if status != "done" and status != "unfinished":
@@ -382,13 +392,37 @@ def run_workers(cells: Sequence[Cell], args: argparse.Namespace, deadline: float
                 print(f"[{cell.name}] {status}", flush=True)
             time.sleep(0.5)
     finally:
-        _stop(running)
+        _stop(running, signal_sent=signals.stop_requested())
+        _WORKERS.difference_update(running)
     return statuses
 
 
-def _stop(workers: Iterable[subprocess.Popen], grace_s: float = 60.0) -> None:
-    """SIGTERM every worker (each saves nothing new but exports its results), SIGKILL what outlives ``grace_s``."""
+# The running --parallel workers, to which a signal to this process is passed on.
+_WORKERS: set[subprocess.Popen] = set()
+
+
+def _pass_on(signum: int, first: bool) -> None:
+    for proc in list(_WORKERS):
+        try:
+            proc.send_signal(signum)
+        except OSError:
+            pass
+    print(f"\n{signals.signal_name(signum)}{' again' if not first else ''}: "
+          f"{'stopping every running cell after its epoch with a checkpoint' if first else 'stopping the cells now'}"
+          f"{'; send it again to stop at once' if first else ''}", file=sys.stderr, flush=True)
+    if not first:
+        os._exit(EXIT_INTERRUPTED)
+
+
+def _stop(workers: Iterable[subprocess.Popen], grace_s: float = 60.0, signal_sent: bool = False) -> None:
+    """SIGTERM every worker (each stops at its next epoch boundary with a checkpoint and exports its
+    results), SIGKILL what outlives ``grace_s``. With ``signal_sent`` they have it already (a second
+    one would stop them at once): only wait, as long as they take."""
     workers = list(workers)
+    if signal_sent:
+        for proc in workers:
+            proc.wait()
+        return
     for proc in workers:
         proc.terminate()
     end = time.monotonic() + grace_s
@@ -456,10 +490,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.only:
         _write_grid_json(args, cells)
     try:
-        if args.parallel > 1 and (len(cells) > 1 or args.gpus):
-            statuses = run_workers(cells, args, deadline)
-        else:
-            statuses = run_here(cells, deadline, args.name, cohort=args.cohort)
+        with signals.graceful_stop(on_first=lambda s: _pass_on(s, True), on_second=lambda s: _pass_on(s, False)):
+            if args.parallel > 1 and (len(cells) > 1 or args.gpus):
+                statuses = run_workers(cells, args, deadline)
+            else:
+                statuses = run_here(cells, deadline, args.name, cohort=args.cohort)
     except KeyboardInterrupt:
         print("interrupted; rerun the same command to continue", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -468,9 +503,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name, status in statuses.items():
         if status != "done":
             print(f"  {name}: {status}")
+    if signals.stop_requested():
+        print(f"stopped by {signals.signal_name()}; rerun the same command to continue", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return _exit_code(statuses)
 
 
 if __name__ == "__main__":
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(EXIT_INTERRUPTED))  # so the finally blocks run (workers stop)
     sys.exit(main())
