@@ -99,6 +99,9 @@ def resume_config(overrides: Mapping[str, Any]) -> TrainConfig:
 
     The saved ``run_dir`` is dropped: the run continues where it is now, also if it was moved.
     """
+    from apaa_jax.config import _check_path
+
+    _check_path("resume", str(overrides["resume"]))  # before the filesystem is asked: ENAMETOOLONG
     saved = _flat(load_run_config(overrides["resume"]))
     return config_from_dict({**saved, "run_dir": "", **_flat(overrides)})
 

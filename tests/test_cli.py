@@ -29,6 +29,13 @@ BAD = [
     (["env=pendulum", "ls_iterations=4"], "ls_iterations: pendulum has no MuJoCo solver; allowed only for ant,"),
     (["ls_iterations=-1"], "ls_iterations: must be in [0, inf)"),
     (["total_steps"], "'total_steps': overrides are key=value"),
+    (["total_steps=" + "9" * 5000], "total_steps: expected int of at most 2,147,483,647; got '99999"),
+    (["total_steps=3000000000"], "total_steps: must be in [1, 2147483647]"),
+    (["seed=99999999999999999999"], "seed: must be in [0, 4294967295]"),
+    (["seed=4294967296"], "seed: must be in [0, 4294967295]"),  # PRNGKey(2**32) would repeat seed=0
+    (["seed=4294967295", "num_seeds=2"], "seed: seed + num_seeds - 1 must be at most 4294967295"),
+    (["preset=none", "env=pendulum", "num_envs=100000000", "buffer_size=100000000"],
+     "num_envs: the run needs"),
 ]
 
 
@@ -118,3 +125,11 @@ def test_a_successful_run_writes_the_documented_layout(tmp_path):
     assert {"config.yaml", "metrics.jsonl", "tensorboard"} <= set(names)
     assert len((run_dir / "metrics.jsonl").read_text().splitlines()) == 2
     assert any((run_dir / "tensorboard").iterdir())
+
+
+@pytest.mark.parametrize("key", ["run_dir", "resume"])
+def test_a_path_too_long_for_the_filesystem_exits_2(key, tmp_path, capsys):
+    assert main(["preset=none", "env=pendulum", f"{key}={tmp_path / ('x' * 5000)}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: {key}: a path of at most 4,095 bytes") and "\n" not in err
+    assert list(tmp_path.iterdir()) == []
