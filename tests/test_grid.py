@@ -250,7 +250,7 @@ def test_a_finished_workers_gpu_goes_to_the_next_cell(tmp_path, monkeypatch, cap
     started = []
 
     class FakeWorker:
-        def __init__(self, cmd, env, stdout, stderr):
+        def __init__(self, cmd, env, stdout, stderr, start_new_session=False):
             self.algo = cmd[cmd.index("--only") + 1].split(":")[1]
             self.pid, self.returncode, self.polls = len(started), None, 0
             started.append((self.algo, env["CUDA_VISIBLE_DEVICES"], env["XLA_PYTHON_CLIENT_MEM_FRACTION"]))
