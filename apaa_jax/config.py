@@ -435,7 +435,7 @@ def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:
     return cfg
 
 
-def _shown(value: Any) -> str:
+def _table_value(value: Any) -> str:
     return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
 
 
@@ -459,12 +459,12 @@ def _key_rows() -> list[tuple[str, str, str, str, str]]:
         value = bare
         for part in key.split("."):
             value = getattr(value, part)
-        preset_value = ", ".join(part for part in (_shown(in_defaults[key]) if key in in_defaults else "",
+        preset_value = ", ".join(part for part in (_table_value(in_defaults[key]) if key in in_defaults else "",
                                                    "per task" if key in per_task else "",
                                                    "per algorithm" if key in per_algo else "") if part)
         if key == "preset":
             value, preset_value = NO_PRESET, DEFAULT_PRESET
-        rows.append((key, _type_name(_field_type(owner, f)), _shown(value), preset_value, f.metadata["doc"]))
+        rows.append((key, _type_name(_field_type(owner, f)), _table_value(value), preset_value, f.metadata["doc"]))
     return rows
 
 
