@@ -214,16 +214,18 @@ def test_interrupted_save_and_damaged_checkpoint_fall_back(env, reference, tmp_p
     assert [p.name.split("-")[0] for p in (run_dir / "corrupt_checkpoints").iterdir()] == ["1600"]
 
 
-def test_truncated_newest_checkpoint_is_skipped(reference, tmp_path, capsys):
+def test_truncated_newest_checkpoint_is_skipped_with_a_warning_of_at_most_three_lines(reference, tmp_path, capsys):
     run_dir = copy_run(reference, tmp_path / "run")
     truncate_files(run_dir / "checkpoints" / "2000")
+    capsys.readouterr()
     reader = Checkpoints(run_dir, write=False)
     try:
         _, meta = reader.restore_newest(Trainer(build_config(ARGS)), buffer=False)
     finally:
         reader.close()
     assert meta["env_steps"] == 1600
-    assert "checkpoints/2000 is damaged" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip()  # not TensorStore's spec, which runs to ~1,100 lines
+    assert "checkpoints/2000 is damaged" in err and len(err.splitlines()) <= 3, err[:2000]
 
 
 def test_a_bit_flipped_in_a_file_never_goes_unseen(reference, tmp_path):

@@ -23,12 +23,10 @@ import numpy as np
 import pytest
 
 from apaa_jax import checkpoint, runlock
-from apaa_jax.checkpoint import Checkpoints
-from apaa_jax.config import ConfigError, build_config
+from apaa_jax.config import ConfigError
 from apaa_jax.train import main as train_main
-from apaa_jax.trainer import Trainer
 from test_checkpoint import (ARGS, FINAL, assert_same_arrays, assert_same_final_state, cli, copy_run, env,  # noqa: F401
-                             reference, restore, rows, snapshot, steps, truncate_files)
+                             reference, restore, rows, snapshot, steps)
 
 
 def start(env, *args, stderr=subprocess.PIPE) -> subprocess.Popen:
@@ -178,7 +176,7 @@ def test_a_really_full_disk_exits_74_and_resume_continues_once_space_is_back(ref
         capsys.readouterr()
         assert train_main([*ARGS, f"run_dir={run_dir}"]) == 74
         err = capsys.readouterr().err.strip().splitlines()
-        assert err[-1].startswith(f"error: ") and "No space left on device (ENOSPC)" in err[-1], err[-1]
+        assert err[-1].startswith("error: ") and "No space left on device (ENOSPC)" in err[-1], err[-1]
         assert str(run_dir) in err[-1] and "Traceback" not in "\n".join(err)
         newest = steps(run_dir)
         newest = max(int(s) for s in newest if s.isdigit())
@@ -264,20 +262,6 @@ def test_killed_ten_times_each_resume_is_bit_identical(env, reference, tmp_path)
 
 
 # --------------------------------------------------------------------------- (7) messages a user can read
-
-
-def test_a_damaged_checkpoints_warning_is_at_most_three_lines(reference, tmp_path, capsys):
-    run_dir = copy_run(reference, tmp_path / "run")
-    truncate_files(run_dir / "checkpoints" / "2000")
-    capsys.readouterr()
-    reader = Checkpoints(run_dir, write=False)
-    try:
-        _, meta = reader.restore_newest(Trainer(build_config(ARGS)), buffer=False)
-    finally:
-        reader.close()
-    assert meta["env_steps"] == 1600
-    err = capsys.readouterr().err.strip()
-    assert "checkpoints/2000 is damaged" in err and len(err.splitlines()) <= 3, err[:2000]
 
 
 def test_a_run_killed_before_its_first_checkpoint_says_to_start_again(reference, tmp_path, capsys):
