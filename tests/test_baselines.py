@@ -250,8 +250,9 @@ def test_sac_actor_gradient_composes_the_losses():
 
 
 def _sac_t_log_alpha_step(scale_bias):
-    """One SAC-t iteration from a policy whose scale is softplus(``scale_bias``) + min_scale everywhere."""
-    state = init("sac_t")
+    """One SAC-t iteration from a policy whose scale is softplus(``scale_bias``) + min_scale everywhere,
+    with the paper's literal (unsquashed) head, for which H̄ = 0.5 was chosen."""
+    state = init("sac_t", dataclasses.replace(CFG, squash=False))
     heads = state.actor_params["params"]["mean_scale_heads"]  # member 1 is the scale head
     heads = dict(kernel=heads["kernel"].at[1].set(0.0), bias=heads["bias"].at[1].set(scale_bias))
     state = state.replace(actor_params={"params": {**state.actor_params["params"], "mean_scale_heads": heads}})
@@ -311,8 +312,8 @@ def test_brac_kl_term_has_zero_gradient_at_theta_old():
 
 
 @pytest.mark.parametrize("name", ("sac", "brac"))
-def test_squashed_head_gives_finite_updates(name):
-    cfg = dataclasses.replace(CFG, squash=True)
+def test_the_literal_head_gives_finite_updates(name):
+    cfg = dataclasses.replace(CFG, squash=False)  # the paper's head; the squashed one is the default
     state = init(name, cfg)
     new, metrics = update(name, state)
     assert all(np.isfinite(v) for v in metrics.values())

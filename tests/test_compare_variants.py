@@ -48,12 +48,12 @@ def test_a_bad_variant_is_named_and_nothing_is_written(script, tmp_path, capsys,
 def test_each_variant_gets_preset_then_common_then_its_own_overrides(script, tmp_path):
     args = script.parse_args(_args(tmp_path, "--set", "batch_size=64", "agent.alpha=0.3",
                                    "--variant", "base", "algo=apaa",
-                                   "--variant", "lr", "algo=sac", "agent.alpha=0.05", "agent.critic_lr=6e-4"))
+                                   "--variant", "lr", "algo=sac", "agent.alpha=0.05", "agent.critic_lr=1e-3"))
     base, lr = script.variant_configs(args)
     assert (base.algo, lr.algo) == ("apaa", "sac")
     assert base.batch_size == lr.batch_size == 64
     assert (base.agent.alpha, lr.agent.alpha) == (0.3, 0.05)
-    assert (base.agent.critic_lr, lr.agent.critic_lr) == (3e-4, 6e-4)
+    assert (base.agent.critic_lr, lr.agent.critic_lr) == (6e-4, 1e-3)  # the default preset's, then the variant's
 
 
 def _cell(algo, steps, returns):

@@ -111,9 +111,11 @@ def test_two_processes_train_two_seeds_into_one_run(four_devices, tmp_path):
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert [r["env_steps"] for r in rows] == [200, 400, 600]
     assert all(len(r["eval_return"]) == 2 for r in rows)
-    # Seeds 0 and 1 of the 4-seed run of the same config (seed i is the same alone or among others).
+    # Seeds 0 and 1 of the 4-seed run of the same config (seed i is the same alone or among others), up to
+    # float rounding, which 600 steps of training amplify to a few tenths of a percent of a return; another
+    # seed's return differs by tens of percent.
     want = np.asarray(four_devices["returns"]["alone"])[:, :2]
-    np.testing.assert_allclose([r["eval_return"] for r in rows], want, rtol=2e-3)
+    np.testing.assert_allclose([r["eval_return"] for r in rows], want, rtol=1e-2)
     for i in range(2):  # each process's own log: only its own seed
         shard = [json.loads(line) for line in (run_dir / "process_logs" / f"process-{i}.jsonl").read_text().splitlines()]
         assert [s["seeds"] for s in shard] == [[i]] * 3

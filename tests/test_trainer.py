@@ -221,7 +221,7 @@ def test_trainer_init_is_type_stable(start_pool):
 def test_a_runaway_policy_scale_is_named_with_the_seeds_and_the_fix():
     from apaa_jax.loop import DIVERGING_SCALE, _diverging_scale_warning
 
-    cfg = build_config(dict(TINY, num_seeds=3))
+    cfg = build_config(dict(TINY, num_seeds=3, **{"agent.squash": False}))  # the paper's literal head
     calm = dict(policy_scale=np.array([0.5, 2.0, DIVERGING_SCALE]))
     assert _diverging_scale_warning(cfg, calm, 1000) is None
     assert _diverging_scale_warning(cfg, dict(critic_loss=np.ones(3)), 1000) is None  # DDPG/TD3: no σ
