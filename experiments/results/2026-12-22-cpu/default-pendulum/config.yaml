@@ -1,0 +1,48 @@
+env: pendulum
+algo: apaa
+preset: fast
+seed: 0
+num_seeds: 1
+devices: []
+num_envs: 16
+total_steps: 20480
+warmup_steps: 2048
+updates_per_step: 8
+batch_size: 256
+buffer_size: 100000
+n_step: 1
+episode_length: 0
+ls_iterations: 0
+start_pool: 0
+eval_every: 2048
+eval_episodes: 10
+run_dir: /tmp/default-run
+overwrite: false
+tensorboard: true
+checkpoint_every: 100000
+keep_checkpoints: 2
+checkpoint_buffer: true
+resume: ''
+agent:
+  hidden_sizes:
+  - 256
+  - 256
+  actor_lr: 0.0006
+  critic_lr: 0.0006
+  discount: 0.99
+  tau_critic: 0.005
+  tau_actor: 1.0
+  alpha: 0.1
+  beta: 0.9995
+  exploration_noise_std: 0.0
+  min_scale: 0.0001
+  squash: true
+  critic_loss: joint
+  critic_layer_norm: false
+  normalize_observations: true
+  target_noise: 0.2
+  target_noise_clip: 0.5
+  policy_delay: 2
+  target_entropy: -0.5
+  alpha_lr: 0.0003
+  kl_weight: 0.1
