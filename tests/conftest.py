@@ -56,11 +56,16 @@ TINY = {
     "tensorboard": False,
 }
 
-# The learning test's settings: APAA reaches about -250 in 8,000 steps (~40 s on 2 CPU cores).
+# The pendulum learning tests' settings (APAA's in test_trainer, each baseline's in test_baselines):
+# seeds 0, 1, 2 vmapped in one run, 10,000 env steps each (TD3 12,000); the bar is on the median of
+# the three final evaluation returns. With the squashed head every algorithm's seeds 0-2 end between
+# -100 and -260, and of seeds 3-5 all but one (DDPG's seed 3, near -1,040) between -110 and -290; at
+# 8,000 steps some seeds are still near -800 to -1,500 (SAC's median -610).
 LEARN = {
     "preset": "none",
     "env": "pendulum",
-    "total_steps": 8000,
+    "num_seeds": 3,
+    "total_steps": 10000,
     "warmup_steps": 1000,
     "eval_every": 2000,
     "eval_episodes": 10,
@@ -69,8 +74,16 @@ LEARN = {
     "tensorboard": False,
     "agent.hidden_sizes": "64,64",
 }
-# A random policy scores about -1,200 to -1,500 per 200-step pendulum episode (checked in test_trainer).
+# A random policy scores about -1,200 per 200-step pendulum episode, and no better than about -740 in
+# 64 episodes (checked in test_trainer); the learning tests' bar is on a mean of 10 episodes.
 LEARNED_RETURN = -600.0
+
+
+def median_final_return(result) -> float:
+    """The median over seeds of a run's final evaluation return (each seed's mean over its episodes)."""
+    import numpy as np
+
+    return float(np.median(result.rows[-1]["eval_return"]))
 
 # The tiny MJX run of every task test (tests/test_tasks.py); render's tests and the quickstart
 # notebook's tiny mode train exactly this hopper, so CI compiles its programs once.

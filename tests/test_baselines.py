@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import LEARN, LEARNED_RETURN
+from conftest import LEARN, LEARNED_RETURN, median_final_return
 
 from apaa_jax import losses
 from apaa_jax.agents import get_agent, sac_t
@@ -322,22 +322,22 @@ def test_squashed_head_gives_finite_updates(name):
 # --------------------------------------------------------------------------- learning
 
 
-# The APAA learning test's settings (conftest.LEARN: 8,000 pendulum steps, hidden 64,64, batch 128)
-# and bar (conftest.LEARNED_RETURN = −600), except that TD3 gets 12,000 steps: its delayed actor
-# and delayed target critics (τ_c = 0.005 applied every second iteration) learn more slowly on
-# this budget. Measured, eval return at 8,000 steps for seeds 0 / 1 / 2: TD3 −725 / −139 / −1,005;
-# TD3 at 12,000 steps: −158 (seed 0), −134 (seed 2); TD3 with policy_delay=1, seed 0: −181 at 8,000.
-# DDPG at 8,000: −201 / −384 / −197. On 2 CPU cores each run takes 10-20 s.
+# The APAA learning test's settings (conftest.LEARN: seeds 0-2 vmapped, 10,000 pendulum steps,
+# hidden 64,64, batch 128) and bar on the median final return (conftest.LEARNED_RETURN = -600),
+# except that TD3 gets 12,000 steps: its delayed actor and delayed target critics (tau_c = 0.005
+# applied every second iteration) learn more slowly; at 10,000 steps one seed in three is still
+# near -700 to -800, at 12,000 every seed ends between -110 and -290.
 PENDULUM_STEPS = dict(td3=12_000)
 
 
 @pytest.mark.parametrize("name", ALGOS)
 def test_learns_pendulum(name):
-    """A random policy scores about −1,200 to −1,500; APAA reaches about −250 with these settings."""
+    """Seeds 0-2 in one vmapped run: the median of their final returns beats LEARNED_RETURN = -600
+    (a random policy scores about -1,200); each seed ends near -100 to -260 with these settings."""
     from apaa_jax.config import build_config
     from apaa_jax.loop import train
 
     overrides = dict(LEARN, algo=name, total_steps=PENDULUM_STEPS.get(name, LEARN["total_steps"]))
     result = train(build_config(overrides), write=False, progress=False)
-    returns = [round(row["eval_return_mean"]) for row in result.rows]
-    assert result.rows[-1]["eval_return_mean"] > LEARNED_RETURN, returns
+    returns = [[round(x) for x in row["eval_return"]] for row in result.rows]
+    assert median_final_return(result) > LEARNED_RETURN, returns

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import LEARN, LEARNED_RETURN, TINY
+from conftest import LEARN, LEARNED_RETURN, TINY, median_final_return
 
 from apaa_jax import envs as envs_module
 from apaa_jax import replay
@@ -20,7 +20,7 @@ from apaa_jax.trainer import Trainer, check_memory
 
 @pytest.fixture(scope="module")
 def learned():
-    return train(build_config(dict(LEARN, algo="apaa")), write=False, progress=False)
+    return train(build_config(dict(LEARN, algo="apaa")), write=False, progress=False)  # seeds 0-2
 
 
 def random_policy_returns(episodes=64, seed=0):
@@ -42,14 +42,15 @@ def random_policy_returns(episodes=64, seed=0):
 
 
 def test_apaa_learns_pendulum_beyond_any_random_policy(learned):
+    """conftest.LEARN (seeds 0-2 vmapped, 10,000 env steps, squashed head): the median of the three
+    final returns beats LEARNED_RETURN = -600, which no random policy's episode reaches."""
     random_returns = random_policy_returns()
     assert random_returns.max() < LEARNED_RETURN, random_returns.max()  # the bar means something
-    final = learned.rows[-1]["eval_return_mean"]
-    assert final > LEARNED_RETURN, [r["eval_return_mean"] for r in learned.rows]
+    assert median_final_return(learned) > LEARNED_RETURN, [[round(x) for x in r["eval_return"]] for r in learned.rows]
 
 
 def test_each_jitted_function_is_traced_once_over_a_multi_epoch_run(learned):
-    assert len(learned.rows) == 4
+    assert len(learned.rows) == 5
     assert learned.trainer.trace_counts == {"run_epoch": 1, "evaluate": 1}
 
 
@@ -58,7 +59,7 @@ def test_rows_carry_the_documented_metrics(learned):
     for key in ("env_steps", "wall_s", "eval_return", "eval_return_mean", "critic_loss", "actor_loss", "gate",
                 "lam", "k", "value_bias", "env_steps_per_s"):
         assert key in row, key
-    assert row["env_steps"] == 8000 and len(row["eval_return"]) == 1
+    assert row["env_steps"] == 10000 and len(row["eval_return"]) == 3
     assert 0.0 < row["k"] < 1.0 and 0.0 < row["gate"] < 1.0 and 0.0 < row["lam"] < 1.0
     # pendulum episodes (200 steps) are shorter than the horizon γ^h < 1e-2 (h = 459): no exact G_t
     assert row["value_bias"] == [None] or np.isnan(row["value_bias"][0])
