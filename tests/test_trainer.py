@@ -1,5 +1,6 @@
 """The on-device loop: one compile, learning, seeds, the non-finite guard, the memory check."""
 
+import dataclasses
 import json
 
 import jax
@@ -47,6 +48,28 @@ def test_apaa_learns_pendulum_beyond_any_random_policy(learned):
     random_returns = random_policy_returns()
     assert random_returns.max() < LEARNED_RETURN, random_returns.max()  # the bar means something
     assert median_final_return(learned) > LEARNED_RETURN, [[round(x) for x in r["eval_return"]] for r in learned.rows]
+
+
+# The no-argument run (build_config([]): the fast preset's pendulum demo, squashed head) cut to
+# 8,192 env steps (6,144 of them learning), seeds 0-2 vmapped: the median of their final returns
+# ends near -280 (every seed between -200 and -440), against about -1,200 for a typical random
+# episode and -740 for the best of 64; one evaluation earlier (6,144 steps) every seed is still
+# between -850 and -1,120, so no shorter run clears a bar above random. It is a slow test
+# (about 6 minutes on 2 CPU cores at the suite's -O0: 3 seeds of 8 updates of batch 256 per
+# vectorised step).
+DEFAULT_RUN_STEPS = 8192
+DEFAULT_RUN_RETURN = -600.0
+
+
+def test_the_default_run_learns_pendulum_on_most_seeds():
+    """The default config, shortened to DEFAULT_RUN_STEPS and run for seeds 0-2: the median of the
+    final returns beats DEFAULT_RUN_RETURN, which no random policy's episode reaches."""
+    random_returns = random_policy_returns()
+    assert random_returns.max() < DEFAULT_RUN_RETURN, random_returns.max()  # the bar means something
+    cfg = build_config({"total_steps": DEFAULT_RUN_STEPS, "num_seeds": 3, "tensorboard": False})
+    assert cfg == dataclasses.replace(build_config([]), total_steps=DEFAULT_RUN_STEPS, num_seeds=3, tensorboard=False)
+    result = train(cfg, write=False, progress=False)
+    assert median_final_return(result) > DEFAULT_RUN_RETURN, [[round(x) for x in r["eval_return"]] for r in result.rows]
 
 
 def test_each_jitted_function_is_traced_once_over_a_multi_epoch_run(learned):
