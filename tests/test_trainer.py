@@ -1,12 +1,13 @@
 """The on-device loop: one compile, learning, seeds, the non-finite guard, the memory check."""
 
+import dataclasses
 import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import LEARN, LEARNED_RETURN, TINY
+from conftest import LEARN, LEARNED_RETURN, TINY, median_final_return
 
 from apaa_jax import envs as envs_module
 from apaa_jax import replay
@@ -20,7 +21,7 @@ from apaa_jax.trainer import Trainer, check_memory
 
 @pytest.fixture(scope="module")
 def learned():
-    return train(build_config(dict(LEARN, algo="apaa")), write=False, progress=False)
+    return train(build_config(dict(LEARN, algo="apaa")), write=False, progress=False)  # seeds 0-2
 
 
 def random_policy_returns(episodes=64, seed=0):
@@ -42,14 +43,37 @@ def random_policy_returns(episodes=64, seed=0):
 
 
 def test_apaa_learns_pendulum_beyond_any_random_policy(learned):
+    """conftest.LEARN (seeds 0-2 vmapped, 10,000 env steps, squashed head): the median of the three
+    final returns beats LEARNED_RETURN = -600, which no random policy's episode reaches."""
     random_returns = random_policy_returns()
     assert random_returns.max() < LEARNED_RETURN, random_returns.max()  # the bar means something
-    final = learned.rows[-1]["eval_return_mean"]
-    assert final > LEARNED_RETURN, [r["eval_return_mean"] for r in learned.rows]
+    assert median_final_return(learned) > LEARNED_RETURN, [[round(x) for x in r["eval_return"]] for r in learned.rows]
+
+
+# The no-argument run (build_config([]): the fast preset's pendulum demo, squashed head) cut to
+# 8,192 env steps (6,144 of them learning), seeds 0-2 vmapped: the median of their final returns
+# ends near -280 (every seed between -200 and -440), against about -1,200 for a typical random
+# episode and -740 for the best of 64; one evaluation earlier (6,144 steps) every seed is still
+# between -850 and -1,120, so no shorter run clears a bar above random. It is a slow test
+# (about 6 minutes on 2 CPU cores at the suite's -O0: 3 seeds of 8 updates of batch 256 per
+# vectorised step).
+DEFAULT_RUN_STEPS = 8192
+DEFAULT_RUN_RETURN = -600.0
+
+
+def test_the_default_run_learns_pendulum_on_most_seeds():
+    """The default config, shortened to DEFAULT_RUN_STEPS and run for seeds 0-2: the median of the
+    final returns beats DEFAULT_RUN_RETURN, which no random policy's episode reaches."""
+    random_returns = random_policy_returns()
+    assert random_returns.max() < DEFAULT_RUN_RETURN, random_returns.max()  # the bar means something
+    cfg = build_config({"total_steps": DEFAULT_RUN_STEPS, "num_seeds": 3, "tensorboard": False})
+    assert cfg == dataclasses.replace(build_config([]), total_steps=DEFAULT_RUN_STEPS, num_seeds=3, tensorboard=False)
+    result = train(cfg, write=False, progress=False)
+    assert median_final_return(result) > DEFAULT_RUN_RETURN, [[round(x) for x in r["eval_return"]] for r in result.rows]
 
 
 def test_each_jitted_function_is_traced_once_over_a_multi_epoch_run(learned):
-    assert len(learned.rows) == 4
+    assert len(learned.rows) == 5
     assert learned.trainer.trace_counts == {"run_epoch": 1, "evaluate": 1}
 
 
@@ -58,7 +82,7 @@ def test_rows_carry_the_documented_metrics(learned):
     for key in ("env_steps", "wall_s", "eval_return", "eval_return_mean", "critic_loss", "actor_loss", "gate",
                 "lam", "k", "value_bias", "env_steps_per_s"):
         assert key in row, key
-    assert row["env_steps"] == 8000 and len(row["eval_return"]) == 1
+    assert row["env_steps"] == 10000 and len(row["eval_return"]) == 3
     assert 0.0 < row["k"] < 1.0 and 0.0 < row["gate"] < 1.0 and 0.0 < row["lam"] < 1.0
     # pendulum episodes (200 steps) are shorter than the horizon γ^h < 1e-2 (h = 459): no exact G_t
     assert row["value_bias"] == [None] or np.isnan(row["value_bias"][0])
