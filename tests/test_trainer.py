@@ -2,18 +2,22 @@
 
 import dataclasses
 import json
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import yaml
 from conftest import LEARN, LEARNED_RETURN, TINY, median_final_return
 
 from apaa_jax import envs as envs_module
 from apaa_jax import replay
 from apaa_jax.agents import get_agent
 from apaa_jax.agents.common import observe
-from apaa_jax.config import ConfigError, build_config
+from apaa_jax.config import ConfigError, build_config, config_from_dict
 from apaa_jax.envs import Pendulum, VectorEnv
 from apaa_jax.loop import NonFiniteError, train
 from apaa_jax.trainer import Trainer, check_memory
@@ -54,22 +58,30 @@ def test_apaa_learns_pendulum_beyond_any_random_policy(learned):
 # 8,192 env steps (6,144 of them learning), seeds 0-2 vmapped: the median of their final returns
 # ends near -280 (every seed between -200 and -440), against about -1,200 for a typical random
 # episode and -740 for the best of 64; one evaluation earlier (6,144 steps) every seed is still
-# between -850 and -1,120, so no shorter run clears a bar above random. It is a slow test
-# (about 6 minutes on 2 CPU cores at the suite's -O0: 3 seeds of 8 updates of batch 256 per
-# vectorised step).
+# between -850 and -1,120, so no shorter run clears a bar above random. It runs as the user runs it,
+# through the CLI in a process of its own at XLA's default optimisation level (the suite's -O0 makes
+# this run-time-bound test about 2.5x slower).
 DEFAULT_RUN_STEPS = 8192
 DEFAULT_RUN_RETURN = -600.0
 
 
-def test_the_default_run_learns_pendulum_on_most_seeds():
-    """The default config, shortened to DEFAULT_RUN_STEPS and run for seeds 0-2: the median of the
+def test_the_default_run_learns_pendulum_on_most_seeds(tmp_path):
+    """The default command, shortened to DEFAULT_RUN_STEPS and run for seeds 0-2: the median of the
     final returns beats DEFAULT_RUN_RETURN, which no random policy's episode reaches."""
     random_returns = random_policy_returns()
     assert random_returns.max() < DEFAULT_RUN_RETURN, random_returns.max()  # the bar means something
-    cfg = build_config({"total_steps": DEFAULT_RUN_STEPS, "num_seeds": 3, "tensorboard": False})
-    assert cfg == dataclasses.replace(build_config([]), total_steps=DEFAULT_RUN_STEPS, num_seeds=3, tensorboard=False)
-    result = train(cfg, write=False, progress=False)
-    assert median_final_return(result) > DEFAULT_RUN_RETURN, [[round(x) for x in r["eval_return"]] for r in result.rows]
+    run_dir = tmp_path / "run"
+    changed = dict(total_steps=DEFAULT_RUN_STEPS, num_seeds=3, tensorboard=False, checkpoint_every=0)
+    env = dict(os.environ, XLA_FLAGS=os.environ.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0", ""))
+    done = subprocess.run([sys.executable, "-m", "apaa_jax.train", *(f"{k}={v}" for k, v in changed.items()),
+                           f"run_dir={run_dir}"], env=env, capture_output=True, text=True, timeout=1800)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.startswith("done: 8,192 env steps per seed (3 seeds)"), done.stdout
+    saved = config_from_dict(yaml.safe_load((run_dir / "config.yaml").read_text()))
+    assert saved == dataclasses.replace(build_config([]), run_dir=str(run_dir), **changed)  # the default, but these
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    final = rows[-1]["eval_return"]
+    assert np.median(final) > DEFAULT_RUN_RETURN, [[round(x) for x in r["eval_return"]] for r in rows]
 
 
 def test_each_jitted_function_is_traced_once_over_a_multi_epoch_run(learned):
