@@ -30,7 +30,7 @@ from apaa_jax.distributed import barrier, is_primary
 from apaa_jax.envs import MJX_ENV_NAMES
 from apaa_jax.logger import MetricsLogger, ProcessLog, ProgressLine, hms
 from apaa_jax.sharding import local_seeds
-from apaa_jax.trainer import Trainer, TrainerState, check_memory, check_run_memory
+from apaa_jax.trainer import Trainer, TrainerState, check_run_memory
 
 __all__ = ["train", "train_cohort", "runs_in_dirs", "TrainResult", "NonFiniteError", "prepare_run_dir", "check_run_dir",
            "default_run_dir", "run_summary", "cpu_budget_note", "CPU_BUDGET_STEPS"]
@@ -521,7 +521,6 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
     """
     launched = time.perf_counter()
     trainer = Trainer(cfg)
-    check_memory(cfg, trainer.env.obs_size, trainer.env.action_size, num_devices=trainer.num_devices)
     check_run_memory(trainer)
     run = _Run(cfg, trainer, run_dir=run_dir, write=write, start=launched)
     note = cpu_budget_note(cfg, first_epoch=run.first_epoch) if progress and is_primary() else None
@@ -563,7 +562,6 @@ def train_cohort(cfgs: Sequence[TrainConfig], *, run_dirs: Sequence[Path | str |
     launched = time.perf_counter()
     cohort = Cohort(cfgs)
     for cfg, member in zip(cfgs, cohort.members):  # each its share of the device
-        check_memory(cfg, cohort.env.obs_size, cohort.env.action_size, fraction=0.8 / len(cfgs))
         check_run_memory(member, fraction=0.8 / len(cfgs))
     runs = [_Run(cfg, member, run_dir=d, write=write, start=launched)
             for cfg, member, d in zip(cfgs, cohort.members, run_dirs)]

@@ -28,7 +28,7 @@ from apaa_jax.agents.common import observe, record_observations
 from apaa_jax.config import ConfigError, TrainConfig
 from apaa_jax.envs import EnvState, VectorEnv, make_env, _strong
 
-__all__ = ["TrainerState", "Trainer", "check_memory", "check_run_memory", "run_memory", "seed_keys"]
+__all__ = ["TrainerState", "Trainer", "check_run_memory", "run_memory", "seed_keys"]
 
 
 @struct.dataclass
@@ -55,23 +55,6 @@ def _device_memory_bytes() -> int | None:
         return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (ValueError, OSError):
         return None
-
-
-def check_memory(cfg: TrainConfig, obs_size: int, action_size: int, fraction: float = 0.8,
-                 num_devices: int = 1) -> int:
-    """Bytes the replay buffers need per device (the seeds split over ``num_devices``); raise
-    ConfigError if they exceed ``fraction`` of one device."""
-    seeds = cfg.num_seeds // num_devices
-    need = seeds * replay.buffer_bytes(cfg.buffer_size, obs_size, action_size)
-    have = _device_memory_bytes()
-    if have is not None and need > fraction * have:
-        raise ConfigError(
-            f"buffer_size: replay buffers need {need / 2**30:.1f} GiB per device "
-            f"({seeds} seeds x {cfg.buffer_size:,} transitions x "
-            f"{replay.transition_bytes(obs_size, action_size)} B) but a device has {have / 2**30:.1f} GiB; "
-            f"lower buffer_size or num_seeds, or spread the seeds over more devices "
-            f"(num_envs={cfg.num_envs} fills them faster)")
-    return need
 
 
 # Copies of the env states an epoch holds at once: the carried one, the step's new one and what it
@@ -120,7 +103,16 @@ def check_run_memory(trainer: "Trainer", fraction: float = 0.8) -> int:
     if have is None or need <= fraction * have:
         return need
     key = max(parts, key=parts.get)
-    value = trainer.cfg.agent.hidden_sizes if key == "agent.hidden_sizes" else getattr(trainer.cfg, key)
+    cfg = trainer.cfg
+    if key == "buffer_size":  # the usual case: its own knobs, seeds and transitions, named
+        seeds = -(-cfg.num_seeds // trainer.num_devices)
+        size = replay.transition_bytes(trainer.env.obs_size, trainer.env.action_size)
+        raise ConfigError(
+            f"buffer_size: replay buffers need {parts[key] / 2**30:.1f} GiB per device ({seeds} seeds x "
+            f"{cfg.buffer_size:,} transitions x {size} B; the run {need / 2**30:.1f} GiB in all) but a device has "
+            f"{have / 2**30:.1f} GiB; lower buffer_size or num_seeds, or spread the seeds over more devices "
+            f"(num_envs={cfg.num_envs} fills them faster)")
+    value = cfg.agent.hidden_sizes if key == "agent.hidden_sizes" else getattr(cfg, key)
     room = fraction * have - (need - parts[key])
     allowed = (f"at most about {int(value * room / parts[key]):,}" if room > 0 and not isinstance(value, tuple)
                else "smaller")

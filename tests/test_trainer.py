@@ -20,7 +20,7 @@ from apaa_jax.agents.common import observe
 from apaa_jax.config import ConfigError, build_config, config_from_dict
 from apaa_jax.envs import Pendulum, VectorEnv
 from apaa_jax.loop import NonFiniteError, train
-from apaa_jax.trainer import Trainer, check_memory
+from apaa_jax.trainer import Trainer, check_run_memory, run_memory
 
 
 @pytest.fixture(scope="module")
@@ -205,9 +205,11 @@ def test_non_finite_loss_stops_with_the_step_and_keeps_the_log(nan_env, tmp_path
 
 def test_buffers_that_cannot_fit_are_refused_naming_the_knobs():
     cfg = build_config(dict(TINY, buffer_size=10**9, num_seeds=64))
-    with pytest.raises(ConfigError, match="buffer_size.*num_seeds"):
-        check_memory(cfg, 244, 17)
-    assert check_memory(build_config(TINY), 3, 1) == 5000 * (3 * 2 + 1 + 3) * 4
+    with pytest.raises(ConfigError, match="buffer_size: replay buffers need .* lower buffer_size or num_seeds"):
+        check_run_memory(Trainer(cfg))
+    # a transition of pendulum: obs and next obs (3 floats each), action (1), reward, terminal, truncation
+    buffers = run_memory(Trainer(build_config(TINY)))["buffer_size"]
+    assert 5000 * (3 * 2 + 1 + 3) * 4 <= buffers < 5000 * (3 * 2 + 1 + 3) * 4 + 1024  # and a few counters
 
 
 class CountingPendulum(Pendulum):
