@@ -303,7 +303,8 @@ class _Run:
         self.cfg, self.trainer, self.write, self.start = cfg, trainer, write, start
         self.path, self.rows, self.first_epoch, self.state, self.resumed = None, [], 0, None, None
         self.lock = None
-        if write:  # a live writer's directory is refused first, naming its pid
+        if write and is_primary():  # a live writer's directory is refused first, naming its pid (process 0
+            # holds the lock for all processes of a run, so the others must not see it as another writer's)
             runlock.check_unlocked(cfg.resume or cfg.run_dir, "resume" if cfg.resume else "run_dir")
         if cfg.resume:
             self.resumed = checkpoint.resume(cfg, trainer)  # refuses before anything is written
