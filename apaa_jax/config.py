@@ -68,7 +68,8 @@ class AgentConfig:
     critic_lr: float = _field(3e-4, "LR_c, Adam learning rate of the critics", low=0.0, low_open=True)
     discount: float = _field(0.99, "γ, the discount factor", low=0.0, high=1.0)
     tau_critic: float = _field(0.005, "τ_c, Polyak rate of the target critics (Eq. 15)", low=0.0, high=1.0, low_open=True)
-    tau_actor: float = _field(1.0, "τ_a, Polyak rate of the target actor; 1 = the target actor is the actor (paper)",
+    tau_actor: float = _field(1.0, "τ_a, Polyak rate of the target actor; 1 = the target actor is the actor (paper's "
+                                   "Table 1); DDPG and TD3 default to 0.005 (their canonical target actor)",
                               low=0.0, high=1.0, low_open=True)
     alpha: float = _field(0.1, "α, the fixed temperature (APAA, SAC, BRAC; SAC-t's initial value)", low=0.0)
     beta: float = _field(0.9995, "β, rise rate of the asymptotic variable k_t = 1 − β^t", low=0.0, high=1.0,
@@ -357,22 +358,33 @@ def _load_preset(name: str) -> dict[str, Any]:
     return data
 
 
+def _algorithm_defaults(algo: str) -> dict[str, Any]:
+    """The algorithm's own config values (``apaa_jax.agents.algorithm_defaults``); {} for an unknown
+    name, which ``validate`` then refuses with the list of algorithms."""
+    from apaa_jax.agents import ALGORITHMS, algorithm_defaults  # local import: the registry imports this module
+
+    return algorithm_defaults(algo) if algo in ALGORITHMS else {}
+
+
 def build_config(overrides: Mapping[str, Any] | Sequence[str] = ()) -> TrainConfig:
-    """Defaults < preset < the preset's section for the algorithm < its section for the env < that
-    env section's own section for the algorithm < overrides; validated.
+    """Defaults < the algorithm's own values < preset < the preset's section for the algorithm < its
+    section for the env < that env section's own section for the algorithm < overrides; validated.
 
     The preset is ``DEFAULT_PRESET`` unless the overrides name another; ``preset=none`` (or an
-    empty value) leaves the field values bare, as ``TrainConfig()`` has them.
+    empty value) leaves the field values bare, as ``TrainConfig()`` has them with the algorithm's
+    own values (DDPG's and TD3's target actor, ``apaa_jax.agents.algorithm_defaults``) over them.
 
     ``overrides`` is a mapping of dotted keys or a list of ``key=value`` strings.
     """
     flat = _flatten(overrides) if isinstance(overrides, Mapping) else parse_overrides(overrides)
     cfg = TrainConfig()
+    algo = str(flat.get("algo", cfg.algo))
+    cfg = _apply(cfg, _flatten(_algorithm_defaults(algo)))
     preset = str(flat.get("preset", DEFAULT_PRESET) or NO_PRESET)
     if preset != NO_PRESET:
         data = _load_preset(preset)
         cfg = _apply(cfg, _flatten(data.get("defaults") or {}))
-        algo, env = str(flat.get("algo", cfg.algo)), str(flat.get("env", cfg.env))
+        env = str(flat.get("env", cfg.env))
         env_section = dict((data.get("envs") or {}).get(env) or {})
         env_algos = env_section.pop("algos", None) or {}
         for section in ((data.get("algos") or {}).get(algo), env_section, env_algos.get(algo)):
@@ -443,7 +455,8 @@ def _key_rows() -> list[tuple[str, str, str, str, str]]:
     """(key, type, bare value, the default preset's value, doc) for every key, in field order.
 
     The default preset's value is what its ``defaults`` set, followed by ``per task`` / ``per
-    algorithm`` where its ``envs`` / ``algos`` sections set the key too; empty where it leaves the key bare.
+    algorithm`` where its ``envs`` / ``algos`` sections (or an algorithm's own values) set the key
+    too; empty where it leaves the key bare.
     """
     data = _load_preset(DEFAULT_PRESET)
     in_defaults = _flatten(data.get("defaults") or {})
@@ -453,6 +466,9 @@ def _key_rows() -> list[tuple[str, str, str, str, str]]:
     per_algo = {k for section in (data.get("algos") or {}).values() for k in _flatten(section or {})}
     per_algo |= {k for section in envs.values() for algo in ((section or {}).get("algos") or {}).values()
                  for k in _flatten(algo or {})}
+    from apaa_jax.agents import ALGORITHMS, algorithm_defaults  # local import: the registry imports this module
+
+    per_algo |= {k for algo in ALGORITHMS for k in _flatten(algorithm_defaults(algo))}
     rows = []
     bare = TrainConfig()
     for key, f, owner in _leaf_fields(TrainConfig):

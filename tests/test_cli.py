@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import jax
 import pytest
 
 from apaa_jax.config import ConfigError, TrainConfig, _leaf_fields, build_config
@@ -87,6 +88,22 @@ def test_overrides_presets_and_nested_keys_resolve_in_order():
     assert cfg.agent.hidden_sizes == (256, 256) and cfg.agent.beta == 0.9995  # Table 1
     assert build_config(["preset=paper", "env=pendulum"]).total_steps == 20000  # the preset's env section
     assert build_config(["agent.hidden_sizes=64,64"]).agent.hidden_sizes == (64, 64)
+
+
+def test_ddpg_and_td3_have_a_target_actor_unless_the_paper_reading_is_asked_for():
+    """The algorithm's own values sit over the bare fields and under every preset: DDPG and TD3 get their
+    canonical τ_a = 0.005 target actor with any preset but ``paper`` (Table 1's τ_a = 1), and an override wins."""
+    from apaa_jax.agents import get_agent
+    from apaa_jax.agents.common import target_actor
+
+    for algo in ("ddpg", "td3"):
+        assert [build_config([f"algo={algo}", f"preset={p}"]).agent.tau_actor for p in ("fast", "none", "paper")] == [
+            0.005, 0.005, 1.0]
+        assert build_config([f"algo={algo}", "agent.tau_actor=1"]).agent.tau_actor == 1.0
+        cfg = build_config([f"algo={algo}", "preset=none", "agent.hidden_sizes=8"]).agent
+        state = get_agent(algo).init(jax.random.PRNGKey(0), 3, 1, cfg)
+        assert jax.tree.leaves(state.target_actor_params) and target_actor(state) is state.target_actor_params
+    assert {build_config([f"algo={algo}"]).agent.tau_actor for algo in ("apaa", "sac", "sac_t", "brac")} == {1.0}
 
 
 def test_a_presets_algorithm_section_applies_to_that_algorithm_only(tmp_path, monkeypatch):

@@ -1,6 +1,9 @@
 """The learners, each one module with ``init``, ``act``, ``update`` and ``q_value``.
 
-The training loop looks an algorithm up here by name and never asks which one it runs.
+The training loop looks an algorithm up here by name and never asks which one it runs. A module
+may also hold ``CONFIG_DEFAULTS``, a nested mapping of config keys: the algorithm's own values,
+applied over the bare field values and under any preset (``apaa_jax.config.build_config``), e.g.
+DDPG's and TD3's target actor.
 """
 
 from __future__ import annotations
@@ -10,7 +13,7 @@ import types
 from apaa_jax.agents import apaa, brac, ddpg, sac, sac_t, td3
 from apaa_jax.agents.common import AgentState
 
-__all__ = ["ALGORITHMS", "get_agent", "AgentState"]
+__all__ = ["ALGORITHMS", "get_agent", "algorithm_defaults", "AgentState"]
 
 _REGISTRY: dict[str, types.ModuleType] = {
     "apaa": apaa,
@@ -29,3 +32,8 @@ def get_agent(name: str) -> types.ModuleType:
         return _REGISTRY[name]
     except KeyError:
         raise ValueError(f"algo: unknown algorithm {name!r}; allowed: {', '.join(ALGORITHMS)}") from None
+
+
+def algorithm_defaults(name: str) -> dict:
+    """The config values algorithm ``name`` sets for itself (its module's ``CONFIG_DEFAULTS``; {} for none)."""
+    return dict(getattr(get_agent(name), "CONFIG_DEFAULTS", {}))

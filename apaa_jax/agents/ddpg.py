@@ -39,7 +39,12 @@ from apaa_jax.networks import Critic, DeterministicPolicy, TwinCritic
 from apaa_jax.types import Transition
 
 __all__ = ["init", "act", "update", "q_value", "DeterministicVariant", "DDPG", "family_init", "family_update",
-           "family_q_value"]
+           "family_q_value", "CONFIG_DEFAULTS"]
+
+# The canonical reading (Lillicrap et al.; Fujimoto et al.'s DDPG and TD3): a target actor μ' Polyak-averaged
+# at τ = 0.005, as the target critics are. ``agent.tau_actor=1`` is the APAA paper's Table 1 reading (τ_a = 1
+# for all algorithms: no target actor), which the ``paper`` preset keeps.
+CONFIG_DEFAULTS = {"agent": {"tau_actor": 0.005}}
 
 
 @dataclasses.dataclass(frozen=True)

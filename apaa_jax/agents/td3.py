@@ -17,9 +17,10 @@ from apaa_jax.agents.common import AgentState
 from apaa_jax.config import AgentConfig
 from apaa_jax.types import Transition
 
-__all__ = ["init", "act", "update", "q_value", "TD3"]
+__all__ = ["init", "act", "update", "q_value", "TD3", "CONFIG_DEFAULTS"]
 
 TD3 = ddpg.DeterministicVariant(twin=True, smooth_target=True, delay=True)
+CONFIG_DEFAULTS = ddpg.CONFIG_DEFAULTS  # Fujimoto et al.'s target actor, τ = 0.005, moved every policy_delay-th iteration
 
 act = ddpg.act
 

@@ -24,6 +24,12 @@ algos:
   sac_t:
     agent:
       alpha: 1.0
+  ddpg:  # a deterministic actor explores only by its noise
+    agent:
+      exploration_noise_std: 0.2
+  td3:
+    agent:
+      exploration_noise_std: 0.2
 envs:
   ant:
     total_steps: 3145728

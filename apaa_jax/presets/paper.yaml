@@ -1,9 +1,8 @@
 description: >
-  The paper protocol (APAA paper, Table 1; docs/algorithm.md#the-paper-protocol): one env per
-  seed, one gradient iteration of batch 256 per env step, 1M-transition replay, 1M env steps,
-  evaluation every 500 env steps with 10 rollouts, 10 seeds, 10,000 uniform warm-up steps (the
-  project's choice). Hopper, walker2d and halfcheetah cap MJX's line search at 4 iterations
-  (ls_iterations: the same physics, a cheaper step). See docs/presets.md.
+  The paper protocol (APAA paper, Table 1; docs/algorithm.md#the-paper-protocol): one env per seed, one
+  iteration of batch 256 per env step, 1M replay and env steps, evaluation every 500 env steps (10
+  rollouts), 10 seeds, 10,000 uniform warm-up steps (the project's choice), Table 1's τ_a = 1 for DDPG and
+  TD3 too. Hopper, walker2d, halfcheetah cap MJX's line search at 4 (same physics, cheaper). docs/presets.md.
 defaults:
   num_seeds: 10
   num_envs: 1
@@ -14,6 +13,13 @@ defaults:
   buffer_size: 1000000
   eval_every: 500
   eval_episodes: 10
+algos:  # Table 1's τ_a = 1 for all algorithms, over DDPG's and TD3's canonical target actor
+  ddpg:
+    agent:
+      tau_actor: 1.0
+  td3:
+    agent:
+      tau_actor: 1.0
 envs:
   hopper:
     ls_iterations: 4
