@@ -39,6 +39,10 @@ Parts (run all by default, in one process, same card):
            ``--overlap-stream`` with the env step also on a second GPU stream (``compute_on``,
            ``gpu_stream:1``), which is what would let the two run at once: up to the shorter
            of collection and learning per step. In jax 0.11.2 XLA aborts compiling that loop.
+  regime   the fast settings as ``--set`` changes them (a loop shape, e.g. the throughput preset's), for
+           each of ``--fast-algos`` at each of ``--seed-counts`` seeds in one program: steady env steps/s
+           per seed and in total, ms per vectorised step and of its collection alone, the update's
+           share of the step, device memory.
   trace    a fresh subprocess: the host-side seconds of a launch that no compile cache removes
            (build the task and the trainer, trace and lower init, an epoch and an evaluation;
            nothing compiled), fast settings. Runs on a CPU as on a GPU.
@@ -341,6 +345,24 @@ def part_profile(env: str, iterations: int, algo: str = "apaa", hlo_dir: str = "
                 eval_s=eval_s, eval_episodes=cfg.eval_episodes, env_steps_per_s=cfg.steps_per_epoch / step_s)
 
 
+def part_regime(env: str, iterations: int, algo: str, seeds: int) -> dict:
+    """One loop shape (the fast settings under ``--set``, e.g. ``--set preset=throughput num_envs=1024 ...``)
+    at ``seeds`` seeds in one program: steady env steps/s per seed and in total while learning, the
+    milliseconds of a vectorised step and of its collection alone (act, env step, store: the same
+    program with learning never starting), the update's share of the step (1 − collection / step), and
+    device memory in use."""
+    cfg = dataclasses.replace(fast_config(env, iterations, warmup=128), algo=algo, num_seeds=seeds)
+    learning = time_epochs(cfg)
+    collect = time_epochs(dataclasses.replace(cfg, warmup_steps=10**9), require_learning=False)
+    ms = 1e3 / cfg.iterations_per_epoch
+    row = dict(part="regime", env=env, algo=algo, set=FAST_SET, num_seeds=seeds, num_envs=cfg.num_envs,
+               updates_per_step=cfg.updates_per_step, batch_size=cfg.batch_size, **learning,
+               step_ms=learning["epoch_s"] * ms, collect_ms=collect["epoch_s"] * ms,
+               update_share=1.0 - collect["epoch_s"] / learning["epoch_s"], **_memory_gib())
+    gc.collect()
+    return row
+
+
 def _memory_gib() -> dict:
     stats = jax.devices()[0].memory_stats() or {}
     return {k + "_gib": round(stats[k] / 2**30, 2) for k in ("bytes_in_use", "peak_bytes_in_use") if k in stats}
@@ -547,16 +569,18 @@ def main():
                                             args.overlap_stream),
             "cohort": lambda: part_cohort(args.env, args.paper_iterations, args.cohort_algos),
             "trace": lambda: [part_trace(args.env)],
-            "seeds": lambda: (part_seeds(args.env, args.seeds_iterations, n, args.devices) for n in args.seed_counts)}
+            "seeds": lambda: (part_seeds(args.env, args.seeds_iterations, n, args.devices) for n in args.seed_counts),
+            "regime": lambda: (part_regime(args.env, args.fast_iterations, a, n) for a in args.fast_algos
+                               for n in args.seed_counts)}
     for part in [p for p in args.parts if p not in ("startup", "compile")]:
         if part not in jobs:
             raise SystemExit(f"--parts: unknown part {part!r}; allowed: startup, compile, {', '.join(jobs)}")
         for row in jobs[part]():
             rows.append(row)
             print(json.dumps(row), flush=True)
-    if args.out:
-        with open(args.out, "w") as fh:
-            json.dump(dict(device=jax.devices()[0].device_kind, jax=jax.__version__, rows=rows), fh, indent=1)
+            if args.out:  # after every row, so a call cut off at its limit keeps what it measured
+                with open(args.out, "w") as fh:
+                    json.dump(dict(device=jax.devices()[0].device_kind, jax=jax.__version__, rows=rows), fh, indent=1)
 
 
 if __name__ == "__main__":

@@ -1,10 +1,11 @@
-"""Wall-clock to reach evaluation returns: APAA, SAC and SAC-t with the ``fast`` preset beside Brax's SAC and PPO.
+"""Wall-clock to reach evaluation returns: our algorithms with a preset (``--preset``) beside Brax's SAC and PPO.
 
 Each run is a fresh subprocess given ``--budget-s`` seconds from its launch (imports, env
 build and compiles included); every evaluation is recorded as (wall seconds, env steps,
 return; for ours also the metrics row's learner figures: value bias, Γ, Λ, losses, α), and
 the table gives, per threshold, the first wall time at which the evaluation return reached it.
-Ours run through ``apaa_jax.loop.train(..., time_limit_s=)`` (``preset=fast``, one seed);
+Ours run through ``apaa_jax.loop.train(..., time_limit_s=)`` (``--preset``, by default the library's
+default, one seed);
 Brax's through its own ``train`` functions with the settings of its notebooks (SAC:
 ``experiments/peer_brax_sac.py``'s; PPO: the humanoid settings of Brax's training notebook),
 stopped from their progress callback once the budget is spent: that callback comes only at an
@@ -12,11 +13,11 @@ evaluation, so a Brax run ends at its first evaluation past the budget, which ca
 ``--grace-s`` bounds that: a run still going ``--grace-s`` seconds past its budget is killed, and
 its row keeps the evaluations it had printed, marked ``cut_off`` (every run then takes at most
 budget + grace, so a call of N runs can be planned to fit a time limit). Brax's env gets the same MJX
-line-search cap as ours (``ls_iterations`` of the fast preset, or of ``--set``), so every run
+line-search cap as ours (``ls_iterations`` of our runs' preset, or of ``--set``), so every run
 steps the same physics at the same cost.
 
-    python experiments/time_to_return.py --envs humanoid --runs apaa sac brax_sac brax_ppo \
-        --budget-s 600 --thresholds 1000 4000 8000 --out ttr.json
+    python experiments/time_to_return.py --envs humanoid --runs apaa sac_t td3 brax_sac \
+        --preset throughput --budget-s 600 --thresholds 1000 4000 8000 --out ttr.json
 
 The JSON holds every run's points, the card and the package versions (read in the runs' own
 processes, so that this parent never takes the GPU); ``--plot ttr.json`` draws it as
@@ -39,7 +40,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).parent
-OURS = ("apaa", "sac", "sac_t")  # trained by apaa_jax with preset=fast
+OURS = ("apaa", "sac", "sac_t", "td3", "ddpg")  # trained by apaa_jax with --preset
 RUNS = (*OURS, "brax_sac", "brax_ppo")
 
 
@@ -47,12 +48,13 @@ class _OutOfTime(Exception):
     pass
 
 
-def fast_config(env: str, overrides: list[str], algo: str = "apaa"):
-    """Our runs' config: the ``fast`` preset on ``env`` with ``--set``'s overrides, unbounded in steps
-    (the budget stops it); Brax's runs read their line-search cap from it too."""
-    from apaa_jax.config import build_config
+def our_config(env: str, overrides: list[str], algo: str = "apaa", preset: str = ""):
+    """Our runs' config: ``preset`` (default: the library's) on ``env`` with ``--set``'s overrides,
+    unbounded in steps (the budget stops it); Brax's runs read their line-search cap from it too."""
+    from apaa_jax.config import DEFAULT_PRESET, build_config
 
-    return build_config(["preset=fast", f"env={env}", f"algo={algo}", "total_steps=100000000", *overrides])
+    return build_config([f"preset={preset or DEFAULT_PRESET}", f"env={env}", f"algo={algo}",
+                         "total_steps=1000000000", *overrides])
 
 
 def our_point(row: dict, wall_s: float) -> dict:
@@ -65,10 +67,10 @@ def our_point(row: dict, wall_s: float) -> dict:
     return dict(wall_s=wall_s, env_steps=row["env_steps"], eval_return=row["eval_return_mean"], learner=learner)
 
 
-def ours(env: str, algo: str, budget_s: float, launched: float, overrides: list[str]) -> list[dict]:
+def ours(env: str, algo: str, budget_s: float, launched: float, overrides: list[str], preset: str = "") -> list[dict]:
     from apaa_jax.loop import train
 
-    cfg = fast_config(env, overrides, algo)
+    cfg = our_config(env, overrides, algo, preset)
     points = []
 
     def record(row):
@@ -92,7 +94,7 @@ def brax_num_evals(eval_every: int) -> int:
 
 
 def brax(env: str, which: str, budget_s: float, launched: float, overrides: list[str],
-         eval_every: int = 500_000) -> list[dict]:
+         eval_every: int = 500_000, preset: str = "") -> list[dict]:
     sys.path.insert(0, str(HERE))
     import peer_brax_sac  # noqa: F401  (aliases jax.device_put_replicated for Brax on jax >= 0.11)
     from brax import envs
@@ -109,7 +111,7 @@ def brax(env: str, which: str, budget_s: float, launched: float, overrides: list
             raise _OutOfTime
 
     environment = envs.get_environment(env, backend="mjx")
-    ls_iterations = fast_config(env, overrides).ls_iterations
+    ls_iterations = our_config(env, overrides, preset=preset).ls_iterations
     if ls_iterations:
         set_ls_iterations(environment, ls_iterations)
     try:
@@ -139,9 +141,9 @@ def child(args) -> None:
     # First, so that a run killed at its deadline still names its card and versions.
     print("INFO " + json.dumps(dict(device=jax.devices()[0].device_kind, versions=package_versions())), flush=True)
     if args.child in OURS:
-        points = ours(args.envs[0], args.child, args.budget_s, launched, args.set)
+        points = ours(args.envs[0], args.child, args.budget_s, launched, args.set, args.preset)
     else:
-        points = brax(args.envs[0], args.child, args.budget_s, launched, args.set, args.brax_eval_every)
+        points = brax(args.envs[0], args.child, args.budget_s, launched, args.set, args.brax_eval_every, args.preset)
     # The parent keeps the points from the lines printed as they came; this line only says the run ended.
     print("RESULT " + json.dumps(dict(evaluations=len(points))), flush=True)
 
@@ -214,12 +216,16 @@ def set_overrides(command: list[str]) -> list[str]:
     return list(itertools.takewhile(lambda arg: not arg.startswith("--"), rest))
 
 
-def run_variant(run: str, overrides: list[str]) -> str:
-    """The ``--set`` overrides that reached ``run``: all of them for ours; for Brax's, only the
-    line-search cap (``ls_iterations``, the one key ``brax`` reads)."""
+def run_variant(run: str, overrides: list[str], preset: str | None = None) -> str:
+    """What set ``run`` apart: for ours its preset where it is not the library's default (``preset=NAME``,
+    from the row; rows written before runs named one ran ``fast``) and every ``--set`` override; for Brax's
+    only the line-search cap (``ls_iterations``, the one key ``brax`` reads)."""
+    from apaa_jax.config import DEFAULT_PRESET
+
     if run.startswith("brax"):
-        overrides = [o for o in overrides if o.split("=", 1)[0] == "ls_iterations"]
-    return " ".join(overrides)
+        return " ".join(o for o in overrides if o.split("=", 1)[0] == "ls_iterations")
+    named = [] if (preset or "fast") == DEFAULT_PRESET else [f"preset={preset or 'fast'}"]
+    return " ".join(named + list(overrides))
 
 
 def plot_results(paths: list[Path], envs: list[str] | None) -> list[dict]:
@@ -235,7 +241,7 @@ def plot_results(paths: list[Path], envs: list[str] | None) -> list[dict]:
         for row in data["results"]:
             if envs is not None and row["env"] not in envs:
                 continue
-            variant = run_variant(row["run"], overrides)
+            variant = run_variant(row["run"], overrides, row.get("preset"))
             key = (row["env"], row["run"], variant)
             if key in seen:
                 name = " ".join(filter(None, key))
@@ -265,6 +271,8 @@ def main():
     parser.add_argument("--runs", nargs="+", default=list(RUNS), choices=RUNS)
     parser.add_argument("--budget-s", type=float, default=600.0)
     parser.add_argument("--thresholds", type=float, nargs="+", default=[1000, 4000, 8000])
+    parser.add_argument("--preset", default="", help="our runs' preset (default: the library's default, "
+                                                     "apaa_jax.config.DEFAULT_PRESET)")
     parser.add_argument("--set", nargs="*", default=[], help="extra key=value overrides for our runs")
     parser.add_argument("--brax-eval-every", type=int, default=500_000, metavar="STEPS",
                         help="env steps between Brax's evaluations (default 500,000: its notebooks' 200 over 100M); "
@@ -286,12 +294,15 @@ def main():
         print(f"wrote {plot([Path(p) for p in args.plot], args.thresholds, args.envs, Path(args.png) if args.png else None)}")
         return
     args.envs = args.envs or ["humanoid"]
+    from apaa_jax.config import DEFAULT_PRESET  # the parent never imports jax's GPU side: config is plain Python
+
+    preset = args.preset or DEFAULT_PRESET
     results = []
     for env in args.envs:
         for run in args.runs:
             cmd = [sys.executable, __file__, "--child", run, "--envs", env, "--budget-s", str(args.budget_s),
                    "--launched", str(time.time()), "--brax-eval-every", str(args.brax_eval_every),
-                   "--set", *args.set]
+                   "--preset", preset, "--set", *args.set]
             deadline = args.budget_s + args.grace_s if args.grace_s >= 0 else None
             child_run = _run_child(cmd, f"{env} {run}", deadline)
             if not (child_run.finished and child_run.returncode == 0) and not (child_run.cut_off and child_run.points):
@@ -299,7 +310,8 @@ def main():
                 continue
             points = child_run.points
             best = max((p["eval_return"] for p in points if p["eval_return"] == p["eval_return"]), default=None)
-            row = dict(env=env, run=run, budget_s=args.budget_s, best_return=best,
+            row = dict(env=env, run=run, preset=None if run.startswith("brax") else preset, budget_s=args.budget_s,
+                       best_return=best,
                        time_to={str(t): first_time(points, t) for t in args.thresholds},
                        device=child_run.info.get("device"), versions=child_run.info.get("versions"), points=points)
             if child_run.cut_off:

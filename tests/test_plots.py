@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from apaa_jax import results, stats
-from apaa_jax.config import build_config, config_to_dict
+from apaa_jax.config import DEFAULT_PRESET, build_config, config_to_dict
 
 from conftest import TINY
 
@@ -333,6 +333,11 @@ def test_time_to_return_plot_joins_runs_of_one_task_from_several_calls_and_refus
 
     # A call with --set is another measurement: its runs are a variant, its Brax runs only by the one key they read.
     assert time_to_return.run_variant("brax_sac", ["start_pool=8", "ls_iterations=2"]) == "ls_iterations=2"
+    # Our runs of another preset than the default are a variant too; rows that name none ran the fast preset.
+    other = "throughput" if DEFAULT_PRESET == "fast" else "fast"
+    assert time_to_return.run_variant("td3", ["n_step=1"], other) == f"preset={other} n_step=1"
+    assert time_to_return.run_variant("td3", [], DEFAULT_PRESET) == ""
+    assert time_to_return.run_variant("td3", [], None) == ("" if DEFAULT_PRESET == "fast" else "preset=fast")
     pooled = tmp_path / "pooled.json"
     pooled.write_text(json.dumps(dict(
         command=["experiments/time_to_return.py", "--runs", "sac", "brax_sac", "--set", "start_pool=8", "n_step=1",
