@@ -104,21 +104,46 @@ def test_fast_preset_gives_sac_t_brax_target_entropy_minus_half_the_action_size(
         assert (agent.actor_lr, agent.critic_lr, agent.exploration_noise_std) == (6e-4, 6e-4, 0.0), name
 
 
-def test_fast_preset_gives_every_algorithm_of_a_task_the_same_loop_and_critics():
-    """The fast preset's comparison is fair (issue 9): per task, every algorithm gets the same loop
+@pytest.mark.parametrize("preset", ["fast", "throughput"])
+def test_a_gpu_preset_gives_every_algorithm_of_a_task_the_same_loop_and_critics(preset):
+    """The presets' comparisons are fair (issue 9): per task, every algorithm gets the same loop
     shape, n-step returns and critic LayerNorm; only APAA's critic loss (a key no other learner
-    reads) and SAC-t's initial α differ. Ant, halfcheetah and walker2d take LayerNorm and APAA's
-    independent loss, hopper and humanoid neither (docs/presets.md says why)."""
+    reads), SAC-t's initial α and the exploration noise differ: the deterministic actors (DDPG, TD3)
+    explore with N(0, 0.2²) added to μ(s), the stochastic ones by sampling, with no noise added."""
     from apaa_jax.agents import ALGORITHMS
     from apaa_jax.config import build_config
     from apaa_jax.envs import ENV_NAMES
 
     for name in ENV_NAMES:
-        configs = {algo: build_config(["preset=fast", f"env={name}", f"algo={algo}"]) for algo in ALGORITHMS}
+        configs = {algo: build_config([f"preset={preset}", f"env={name}", f"algo={algo}"]) for algo in ALGORITHMS}
         shared = {(c.num_envs, c.updates_per_step, c.batch_size, c.n_step, c.start_pool, c.agent.critic_layer_norm,
                    c.agent.normalize_observations, c.agent.squash) for c in configs.values()}
         assert len(shared) == 1, (name, shared)
         assert {c.agent.critic_loss for a, c in configs.items() if a != "apaa"} == {"joint"}, name
+        assert {a: c.agent.exploration_noise_std for a, c in configs.items() if c.agent.exploration_noise_std} == {
+            "ddpg": 0.2, "td3": 0.2}, name
+
+
+def test_the_throughput_preset_is_the_massively_parallel_regime_on_every_mjx_task():
+    """Thousands of envs, batches of at least 8,192, few updates per vectorised step, critic LayerNorm,
+    observation normalisation and 3-step returns on the five MJX tasks; the pendulum demo stays CPU-sized."""
+    from apaa_jax.config import build_config
+    from apaa_jax.envs import ENV_NAMES
+
+    for name in (n for n in ENV_NAMES if n != "pendulum"):
+        cfg = build_config(["preset=throughput", f"env={name}"])
+        assert cfg.num_envs >= 1024 and cfg.batch_size >= 8192 and cfg.updates_per_step <= 8, name
+        assert cfg.n_step == 3 and cfg.agent.critic_layer_norm and cfg.agent.normalize_observations, name
+        assert cfg.eval_every >= 64 * cfg.num_envs, name  # an evaluation (1,000 sequential steps) per >= 64 steps
+    demo = build_config(["preset=throughput"])
+    assert (demo.env, demo.num_envs, demo.total_steps) == ("pendulum", 16, 20480)
+
+
+def test_the_fast_presets_per_task_critic_options():
+    """Ant, halfcheetah and walker2d take LayerNorm and APAA's independent loss, hopper and humanoid
+    neither (docs/presets.md says why)."""
+    from apaa_jax.config import build_config
+
     for name, with_options in [("ant", True), ("halfcheetah", True), ("walker2d", True),
                                ("hopper", False), ("humanoid", False)]:
         apaa = build_config(["preset=fast", f"env={name}", "algo=apaa"]).agent
