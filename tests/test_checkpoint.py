@@ -418,3 +418,29 @@ def test_a_start_pool_is_saved_and_a_resumed_epoch_equals_the_uninterrupted_one(
     for (path, x), (_, y) in zip(jax.tree_util.tree_flatten_with_path(got)[0],
                                  jax.tree_util.tree_flatten_with_path(want)[0]):
         assert np.array_equal(np.asarray(x), np.asarray(y)), jax.tree_util.keystr(path)
+
+
+@pytest.mark.parametrize("algo", ["td3", "apaa"])
+def test_the_throughput_regimes_options_resume_to_the_uninterrupted_epoch(tmp_path, algo):
+    """The throughput preset's learner state (observation statistics, LayerNorm critics, 3-step returns,
+    several updates per step; TD3's own target actor) saved after an epoch and restored runs the next
+    epoch exactly as the uninterrupted state does."""
+    cfg = build_config(["preset=throughput", f"algo={algo}", "env=pendulum", "agent.hidden_sizes=16,16", "num_envs=8",
+                        "batch_size=64", "updates_per_step=2", "buffer_size=4000", "warmup_steps=64",
+                        "eval_every=160", "eval_episodes=2", "episode_length=40", "n_step=3", "tensorboard=false"])
+    assert (cfg.n_step, cfg.agent.critic_layer_norm, cfg.agent.normalize_observations) == (3, True, True)
+    trainer = Trainer(cfg)
+    state, _ = trainer.run_epoch(trainer.init())
+    saver = Checkpoints(tmp_path, keep=1)
+    try:
+        step = saver.save(trainer, state, epoch=0, rows=1)
+    finally:
+        saver.close()
+    reader = Checkpoints(tmp_path, write=False)
+    try:
+        restored, _ = reader.restore(step, Trainer(cfg))
+    finally:
+        reader.close()
+    want, _ = trainer.run_epoch(state)
+    got, _ = trainer.run_epoch(restored)
+    assert_same_arrays(got, want)
