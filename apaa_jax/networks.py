@@ -1,17 +1,44 @@
 """Flax linen modules of the APAA paper, Appendix E (docs/algorithm.md, 'The networks').
 
 Every network is an MLP of ``hidden_sizes`` (paper: two layers of 256) with ReLU.
+
+Every module takes a ``dtype``, the dtype of its matmuls and activations (``agent.compute_dtype``;
+docs/algorithm.md#the-networks). Its parameters are float32 whatever ``dtype`` is (so are the
+optimiser states), LayerNorm computes in float32, and every module's outputs are float32, so the
+losses, log-probabilities and targets computed from them are too. With the default float32 no
+cast is made at all.
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-__all__ = ["MLP", "EnsembleTrunk", "EnsembleHead", "Critic", "TwinCritic", "GaussianPolicy", "APAAActor", "DeterministicPolicy"]
+__all__ = ["MLP", "EnsembleTrunk", "EnsembleHead", "Critic", "TwinCritic", "GaussianPolicy", "APAAActor",
+           "DeterministicPolicy", "compute_dtype"]
+
+_COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
+
+
+def compute_dtype(name: str) -> Any:
+    """The jnp dtype of an ``agent.compute_dtype`` value: ``float32`` or ``bfloat16``."""
+    try:
+        return _COMPUTE_DTYPES[name]
+    except KeyError:
+        raise ValueError(f"agent.compute_dtype: must be one of {', '.join(_COMPUTE_DTYPES)}; got {name!r}") from None
+
+
+def _cast(x: jax.Array, dtype: Any) -> jax.Array:
+    """``x`` as ``dtype``; ``x`` itself, no operation, when it has that dtype already."""
+    return x if x.dtype == dtype else x.astype(dtype)
+
+
+def _out(x: jax.Array) -> jax.Array:
+    """A module's output, float32 whatever it computed in."""
+    return _cast(x, jnp.float32)
 
 
 class MLP(nn.Module):
@@ -20,25 +47,27 @@ class MLP(nn.Module):
     hidden_sizes: Sequence[int]
     out_size: int
     layer_norm: bool = False
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for size in self.hidden_sizes:
-            x = nn.Dense(size)(x)
+            x = nn.Dense(size, dtype=self.dtype, param_dtype=jnp.float32)(x)
             if self.layer_norm:
-                x = nn.LayerNorm()(x)
+                x = nn.LayerNorm(dtype=jnp.float32)(x)  # float32 statistics and output
             x = nn.relu(x)
-        return nn.Dense(self.out_size)(x)
+        return _out(nn.Dense(self.out_size, dtype=self.dtype, param_dtype=jnp.float32)(x))
 
 
 def _members_linear(module: nn.Module, x: jax.Array, num_members: int, out_size: int, kernel_name: str,
-                    bias_name: str, shared_input: bool = False) -> jax.Array:
+                    bias_name: str, shared_input: bool = False, dtype: Any = jnp.float32) -> jax.Array:
     """``num_members`` linear layers as one batched matmul, their parameters ``module``'s
     [num_members, in, out_size] kernel and [num_members, out_size] bias: member m maps slice m of
-    x [num_members, ..., in], or with ``shared_input`` all of x [..., in], to [num_members, ..., out_size]."""
+    x [num_members, ..., in], or with ``shared_input`` all of x [..., in], to [num_members, ..., out_size].
+    The parameters are float32; x, kernel and bias are cast to ``dtype``, the result's dtype (as ``nn.Dense``)."""
     kernel = module.param(kernel_name, nn.initializers.lecun_normal(batch_axis=(0,)), (num_members, x.shape[-1], out_size))
-    y = jnp.einsum("...i,mio->m...o" if shared_input else "m...i,mio->m...o", x, kernel)
-    bias = module.param(bias_name, nn.initializers.zeros, (num_members, out_size))
+    y = jnp.einsum("...i,mio->m...o" if shared_input else "m...i,mio->m...o", _cast(x, dtype), _cast(kernel, dtype))
+    bias = _cast(module.param(bias_name, nn.initializers.zeros, (num_members, out_size)), dtype)
     return y + bias.reshape((num_members,) + (1,) * (y.ndim - 2) + (out_size,))
 
 
@@ -51,18 +80,20 @@ class EnsembleTrunk(nn.Module):
     hidden_sizes: Sequence[int]
     num_members: int
     layer_norm: bool = False
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for i, size in enumerate(self.hidden_sizes):
-            x = _members_linear(self, x, self.num_members, size, f"kernel_{i}", f"bias_{i}", shared_input=i == 0)
-            if self.layer_norm:  # per-member scale and offset, as separate LayerNorms would have
-                x = nn.LayerNorm(use_bias=False, use_scale=False)(x)
+            x = _members_linear(self, x, self.num_members, size, f"kernel_{i}", f"bias_{i}", shared_input=i == 0,
+                                dtype=self.dtype)
+            if self.layer_norm:  # per-member scale and offset, as separate LayerNorms would have; in float32
+                x = nn.LayerNorm(use_bias=False, use_scale=False, dtype=jnp.float32)(x)
                 shape = (self.num_members,) + (1,) * (x.ndim - 2) + (size,)
                 x = x * self.param(f"ln_scale_{i}", nn.initializers.ones, (self.num_members, size)).reshape(shape)
                 x = x + self.param(f"ln_bias_{i}", nn.initializers.zeros, (self.num_members, size)).reshape(shape)
             x = nn.relu(x)
-        return x
+        return _out(x)
 
 
 class Critic(nn.Module):
@@ -70,11 +101,12 @@ class Critic(nn.Module):
 
     hidden_sizes: Sequence[int]
     layer_norm: bool = False
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
         x = jnp.concatenate([obs, action], axis=-1)
-        return MLP(self.hidden_sizes, 1, self.layer_norm)(x)[..., 0]
+        return MLP(self.hidden_sizes, 1, self.layer_norm, self.dtype)(x)[..., 0]
 
 
 class TwinCritic(nn.Module):
@@ -85,12 +117,13 @@ class TwinCritic(nn.Module):
 
     hidden_sizes: Sequence[int]
     layer_norm: bool = False
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
         x = jnp.concatenate([obs, action], axis=-1)
-        h = EnsembleTrunk(self.hidden_sizes, 2, self.layer_norm)(x)
-        q1, q2 = EnsembleHead(2, 1, name="heads")(h)[..., 0]
+        h = EnsembleTrunk(self.hidden_sizes, 2, self.layer_norm, self.dtype)(x)
+        q1, q2 = EnsembleHead(2, 1, self.dtype, name="heads")(h)[..., 0]
         return q1, q2
 
 
@@ -102,16 +135,18 @@ class EnsembleHead(nn.Module):
 
     num_members: int
     out_size: int
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        return _members_linear(self, x, self.num_members, self.out_size, "kernel", "bias")
+        return _out(_members_linear(self, x, self.num_members, self.out_size, "kernel", "bias", dtype=self.dtype))
 
 
-def _gaussian_heads(h, action_size, min_scale, squash):
+def _gaussian_heads(h, action_size, min_scale, squash, dtype):
     """Mean and scale of the Gaussian policy from the hidden features h [2, ..., H] of its mean
-    (member 0) and scale (member 1) MLPs: tanh mean (linear if ``squash``), softplus scale + floor."""
-    mean, scale = EnsembleHead(2, action_size, name="mean_scale_heads")(h)
+    (member 0) and scale (member 1) MLPs: tanh mean (linear if ``squash``), softplus scale + floor,
+    both in float32 (the heads' outputs are)."""
+    mean, scale = EnsembleHead(2, action_size, dtype, name="mean_scale_heads")(h)
     if not squash:
         mean = jnp.tanh(mean)
     return mean, nn.softplus(scale) + min_scale
@@ -129,11 +164,12 @@ class GaussianPolicy(nn.Module):
     action_size: int
     min_scale: float = 1e-4
     squash: bool = False
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-        h = EnsembleTrunk(self.hidden_sizes, 2)(obs)
-        return _gaussian_heads(h, self.action_size, self.min_scale, self.squash)
+        h = EnsembleTrunk(self.hidden_sizes, 2, dtype=self.dtype)(obs)
+        return _gaussian_heads(h, self.action_size, self.min_scale, self.squash, self.dtype)
 
 
 class APAAActor(nn.Module):
@@ -148,12 +184,13 @@ class APAAActor(nn.Module):
     action_size: int
     min_scale: float = 1e-4
     squash: bool = False
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, obs: jax.Array):
-        h = EnsembleTrunk(self.hidden_sizes, 4)(obs)
-        mean, scale = _gaussian_heads(h[:2], self.action_size, self.min_scale, self.squash)
-        lam, gate = nn.sigmoid(EnsembleHead(2, 1, name="lam_gate_heads")(h[2:])[..., 0])
+        h = EnsembleTrunk(self.hidden_sizes, 4, dtype=self.dtype)(obs)
+        mean, scale = _gaussian_heads(h[:2], self.action_size, self.min_scale, self.squash, self.dtype)
+        lam, gate = nn.sigmoid(EnsembleHead(2, 1, self.dtype, name="lam_gate_heads")(h[2:])[..., 0])
         return mean, scale, lam, gate
 
 
@@ -162,8 +199,9 @@ class DeterministicPolicy(nn.Module):
 
     hidden_sizes: Sequence[int]
     action_size: int
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        return jnp.tanh(MLP(self.hidden_sizes, self.action_size)(obs))
+        return jnp.tanh(MLP(self.hidden_sizes, self.action_size, dtype=self.dtype)(obs))
 
