@@ -90,6 +90,9 @@ class AgentConfig:
     target_entropy: float = _field(0.5, "SAC-t target entropy H̄ (paper: 0.5)")
     alpha_lr: float = _field(3e-4, "SAC-t Adam learning rate of log α", low=0.0, low_open=True)
     kl_weight: float = _field(0.1, "BRAC α_d, weight of KL(π_θ ‖ π_θ_old) in the actor loss", low=0.0)
+    compute_dtype: str = _field("float32", "dtype of the networks' matmuls and activations: bfloat16 = mixed "
+                                           "precision (parameters, optimiser state, losses and targets stay float32)",
+                                choices=("float32", "bfloat16"))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -14,17 +14,18 @@ import jax.numpy as jnp
 import optax
 
 from apaa_jax import losses
-from apaa_jax.agents.common import AgentState, advance, gaussian_act, adam, apply_adam, init_state, sample_gaussian, target_actor
+from apaa_jax.agents.common import (AgentState, advance, gaussian_act, adam, apply_adam, critic_network, init_state,
+                                    sample_gaussian, target_actor)
 from apaa_jax.config import AgentConfig
-from apaa_jax.networks import APAAActor, TwinCritic
+from apaa_jax.networks import APAAActor, TwinCritic, compute_dtype
 from apaa_jax.types import Transition
 
 __all__ = ["init", "act", "update", "q_value"]
 
 
 def _nets(config: AgentConfig, action_size: int) -> tuple[APAAActor, TwinCritic]:
-    return (APAAActor(config.hidden_sizes, action_size, config.min_scale, config.squash),
-            TwinCritic(config.hidden_sizes, config.critic_layer_norm))
+    return (APAAActor(config.hidden_sizes, action_size, config.min_scale, config.squash,
+                      compute_dtype(config.compute_dtype)), critic_network(config))
 
 
 def init(key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> AgentState:

@@ -11,9 +11,9 @@ from flax import struct
 
 from apaa_jax import losses, normalization
 from apaa_jax.config import AgentConfig
-from apaa_jax.networks import GaussianPolicy
+from apaa_jax.networks import Critic, GaussianPolicy, TwinCritic, compute_dtype
 
-__all__ = ["AgentState", "observe", "record_observations", "gaussian_act", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "apply_adam",
+__all__ = ["AgentState", "observe", "record_observations", "gaussian_act", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "critic_network", "apply_adam",
            "tree_select", "advance", "target_actor"]
 
 Params = Any
@@ -137,7 +137,14 @@ def tree_select(pred: jax.Array, on_true: Params, on_false: Params) -> Params:
 
 
 def gaussian_policy(config: AgentConfig, action_size: int) -> GaussianPolicy:
-    return GaussianPolicy(config.hidden_sizes, action_size, config.min_scale, config.squash)
+    return GaussianPolicy(config.hidden_sizes, action_size, config.min_scale, config.squash,
+                          compute_dtype(config.compute_dtype))
+
+
+def critic_network(config: AgentConfig, twin: bool = True) -> Critic | TwinCritic:
+    """The critics of ``config``: twins (Q1, Q2) or, unless ``twin``, one Q."""
+    return (TwinCritic if twin else Critic)(config.hidden_sizes, config.critic_layer_norm,
+                                            compute_dtype(config.compute_dtype))
 
 
 def sample_gaussian(mean: jax.Array, scale: jax.Array, key: jax.Array, squash: bool):

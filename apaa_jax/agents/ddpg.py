@@ -33,9 +33,10 @@ import jax
 import jax.numpy as jnp
 
 from apaa_jax import losses
-from apaa_jax.agents.common import AgentState, advance, apply_adam, explore, init_state, target_actor, tree_select
+from apaa_jax.agents.common import (AgentState, advance, apply_adam, critic_network, explore, init_state,
+                                    target_actor, tree_select)
 from apaa_jax.config import AgentConfig
-from apaa_jax.networks import Critic, DeterministicPolicy, TwinCritic
+from apaa_jax.networks import DeterministicPolicy, compute_dtype
 from apaa_jax.types import Transition
 
 __all__ = ["init", "act", "update", "q_value", "DeterministicVariant", "DDPG", "family_init", "family_update",
@@ -54,9 +55,12 @@ class DeterministicVariant:
 DDPG = DeterministicVariant()
 
 
+def _policy(config: AgentConfig, action_size: int) -> DeterministicPolicy:
+    return DeterministicPolicy(config.hidden_sizes, action_size, compute_dtype(config.compute_dtype))
+
+
 def _nets(variant: DeterministicVariant, config: AgentConfig, action_size: int) -> tuple[nn.Module, nn.Module]:
-    critic = (TwinCritic if variant.twin else Critic)(config.hidden_sizes, config.critic_layer_norm)
-    return DeterministicPolicy(config.hidden_sizes, action_size), critic
+    return _policy(config, action_size), critic_network(config, variant.twin)
 
 
 def _critic_qs(variant: DeterministicVariant, critic: nn.Module, params, obs, action) -> tuple[jax.Array, ...]:
@@ -79,7 +83,7 @@ def family_init(variant: DeterministicVariant, key: jax.Array, obs_size: int, ac
 
 def act(state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
     """μ(s) if ``deterministic``, else clip(μ(s) + ε_x, −1, 1), ε_x ~ N(0, exploration_noise_std²)."""
-    action = DeterministicPolicy(state.config.hidden_sizes, state.action_size).apply(state.actor_params, obs)
+    action = _policy(state.config, state.action_size).apply(state.actor_params, obs)
     if deterministic:
         return action
     return explore(action, key, state.config.exploration_noise_std)

@@ -28,10 +28,9 @@ import jax.numpy as jnp
 import optax
 
 from apaa_jax import losses
-from apaa_jax.agents.common import (AgentState, advance, gaussian_act, apply_adam, gaussian_policy, init_state,
-                                    sample_gaussian, target_actor)
+from apaa_jax.agents.common import (AgentState, advance, gaussian_act, apply_adam, critic_network, gaussian_policy,
+                                    init_state, sample_gaussian, target_actor)
 from apaa_jax.config import AgentConfig
-from apaa_jax.networks import TwinCritic
 from apaa_jax.types import Transition
 
 __all__ = ["init", "act", "update", "q_value", "SacVariant", "SAC", "family_init", "family_update",
@@ -85,7 +84,7 @@ SAC = SacVariant()
 
 
 def _nets(config: AgentConfig, action_size: int):
-    return gaussian_policy(config, action_size), TwinCritic(config.hidden_sizes, config.critic_layer_norm)
+    return gaussian_policy(config, action_size), critic_network(config)
 
 
 def family_init(variant: SacVariant, key: jax.Array, obs_size: int, action_size: int,
