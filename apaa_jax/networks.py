@@ -5,12 +5,14 @@ Every network is an MLP of ``hidden_sizes`` (paper: two layers of 256) with ReLU
 Every module takes a ``dtype``, the dtype of its matmuls and activations (``agent.compute_dtype``;
 docs/algorithm.md#the-networks). Its parameters are float32 whatever ``dtype`` is (so are the
 optimiser states), LayerNorm computes in float32, and every module's outputs are float32, so the
-losses, log-probabilities and targets computed from them are too. With the default float32 no
-cast is made at all.
+losses, log-probabilities and targets computed from them are too: an output layer multiplies in
+``dtype`` but its result is not rounded to it (float32 accumulation and bias), nor is its backward
+pass. With the default float32 no cast is made at all.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Sequence
 
 import flax.linen as nn
@@ -36,9 +38,12 @@ def _cast(x: jax.Array, dtype: Any) -> jax.Array:
     return x if x.dtype == dtype else x.astype(dtype)
 
 
-def _out(x: jax.Array) -> jax.Array:
-    """A module's output, float32 whatever it computed in."""
-    return _cast(x, jnp.float32)
+def _float32_result_dot(lhs, rhs, dimension_numbers, precision=None, *, dtype):
+    """``lax.dot_general`` of ``lhs`` and ``rhs`` cast to ``dtype``, its result float32: an output layer's
+    matmul (``nn.Dense(dot_general=...)``), whose value is not rounded to ``dtype`` (a Q of -800 in bf16
+    is a multiple of 4)."""
+    return jax.lax.dot_general(_cast(lhs, dtype), _cast(rhs, dtype), dimension_numbers, precision=precision,
+                               preferred_element_type=jnp.float32)
 
 
 class MLP(nn.Module):
@@ -56,18 +61,24 @@ class MLP(nn.Module):
             if self.layer_norm:
                 x = nn.LayerNorm(dtype=jnp.float32)(x)  # float32 statistics and output
             x = nn.relu(x)
-        return _out(nn.Dense(self.out_size, dtype=self.dtype, param_dtype=jnp.float32)(x))
+        # the output layer: matmul in dtype, its result and the bias added to it float32
+        dot = functools.partial(_float32_result_dot, dtype=self.dtype)
+        return nn.Dense(self.out_size, dtype=jnp.float32, param_dtype=jnp.float32, dot_general=dot)(x)
 
 
 def _members_linear(module: nn.Module, x: jax.Array, num_members: int, out_size: int, kernel_name: str,
-                    bias_name: str, shared_input: bool = False, dtype: Any = jnp.float32) -> jax.Array:
+                    bias_name: str, shared_input: bool = False, dtype: Any = jnp.float32,
+                    result_dtype: Any = None) -> jax.Array:
     """``num_members`` linear layers as one batched matmul, their parameters ``module``'s
     [num_members, in, out_size] kernel and [num_members, out_size] bias: member m maps slice m of
     x [num_members, ..., in], or with ``shared_input`` all of x [..., in], to [num_members, ..., out_size].
-    The parameters are float32; x, kernel and bias are cast to ``dtype``, the result's dtype (as ``nn.Dense``)."""
+    The parameters are float32; x and kernel are cast to ``dtype`` for the matmul, whose result and bias
+    are ``result_dtype`` (default ``dtype``, as ``nn.Dense(dtype=dtype)``; float32 for an output layer)."""
+    result_dtype = dtype if result_dtype is None else result_dtype
     kernel = module.param(kernel_name, nn.initializers.lecun_normal(batch_axis=(0,)), (num_members, x.shape[-1], out_size))
-    y = jnp.einsum("...i,mio->m...o" if shared_input else "m...i,mio->m...o", _cast(x, dtype), _cast(kernel, dtype))
-    bias = _cast(module.param(bias_name, nn.initializers.zeros, (num_members, out_size)), dtype)
+    y = jnp.einsum("...i,mio->m...o" if shared_input else "m...i,mio->m...o", _cast(x, dtype), _cast(kernel, dtype),
+                   preferred_element_type=result_dtype)
+    bias = _cast(module.param(bias_name, nn.initializers.zeros, (num_members, out_size)), result_dtype)
     return y + bias.reshape((num_members,) + (1,) * (y.ndim - 2) + (out_size,))
 
 
@@ -93,7 +104,7 @@ class EnsembleTrunk(nn.Module):
                 x = x * self.param(f"ln_scale_{i}", nn.initializers.ones, (self.num_members, size)).reshape(shape)
                 x = x + self.param(f"ln_bias_{i}", nn.initializers.zeros, (self.num_members, size)).reshape(shape)
             x = nn.relu(x)
-        return _out(x)
+        return _cast(x, jnp.float32)
 
 
 class Critic(nn.Module):
@@ -139,7 +150,8 @@ class EnsembleHead(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        return _out(_members_linear(self, x, self.num_members, self.out_size, "kernel", "bias", dtype=self.dtype))
+        return _members_linear(self, x, self.num_members, self.out_size, "kernel", "bias", dtype=self.dtype,
+                               result_dtype=jnp.float32)
 
 
 def _gaussian_heads(h, action_size, min_scale, squash, dtype):
