@@ -24,6 +24,7 @@ BAD = [
     (["num_envs=0"], "num_envs: must be in [1, inf)"),
     (["batch_size=512", "buffer_size=256"], "batch_size: must not exceed buffer_size (256)"),
     (["agent.critic_loss=mean"], "agent.critic_loss: must be one of joint, independent"),
+    (["agent.compute_dtype=float16"], "agent.compute_dtype: must be one of float32, bfloat16; got 'float16'"),
     (["agent.hidden_sizes=0,3"], "agent.hidden_sizes: expected a comma-separated list of positive integers"),
     (["preset=nope"], "preset: unknown preset 'nope'"),
     (["env=pendulum", "ls_iterations=4"], "ls_iterations: pendulum has no MuJoCo solver; allowed only for ant,"),
