@@ -103,7 +103,8 @@ class TrainConfig:
     env: str = _field("pendulum", "task name (see apaa_jax.envs.ENV_NAMES); pendulum, the default, is a CPU-sized demo")
     algo: str = _field("apaa", "algorithm (see apaa_jax.agents.ALGORITHMS)")
     preset: str = _field(DEFAULT_PRESET, "preset applied under the overrides (a file in apaa_jax/presets/): fast, the "
-                                         "default recipe with a budget per task; paper, the paper protocol; none")
+                                         "default recipe with a budget per task; throughput, thousands of envs and "
+                                         "large batches; paper, the paper protocol; none")
     seed: int = _field(0, "first seed; seed index i of the run uses seed + i", low=0)
     num_seeds: int = _field(1, "independent seeds trained side by side (vmapped)", low=1)
     devices: tuple[int, ...] = _field((), "ids of the local devices the seeds are spread over (num_seeds must be a "
