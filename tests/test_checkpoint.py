@@ -393,21 +393,27 @@ def test_evaluate_names_run_dir_when_it_cannot_load(reference, tmp_path, capsys)
     assert err.startswith("error: run_dir:") and "no complete checkpoint" in err and "resume" not in err
 
 
+def saved_and_restored(trainer: Trainer, state, directory: Path):
+    """``state`` saved as epoch 0's checkpoint in ``directory`` and read back into a fresh trainer of its config."""
+    saver = Checkpoints(directory, keep=1)
+    try:
+        step = saver.save(trainer, state, epoch=0, rows=1)
+    finally:
+        saver.close()
+    reader = Checkpoints(directory, write=False)
+    try:
+        restored, _ = reader.restore(step, Trainer(trainer.cfg))
+    finally:
+        reader.close()
+    return restored
+
+
 def test_a_start_pool_is_saved_and_a_resumed_epoch_equals_the_uninterrupted_one(tmp_path):
     """The pooled initial states travel in the env state: restored, the next epoch is the same."""
     cfg = build_config(ARGS + ["start_pool=3", "eval_every=100", "episode_length=40"])
     trainer = Trainer(cfg)
     state, _ = trainer.run_epoch(trainer.init())
-    saver = Checkpoints(tmp_path, keep=1)
-    try:
-        step = saver.save(trainer, state, epoch=0, rows=1)
-    finally:
-        saver.close()
-    reader = Checkpoints(tmp_path, write=False)
-    try:
-        restored, _ = reader.restore(step, Trainer(cfg))
-    finally:
-        reader.close()
+    restored = saved_and_restored(trainer, state, tmp_path)
     assert restored.env.starts is not None
     # without a pool the env state is the tree of checkpoints written before the pool existed
     plain = Trainer(build_config(ARGS)).abstract_state.env
@@ -431,16 +437,7 @@ def test_the_throughput_regimes_options_resume_to_the_uninterrupted_epoch(tmp_pa
     assert (cfg.n_step, cfg.agent.critic_layer_norm, cfg.agent.normalize_observations) == (3, True, True)
     trainer = Trainer(cfg)
     state, _ = trainer.run_epoch(trainer.init())
-    saver = Checkpoints(tmp_path, keep=1)
-    try:
-        step = saver.save(trainer, state, epoch=0, rows=1)
-    finally:
-        saver.close()
-    reader = Checkpoints(tmp_path, write=False)
-    try:
-        restored, _ = reader.restore(step, Trainer(cfg))
-    finally:
-        reader.close()
+    restored = saved_and_restored(trainer, state, tmp_path)
     want, _ = trainer.run_epoch(state)
     got, _ = trainer.run_epoch(restored)
     assert_same_arrays(got, want)
