@@ -81,8 +81,9 @@ _quiet_third_party()
 
 from apaa_jax import losses, networks
 from apaa_jax.agents import ALGORITHMS, AgentState, get_agent
-from apaa_jax.config import AgentConfig, ConfigError, TrainConfig, build_config
+from apaa_jax.config import AgentConfig, TrainConfig, build_config
 from apaa_jax.envs import ENV_NAMES, make_env
+from apaa_jax.errors import ConfigError
 from apaa_jax.types import Transition
 
 __all__ = [

@@ -41,8 +41,9 @@ import numpy as np
 import orbax.checkpoint as ocp
 import yaml
 
-from apaa_jax.config import ConfigError, TrainConfig, config_from_dict, config_to_dict
-from apaa_jax.faults import DiskError, disk_error, short
+from apaa_jax.config import TrainConfig, config_from_dict, config_to_dict
+from apaa_jax.errors import ConfigError, CorruptCheckpoint, DiskError
+from apaa_jax.faults import disk_error, short
 from apaa_jax.sharding import host_value
 from apaa_jax.trainer import Trainer, TrainerState
 
@@ -60,10 +61,6 @@ NO_CHECKPOINT_ADVICE = (" (the run stopped before its first checkpoint); start i
 # Fields a resumed run may change: they do not change what an epoch computes.
 COSMETIC_FIELDS = frozenset({"run_dir", "overwrite", "tensorboard", "resume", "checkpoint_every",
                              "keep_checkpoints", "checkpoint_buffer", "total_steps", "devices"})
-
-
-class CorruptCheckpoint(RuntimeError):
-    """A checkpoint that cannot be read back as it was written."""
 
 
 # --------------------------------------------------------------------------- configs

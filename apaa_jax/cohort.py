@@ -26,8 +26,9 @@ import jax.numpy as jnp
 
 from apaa_jax import sharding
 from apaa_jax.compile_ahead import CompileAhead
-from apaa_jax.config import ConfigError, TrainConfig
+from apaa_jax.config import TrainConfig
 from apaa_jax.envs import make_env
+from apaa_jax.errors import ConfigError
 from apaa_jax.trainer import Trainer, TrainerState
 
 __all__ = ["Cohort", "SHARED_KEYS"]

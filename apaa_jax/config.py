@@ -23,6 +23,8 @@ from typing import Any, Mapping, Sequence
 
 import yaml
 
+from apaa_jax.errors import ConfigError
+
 __all__ = [
     "AgentConfig",
     "TrainConfig",
@@ -39,10 +41,6 @@ __all__ = [
 PRESET_DIR = Path(__file__).parent / "presets"
 DEFAULT_PRESET = "fast"  # the recipe every run gets unless it names another preset
 NO_PRESET = "none"  # the bare field values below, with no preset under them
-
-
-class ConfigError(ValueError):
-    """A configuration value that is unknown, of the wrong type or out of range."""
 
 
 def _field(default: Any, doc: str, *, low: float | None = None, high: float | None = None,

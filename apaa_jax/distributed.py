@@ -15,7 +15,7 @@ from typing import Mapping
 
 import jax
 
-from apaa_jax.config import ConfigError
+from apaa_jax.errors import ConfigError
 
 __all__ = ["initialize_from_env", "is_primary", "barrier"]
 

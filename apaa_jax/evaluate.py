@@ -22,7 +22,8 @@ import numpy as np
 from apaa_jax.agents import AgentState
 from apaa_jax.checkpoint import Checkpoints, load_run_config
 from apaa_jax.cli import arguments, asks_for_help, fail
-from apaa_jax.config import ConfigError, config_from_dict, parse_overrides
+from apaa_jax.config import config_from_dict, parse_overrides
+from apaa_jax.errors import ConfigError
 from apaa_jax.trainer import Trainer
 
 __all__ = ["load_run", "load_policy", "run_dir_errors", "main"]

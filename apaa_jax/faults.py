@@ -12,24 +12,14 @@ from __future__ import annotations
 import errno
 import os
 
+from apaa_jax.errors import DiskError
+
 __all__ = ["EXIT_DISK", "DiskError", "disk_error", "as_disk_error", "short"]
 
 EXIT_DISK = 74
 
 DISK_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
 _TEXTS = {os.strerror(e): e for e in DISK_ERRNOS}  # "No space left on device", ...
-
-
-class DiskError(OSError):
-    """Writing ``path`` failed for a reason of the disk; ``str`` is one line naming both."""
-
-    def __init__(self, path: os.PathLike | str, code: int, what: str = "writing"):
-        self.path, self.what = str(path), what
-        super().__init__(code, os.strerror(code))
-
-    def __str__(self) -> str:
-        return (f"{self.what} {self.path} failed: {self.strerror} ({errno.errorcode.get(self.errno, self.errno)}); "
-                f"the newest complete checkpoint is intact: free space (or make the disk writable), then resume")
 
 
 def disk_error(err: BaseException) -> int | None:

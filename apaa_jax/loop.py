@@ -25,9 +25,10 @@ import yaml
 from apaa_jax import checkpoint, runlock, signals
 from apaa_jax.cohort import Cohort
 from apaa_jax.compile_ahead import CompileAhead
-from apaa_jax.config import ConfigError, TrainConfig, config_to_dict
+from apaa_jax.config import TrainConfig, config_to_dict
 from apaa_jax.distributed import barrier, is_primary
 from apaa_jax.envs import MJX_ENV_NAMES
+from apaa_jax.errors import ConfigError, NonFiniteError
 from apaa_jax.logger import MetricsLogger, ProcessLog, ProgressLine, hms
 from apaa_jax.sharding import local_seeds
 from apaa_jax.trainer import Trainer, TrainerState, check_run_memory
@@ -38,15 +39,6 @@ __all__ = ["train", "train_cohort", "runs_in_dirs", "TrainResult", "NonFiniteErr
 # Per-seed training scalars averaged over seeds into each metrics row (and kept per seed in its ``per_seed``).
 _MEAN_KEYS = ("critic_loss", "actor_loss", "q", "critic_gap", "gate", "lam", "k", "logp", "policy_scale", "alpha",
               "alpha_loss", "kl", "train_return")
-
-
-class NonFiniteError(RuntimeError):
-    """A loss or a parameter became NaN or Inf; carries where it happened."""
-
-    def __init__(self, quantity: str, env_steps: int, seeds: list[int]):
-        self.quantity, self.env_steps, self.seeds = quantity, env_steps, seeds
-        super().__init__(f"non-finite {quantity} in seed(s) {seeds} during the epoch ending at env step "
-                         f"{env_steps:,}; stopping (the metrics logged so far are kept)")
 
 
 @dataclasses.dataclass

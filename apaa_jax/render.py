@@ -32,7 +32,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from apaa_jax.cli import arguments, asks_for_help, fail
-from apaa_jax.config import ConfigError, parse_overrides
+from apaa_jax.config import parse_overrides
+from apaa_jax.errors import ConfigError, RenderError
 
 __all__ = ["Rollout", "RenderError", "FORMATS", "GL_BACKENDS", "choose_gl_backend", "check_gl", "rollout", "html",
            "render_html", "render_mp4", "render", "main"]
@@ -64,10 +65,6 @@ Play one episode of the policy mean of a run's newest checkpoint and write it as
 interactive HTML viewer or as an MP4 drawn by MuJoCo's renderer (needs MUJOCO_GL=egl or osmesa;
 chosen automatically when unset). seed: the run's seed index; steps: at most this many steps
 (0 = the run's episode length); key: the PRNG seed of the initial state; width, height: MP4 pixels."""
-
-
-class RenderError(RuntimeError):
-    """The MP4 cannot be made on this machine: no working GL backend, or no video writer."""
 
 
 @dataclasses.dataclass

@@ -15,7 +15,7 @@ import fcntl
 import os
 from pathlib import Path
 
-from apaa_jax.config import ConfigError
+from apaa_jax.errors import ConfigError
 
 __all__ = ["LOCK_NAME", "RunLock", "check_unlocked"]
 

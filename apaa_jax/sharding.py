@@ -19,7 +19,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from apaa_jax.config import ConfigError
+from apaa_jax.errors import ConfigError
 
 __all__ = ["SEEDS", "seed_mesh", "seed_sharding", "replicated", "state_shardings", "local_seeds", "with_sharding",
            "host_value"]

@@ -19,7 +19,8 @@ import sys
 from typing import Sequence
 
 from apaa_jax.cli import arguments, asks_for_help, fail
-from apaa_jax.config import ConfigError, available_presets, build_config, describe_fields, parse_overrides
+from apaa_jax.config import available_presets, build_config, describe_fields, parse_overrides
+from apaa_jax.errors import ConfigError, NonFiniteError
 
 USAGE = """usage: python -m apaa_jax.train [key=value ...]
 
@@ -55,7 +56,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from apaa_jax.compile_cache import enable_persistent_cache  # imported after validation: jax is slow
     from apaa_jax.distributed import initialize_from_env
-    from apaa_jax.loop import NonFiniteError, run_summary, train
+    from apaa_jax.loop import run_summary, train
     from apaa_jax.signals import EXIT_INTERRUPTED, graceful_stop, signal_name, stop_requested
 
     try:

@@ -25,8 +25,9 @@ from apaa_jax import replay, sharding
 from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.agents import AgentState, get_agent
 from apaa_jax.agents.common import observe, record_observations
-from apaa_jax.config import ConfigError, TrainConfig
+from apaa_jax.config import TrainConfig
 from apaa_jax.envs import EnvState, VectorEnv, make_env, _strong
+from apaa_jax.errors import ConfigError
 
 __all__ = ["TrainerState", "Trainer", "check_run_memory", "run_memory", "seed_keys"]
 
