@@ -1,10 +1,10 @@
 """The typed configuration: every number of the paper's Table 1 and every choice of docs/algorithm.md is a field.
 
 ``TrainConfig`` holds the run (env, seeds, budget, loop shape); its ``agent`` field, an
-``AgentConfig``, holds the learner's hyperparameters. Both are frozen dataclasses, so a
-jitted function can close over them. Each field carries a one-line ``doc`` and the range
-it allows in its metadata; ``validate`` checks them all and raises ``ConfigError`` with a
-message that names the key.
+``AgentConfig`` (``apaa_jax.agent_config``), holds the learner's hyperparameters. Both are
+frozen dataclasses, so a jitted function can close over them. Each field carries a one-line
+``doc`` and the range it allows in its metadata; ``validate`` checks them all and raises
+``ConfigError`` with a message that names the key.
 
 Configs are built as: dataclass defaults < preset file (``preset=NAME``, a YAML file in
 ``apaa_jax/presets/``: its ``defaults``, then its optional sections for the algorithm (``algos``),
@@ -23,6 +23,9 @@ from typing import Any, Mapping, Sequence
 
 import yaml
 
+from apaa_jax.agent_config import AgentConfig, field
+from apaa_jax.agents import ALGORITHMS, algorithm_defaults
+from apaa_jax.envs import ENV_NAMES, ls_iterations_error
 from apaa_jax.errors import ConfigError
 
 __all__ = [
@@ -43,103 +46,52 @@ DEFAULT_PRESET = "fast"  # the recipe every run gets unless it names another pre
 NO_PRESET = "none"  # the bare field values below, with no preset under them
 
 
-def _field(default: Any, doc: str, *, low: float | None = None, high: float | None = None,
-           low_open: bool = False, high_open: bool = False, choices: Sequence[Any] | None = None,
-           item_low: int = 1, allow_empty: bool = False):
-    """A dataclass field with a one-line doc and its allowed range or choices.
-
-    For a tuple of ints, ``item_low`` is the least item allowed and ``allow_empty`` admits ``()``.
-    """
-    metadata = dict(doc=doc, low=low, high=high, low_open=low_open, high_open=high_open, choices=choices,
-                    item_low=item_low, allow_empty=allow_empty)
-    if isinstance(default, (list, dict)):
-        raise TypeError("use tuples for sequence defaults")
-    return dataclasses.field(default=default, metadata=metadata)
-
-
-@dataclasses.dataclass(frozen=True)
-class AgentConfig:
-    """Learner hyperparameters (paper Table 1; docs/algorithm.md)."""
-
-    hidden_sizes: tuple[int, ...] = _field((256, 256), "hidden layer sizes of every network (paper: 256, 256)")
-    actor_lr: float = _field(3e-4, "LR_a, Adam learning rate of the actor (policy, Λ and Γ heads)", low=0.0, low_open=True)
-    critic_lr: float = _field(3e-4, "LR_c, Adam learning rate of the critics", low=0.0, low_open=True)
-    discount: float = _field(0.99, "γ, the discount factor", low=0.0, high=1.0)
-    tau_critic: float = _field(0.005, "τ_c, Polyak rate of the target critics (Eq. 15)", low=0.0, high=1.0, low_open=True)
-    tau_actor: float = _field(1.0, "τ_a, Polyak rate of the target actor; 1 = the target actor is the actor (paper's "
-                                   "Table 1); DDPG and TD3 default to 0.005 (their canonical target actor)",
-                              low=0.0, high=1.0, low_open=True)
-    alpha: float = _field(0.1, "α, the fixed temperature (APAA, SAC, BRAC; SAC-t's initial value)", low=0.0)
-    beta: float = _field(0.9995, "β, rise rate of the asymptotic variable k_t = 1 − β^t", low=0.0, high=1.0,
-                         low_open=True, high_open=True)
-    exploration_noise_std: float = _field(0.2, "scale of the Gaussian noise added to actions when collecting "
-                                               "(paper's 'var 0.2' read as the scale)", low=0.0)
-    min_scale: float = _field(1e-4, "floor added to the policy scale σ_θ(s) so log π stays finite",
-                              low=0.0, low_open=True)
-    squash: bool = _field(True, "tanh-squash the Gaussian policy (SAC's head); false = the paper's literal head (tanh "
-                                "mean, σ unbounded), whose σ runs away on the MJX tasks")
-    critic_loss: str = _field("joint", "APAA critic loss: 'joint' regresses the pairwise Q (Eq. 9-10), "
-                                       "'independent' regresses Q1 and Q2 each", choices=("joint", "independent"))
-    critic_layer_norm: bool = _field(False, "LayerNorm after each hidden layer of the critics (off in the paper)")
-    normalize_observations: bool = _field(False, "standardise observations by the running mean and variance of all "
-                                                 "collected ones, per seed (off in the paper; Brax SAC's option)")
-    target_noise: float = _field(0.2, "TD3 target policy smoothing noise scale", low=0.0)
-    target_noise_clip: float = _field(0.5, "TD3 clip of the target smoothing noise", low=0.0)
-    policy_delay: int = _field(2, "TD3 actor and target update delay, in iterations", low=1)
-    target_entropy: float = _field(0.5, "SAC-t target entropy H̄ (paper: 0.5)")
-    alpha_lr: float = _field(3e-4, "SAC-t Adam learning rate of log α", low=0.0, low_open=True)
-    kl_weight: float = _field(0.1, "BRAC α_d, weight of KL(π_θ ‖ π_θ_old) in the actor loss", low=0.0)
-    compute_dtype: str = _field("float32", "dtype of the networks' matmuls and activations: bfloat16 = mixed "
-                                           "precision (parameters, optimiser state, losses and targets stay float32)",
-                                choices=("float32", "bfloat16"))
-
-
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """One training run: environment, seeds, budget and loop shape. Steps count per seed."""
 
-    env: str = _field("pendulum", "task name (see apaa_jax.envs.ENV_NAMES); pendulum, the default, is a CPU-sized demo")
-    algo: str = _field("apaa", "algorithm (see apaa_jax.agents.ALGORITHMS)")
-    preset: str = _field(DEFAULT_PRESET, "preset applied under the overrides (a file in apaa_jax/presets/): fast, the "
-                                         "default recipe with a budget per task; throughput, thousands of envs and "
-                                         "large batches; paper, the paper protocol; none")
-    seed: int = _field(0, "first seed; seed index i of the run uses seed + i", low=0)
-    num_seeds: int = _field(1, "independent seeds trained side by side (vmapped)", low=1)
-    devices: tuple[int, ...] = _field((), "ids of the local devices the seeds are spread over (num_seeds must be a "
-                                          "multiple of their number); empty = all devices", item_low=0,
-                                      allow_empty=True)
-    num_envs: int = _field(1, "environments per seed stepped together (paper protocol: 1)", low=1)
-    total_steps: int = _field(10_000, "environment steps per seed (rounded up to whole evaluation periods)", low=1)
-    warmup_steps: int = _field(2_000, "environment steps per seed of uniform random actions before learning "
-                                      "(the paper names none)", low=0)
-    updates_per_step: int = _field(1, "gradient iterations per vectorised environment step (paper: 1)", low=1)
-    batch_size: int = _field(256, "transitions per gradient iteration and seed", low=1)
-    buffer_size: int = _field(1_000_000, "replay capacity per seed, in transitions", low=1)
-    n_step: int = _field(1, "n-step returns: each target sums up to n rewards of the sampled transition's env "
-                            "and bootstraps with γ^n (fewer at an episode's end); 1 = the paper's one-step "
-                            "target (apaa_jax.replay.sample_n_step)", low=1)
-    episode_length: int = _field(0, "time limit of an episode, reaching it truncates (bootstraps); 0 = the task's own (1000; pendulum 200)", low=0)
-    ls_iterations: int = _field(0, "line-search iterations per MuJoCo solver iteration of the MJX tasks; 0 = the "
-                                "task's own (MuJoCo's 50; ant and humanoid 4). Under vmap every one is computed for every env, "
-                                "so the cap sets the step's cost (apaa_jax.envs.set_ls_iterations)", low=0)
-    start_pool: int = _field(0, "initial states each env draws once from the task's reset distribution and starts "
-                                "every later episode from, one picked uniformly; keeps the simulator's reset out of the "
-                                "training loop's program (a smaller compile, no batched reset when episodes end); "
-                                "0 = a fresh reset per episode. Evaluation always resets afresh "
-                                "(apaa_jax.envs.VectorEnv.auto_reset)", low=0)
-    eval_every: int = _field(2_500, "environment steps per seed between evaluations (paper: 500)", low=1)
-    eval_episodes: int = _field(10, "evaluation episodes per seed, run in parallel with the policy mean", low=1)
-    run_dir: str = _field("", "where the run writes; '' = runs/<env>-<algo>-<time>")
-    overwrite: bool = _field(False, "allow writing into an existing non-empty run_dir")
-    tensorboard: bool = _field(True, "write TensorBoard event files beside metrics.jsonl")
-    checkpoint_every: int = _field(100_000, "environment steps per seed between checkpoints in run_dir/checkpoints "
-                                            "(rounded up to whole evaluation periods); 0 = only at the end", low=0)
-    keep_checkpoints: int = _field(2, "newest checkpoints kept; an older one is deleted only once a newer one "
-                                      "is complete", low=1)
-    checkpoint_buffer: bool = _field(True, "save the replay buffers in checkpoints; false makes them much smaller "
-                                           "but resuming inexact (the buffers restart empty)")
-    resume: str = _field("", "run directory to continue from its newest valid checkpoint ('' = a new run); "
-                             "only total_steps and output keys may change")
+    env: str = field("pendulum", "task name (see apaa_jax.envs.ENV_NAMES); pendulum, the default, is a CPU-sized demo")
+    algo: str = field("apaa", "algorithm (see apaa_jax.agents.ALGORITHMS)")
+    preset: str = field(DEFAULT_PRESET, "preset applied under the overrides (a file in apaa_jax/presets/): fast, the "
+                                        "default recipe with a budget per task; throughput, thousands of envs and "
+                                        "large batches; paper, the paper protocol; none")
+    seed: int = field(0, "first seed; seed index i of the run uses seed + i", low=0)
+    num_seeds: int = field(1, "independent seeds trained side by side (vmapped)", low=1)
+    devices: tuple[int, ...] = field((), "ids of the local devices the seeds are spread over (num_seeds must be a "
+                                         "multiple of their number); empty = all devices", item_low=0,
+                                     allow_empty=True)
+    num_envs: int = field(1, "environments per seed stepped together (paper protocol: 1)", low=1)
+    total_steps: int = field(10_000, "environment steps per seed (rounded up to whole evaluation periods)", low=1)
+    warmup_steps: int = field(2_000, "environment steps per seed of uniform random actions before learning "
+                                     "(the paper names none)", low=0)
+    updates_per_step: int = field(1, "gradient iterations per vectorised environment step (paper: 1)", low=1)
+    batch_size: int = field(256, "transitions per gradient iteration and seed", low=1)
+    buffer_size: int = field(1_000_000, "replay capacity per seed, in transitions", low=1)
+    n_step: int = field(1, "n-step returns: each target sums up to n rewards of the sampled transition's env "
+                           "and bootstraps with γ^n (fewer at an episode's end); 1 = the paper's one-step "
+                           "target (apaa_jax.replay.sample_n_step)", low=1)
+    episode_length: int = field(0, "time limit of an episode, reaching it truncates (bootstraps); 0 = the task's own (1000; pendulum 200)", low=0)
+    ls_iterations: int = field(0, "line-search iterations per MuJoCo solver iteration of the MJX tasks; 0 = the "
+                               "task's own (MuJoCo's 50; ant and humanoid 4). Under vmap every one is computed for every env, "
+                               "so the cap sets the step's cost (apaa_jax.envs.set_ls_iterations)", low=0)
+    start_pool: int = field(0, "initial states each env draws once from the task's reset distribution and starts "
+                               "every later episode from, one picked uniformly; keeps the simulator's reset out of the "
+                               "training loop's program (a smaller compile, no batched reset when episodes end); "
+                               "0 = a fresh reset per episode. Evaluation always resets afresh "
+                               "(apaa_jax.envs.VectorEnv.auto_reset)", low=0)
+    eval_every: int = field(2_500, "environment steps per seed between evaluations (paper: 500)", low=1)
+    eval_episodes: int = field(10, "evaluation episodes per seed, run in parallel with the policy mean", low=1)
+    run_dir: str = field("", "where the run writes; '' = runs/<env>-<algo>-<time>")
+    overwrite: bool = field(False, "allow writing into an existing non-empty run_dir")
+    tensorboard: bool = field(True, "write TensorBoard event files beside metrics.jsonl")
+    checkpoint_every: int = field(100_000, "environment steps per seed between checkpoints in run_dir/checkpoints "
+                                           "(rounded up to whole evaluation periods); 0 = only at the end", low=0)
+    keep_checkpoints: int = field(2, "newest checkpoints kept; an older one is deleted only once a newer one "
+                                     "is complete", low=1)
+    checkpoint_buffer: bool = field(True, "save the replay buffers in checkpoints; false makes them much smaller "
+                                          "but resuming inexact (the buffers restart empty)")
+    resume: str = field("", "run directory to continue from its newest valid checkpoint ('' = a new run); "
+                            "only total_steps and output keys may change")
     agent: AgentConfig = dataclasses.field(default_factory=AgentConfig, metadata=dict(doc="learner hyperparameters"))
 
     @property
@@ -347,9 +299,6 @@ def _load_preset(name: str) -> dict[str, Any]:
         data = yaml.safe_load(fh) or {}
     if not isinstance(data, dict) or not set(data) <= {"description", "defaults", "algos", "envs"}:
         raise ConfigError(f"preset: {path.name} must hold only 'description', 'defaults', 'algos' and 'envs'")
-    from apaa_jax.agents import ALGORITHMS  # local import: the registry imports this module
-    from apaa_jax.envs import ENV_NAMES
-
     envs = data.get("envs") or {}
     sections = [("algos", data.get("algos"), ALGORITHMS), ("envs", envs, ENV_NAMES)]
     sections += [(f"envs.{env}.algos", (envs[env] or {}).get("algos"), ALGORITHMS) for env in envs]
@@ -363,8 +312,6 @@ def _load_preset(name: str) -> dict[str, Any]:
 def _algorithm_defaults(algo: str) -> dict[str, Any]:
     """The algorithm's own config values (``apaa_jax.agents.algorithm_defaults``); {} for an unknown
     name, which ``validate`` then refuses with the list of algorithms."""
-    from apaa_jax.agents import ALGORITHMS, algorithm_defaults  # local import: the registry imports this module
-
     return algorithm_defaults(algo) if algo in ALGORITHMS else {}
 
 
@@ -398,9 +345,6 @@ def build_config(overrides: Mapping[str, Any] | Sequence[str] = ()) -> TrainConf
 
 def validate(cfg: TrainConfig) -> None:
     """Check every field's range and the cross-field rules; raise ConfigError naming the key."""
-    from apaa_jax.agents import ALGORITHMS  # local imports: the registries import this module
-    from apaa_jax.envs import ENV_NAMES, ls_iterations_error
-
     for key, f, _ in _leaf_fields(TrainConfig):
         value = cfg
         for part in key.split("."):
@@ -468,8 +412,6 @@ def _key_rows() -> list[tuple[str, str, str, str, str]]:
     per_algo = {k for section in (data.get("algos") or {}).values() for k in _flatten(section or {})}
     per_algo |= {k for section in envs.values() for algo in ((section or {}).get("algos") or {}).values()
                  for k in _flatten(algo or {})}
-    from apaa_jax.agents import ALGORITHMS, algorithm_defaults  # local import: the registry imports this module
-
     per_algo |= {k for algo in ALGORITHMS for k in _flatten(algorithm_defaults(algo))}
     rows = []
     bare = TrainConfig()

@@ -14,9 +14,9 @@ import jax.numpy as jnp
 import optax
 
 from apaa_jax import losses
+from apaa_jax.agent_config import AgentConfig
 from apaa_jax.agents.common import (AgentState, advance, gaussian_act, adam, apply_adam, critic_network, init_state,
                                     sample_gaussian, target_actor)
-from apaa_jax.config import AgentConfig
 from apaa_jax.networks import APAAActor, TwinCritic, compute_dtype
 from apaa_jax.types import Transition
 

@@ -15,9 +15,9 @@ import jax
 import jax.numpy as jnp
 
 from apaa_jax import losses
+from apaa_jax.agent_config import AgentConfig
 from apaa_jax.agents import sac
 from apaa_jax.agents.common import AgentState
-from apaa_jax.config import AgentConfig
 from apaa_jax.types import Transition
 
 __all__ = ["init", "act", "update", "q_value", "BRAC"]

@@ -10,7 +10,7 @@ import optax
 from flax import struct
 
 from apaa_jax import losses, normalization
-from apaa_jax.config import AgentConfig
+from apaa_jax.agent_config import AgentConfig
 from apaa_jax.networks import Critic, GaussianPolicy, TwinCritic, compute_dtype
 
 __all__ = ["AgentState", "observe", "record_observations", "gaussian_act", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "critic_network", "apply_adam",

@@ -33,9 +33,9 @@ import jax
 import jax.numpy as jnp
 
 from apaa_jax import losses
+from apaa_jax.agent_config import AgentConfig
 from apaa_jax.agents.common import (AgentState, advance, apply_adam, critic_network, explore, init_state,
                                     target_actor, tree_select)
-from apaa_jax.config import AgentConfig
 from apaa_jax.networks import DeterministicPolicy, compute_dtype
 from apaa_jax.types import Transition
 

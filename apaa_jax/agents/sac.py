@@ -28,9 +28,9 @@ import jax.numpy as jnp
 import optax
 
 from apaa_jax import losses
+from apaa_jax.agent_config import AgentConfig
 from apaa_jax.agents.common import (AgentState, advance, gaussian_act, apply_adam, critic_network, gaussian_policy,
                                     init_state, sample_gaussian, target_actor)
-from apaa_jax.config import AgentConfig
 from apaa_jax.types import Transition
 
 __all__ = ["init", "act", "update", "q_value", "SacVariant", "SAC", "family_init", "family_update",

@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import jax
 
+from apaa_jax.agent_config import AgentConfig
 from apaa_jax.agents import ddpg
 from apaa_jax.agents.common import AgentState
-from apaa_jax.config import AgentConfig
 from apaa_jax.types import Transition
 
 __all__ = ["init", "act", "update", "q_value", "TD3", "CONFIG_DEFAULTS"]
