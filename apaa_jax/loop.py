@@ -36,9 +36,10 @@ from apaa_jax.trainer import Trainer, TrainerState, check_run_memory
 __all__ = ["train", "train_cohort", "runs_in_dirs", "TrainResult", "NonFiniteError", "prepare_run_dir", "check_run_dir",
            "default_run_dir", "run_summary", "cpu_budget_note", "CPU_BUDGET_STEPS"]
 
-# Per-seed training scalars averaged over seeds into each metrics row (and kept per seed in its ``per_seed``).
-_MEAN_KEYS = ("critic_loss", "actor_loss", "q", "critic_gap", "gate", "lam", "k", "logp", "policy_scale", "alpha",
-              "alpha_loss", "kl", "train_return")
+# The entries of the trainer's epoch summary that are counts and checks. Every other entry is a per-seed
+# training scalar (each metric the algorithm's ``update`` returns, and ``train_return``): a metrics row
+# holds its mean over seeds, and its ``per_seed`` holds it seed by seed.
+_NOT_SCALARS = ("learning_iterations", "train_episodes", "params_finite")
 
 
 @dataclasses.dataclass
@@ -271,11 +272,13 @@ def _row(cfg: TrainConfig, epoch: int, env_steps: int, wall: float, train_s: flo
         total_env_steps_per_s=cfg.steps_per_epoch * cfg.num_seeds / train_s,
         learning_iterations=int(summary["learning_iterations"]),
     )
-    present = [key for key in _MEAN_KEYS if key in summary]
-    for key in present:
+    scalars = sorted(key for key in summary if key not in _NOT_SCALARS)
+    if clash := sorted(set(scalars) & {*row, "per_seed"}):  # a metric must not overwrite the row's own fields
+        raise ValueError(f"the algorithm's update returns metric(s) named as a metrics row's fields: {clash}")
+    for key in scalars:
         row[key] = float(np.mean(summary[key]))
     # The same scalars seed by seed: a mean over seeds hides switches (Γ, Λ) saturated at different bounds.
-    row["per_seed"] = {key: np.asarray(summary[key], dtype=float).reshape(-1).tolist() for key in present}
+    row["per_seed"] = {key: np.asarray(summary[key], dtype=float).reshape(-1).tolist() for key in scalars}
     row["train_episodes"] = int(np.sum(summary["train_episodes"]))
     return row
 

@@ -133,6 +133,23 @@ def test_seed_i_of_a_multi_seed_run_equals_a_run_with_seed_plus_i():
         np.testing.assert_allclose(np.mean(row["per_seed"][key]), row[key], rtol=1e-6)
 
 
+def test_every_metric_the_update_returns_is_logged_as_a_mean_and_per_seed(monkeypatch, tmp_path):
+    sac = get_agent("sac")
+    update = sac.update
+
+    def update_with_an_extra_metric(state, batch, key):
+        state, metrics = update(state, batch, key)
+        return state, dict(metrics, twice_the_critic_loss=2.0 * metrics["critic_loss"])
+
+    monkeypatch.setattr(sac, "update", update_with_an_extra_metric)
+    cfg = build_config(dict(TINY, algo="sac", num_seeds=2, total_steps=100, warmup_steps=50, eval_every=100))
+    train(cfg, run_dir=tmp_path / "run", progress=False)
+    row = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[-1])
+    per_seed = row["per_seed"]["twice_the_critic_loss"]
+    np.testing.assert_allclose(per_seed, 2.0 * np.asarray(row["per_seed"]["critic_loss"]), rtol=1e-6)
+    np.testing.assert_allclose(row["twice_the_critic_loss"], np.mean(per_seed), rtol=1e-6)
+
+
 def test_num_envs_fills_the_buffer_per_env():
     cfg = build_config(dict(TINY, num_envs=4, total_steps=80, warmup_steps=40, eval_every=40))
     result = train(cfg, write=False, progress=False)
