@@ -23,9 +23,8 @@ from typing import Any, Mapping, Sequence
 
 import yaml
 
+from apaa_jax import agents, envs  # their registries are read at each call: a test may extend them
 from apaa_jax.agent_config import AgentConfig, field
-from apaa_jax.agents import ALGORITHMS, algorithm_defaults
-from apaa_jax.envs import ENV_NAMES, ls_iterations_error
 from apaa_jax.errors import ConfigError
 
 __all__ = [
@@ -299,9 +298,10 @@ def _load_preset(name: str) -> dict[str, Any]:
         data = yaml.safe_load(fh) or {}
     if not isinstance(data, dict) or not set(data) <= {"description", "defaults", "algos", "envs"}:
         raise ConfigError(f"preset: {path.name} must hold only 'description', 'defaults', 'algos' and 'envs'")
-    envs = data.get("envs") or {}
-    sections = [("algos", data.get("algos"), ALGORITHMS), ("envs", envs, ENV_NAMES)]
-    sections += [(f"envs.{env}.algos", (envs[env] or {}).get("algos"), ALGORITHMS) for env in envs]
+    env_sections = data.get("envs") or {}
+    sections = [("algos", data.get("algos"), agents.ALGORITHMS), ("envs", env_sections, envs.ENV_NAMES)]
+    sections += [(f"envs.{env}.algos", (env_sections[env] or {}).get("algos"), agents.ALGORITHMS)
+                 for env in env_sections]
     for section, names, allowed in sections:
         if unknown := sorted(set(names or {}) - set(allowed)):
             raise ConfigError(f"preset: {path.name}'s {section} section names {', '.join(map(repr, unknown))}; "
@@ -312,7 +312,7 @@ def _load_preset(name: str) -> dict[str, Any]:
 def _algorithm_defaults(algo: str) -> dict[str, Any]:
     """The algorithm's own config values (``apaa_jax.agents.algorithm_defaults``); {} for an unknown
     name, which ``validate`` then refuses with the list of algorithms."""
-    return algorithm_defaults(algo) if algo in ALGORITHMS else {}
+    return agents.algorithm_defaults(algo) if algo in agents.ALGORITHMS else {}
 
 
 def build_config(overrides: Mapping[str, Any] | Sequence[str] = ()) -> TrainConfig:
@@ -350,11 +350,11 @@ def validate(cfg: TrainConfig) -> None:
         for part in key.split("."):
             value = getattr(value, part)
         _check_range(key, f, value)
-    if cfg.env not in ENV_NAMES:
-        raise ConfigError(f"env: unknown env {cfg.env!r}; allowed: {', '.join(ENV_NAMES)}")
-    if cfg.algo not in ALGORITHMS:
-        raise ConfigError(f"algo: unknown algorithm {cfg.algo!r}; allowed: {', '.join(ALGORITHMS)}")
-    if error := ls_iterations_error(cfg.env, cfg.ls_iterations):
+    if cfg.env not in envs.ENV_NAMES:
+        raise ConfigError(f"env: unknown env {cfg.env!r}; allowed: {', '.join(envs.ENV_NAMES)}")
+    if cfg.algo not in agents.ALGORITHMS:
+        raise ConfigError(f"algo: unknown algorithm {cfg.algo!r}; allowed: {', '.join(agents.ALGORITHMS)}")
+    if error := envs.ls_iterations_error(cfg.env, cfg.ls_iterations):
         raise ConfigError(error)
     _check_path("run_dir", cfg.run_dir)
     _check_path("resume", cfg.resume)
@@ -406,13 +406,13 @@ def _key_rows() -> list[tuple[str, str, str, str, str]]:
     """
     data = _load_preset(DEFAULT_PRESET)
     in_defaults = _flatten(data.get("defaults") or {})
-    envs = data.get("envs") or {}
-    per_task = {k for section in envs.values() for k in _flatten({k: v for k, v in (section or {}).items()
-                                                                  if k != "algos"})}
+    env_sections = data.get("envs") or {}
+    per_task = {k for section in env_sections.values()
+                for k in _flatten({k: v for k, v in (section or {}).items() if k != "algos"})}
     per_algo = {k for section in (data.get("algos") or {}).values() for k in _flatten(section or {})}
-    per_algo |= {k for section in envs.values() for algo in ((section or {}).get("algos") or {}).values()
+    per_algo |= {k for section in env_sections.values() for algo in ((section or {}).get("algos") or {}).values()
                  for k in _flatten(algo or {})}
-    per_algo |= {k for algo in ALGORITHMS for k in _flatten(algorithm_defaults(algo))}
+    per_algo |= {k for algo in agents.ALGORITHMS for k in _flatten(agents.algorithm_defaults(algo))}
     rows = []
     bare = TrainConfig()
     for key, f, owner in _leaf_fields(TrainConfig):
