@@ -1,0 +1,49 @@
+env: hopper
+algo: sac
+preset: throughput
+seed: 0
+num_seeds: 10
+devices: []
+num_envs: 1024
+total_steps: 16777216
+warmup_steps: 32768
+updates_per_step: 8
+batch_size: 8192
+buffer_size: 2097152
+n_step: 3
+episode_length: 0
+ls_iterations: 4
+start_pool: 0
+eval_every: 262144
+eval_episodes: 10
+run_dir: runs/grid/throughput-grid/hopper-sac
+overwrite: false
+tensorboard: true
+checkpoint_every: 8388608
+keep_checkpoints: 2
+checkpoint_buffer: true
+resume: ''
+agent:
+  hidden_sizes:
+  - 256
+  - 256
+  actor_lr: 0.0003
+  critic_lr: 0.0003
+  discount: 0.99
+  tau_critic: 0.005
+  tau_actor: 1.0
+  alpha: 0.1
+  beta: 0.9995
+  exploration_noise_std: 0.0
+  min_scale: 0.0001
+  squash: true
+  critic_loss: joint
+  critic_layer_norm: true
+  normalize_observations: true
+  target_noise: 0.2
+  target_noise_clip: 0.5
+  policy_delay: 2
+  target_entropy: -1.5
+  alpha_lr: 0.0003
+  kl_weight: 0.1
+  compute_dtype: float32
