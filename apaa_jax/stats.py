@@ -14,11 +14,20 @@ over seeds: resample the seeds with replacement, take the mean, read the (1 − 
 true mean less often than ``level`` says (about 90 % at a nominal 95 % for normal data; 93 % with
 30 seeds), and with fewer than 5 seeds it is far too narrow. Welch's t-test (Welch 1947) is
 reported beside it as a second opinion.
+
+The robust aggregates follow Agarwal et al. 2021 ("Deep RL at the edge of the statistical
+precipice", the ``rliable`` package): the interquartile mean (IQM) of per-seed scores, its
+*stratified* percentile-bootstrap interval (seeds resampled within each task), performance
+profiles (the fraction of runs whose normalised score exceeds τ) with bootstrap bands. A
+difference of IQMs is tested by a permutation test, and the p-values of one task's comparisons
+are Holm–Bonferroni adjusted (Holm 1979). ``summary_table`` and ``iqm_table`` build the tables.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import itertools
 import math
 import warnings
 import zlib
@@ -26,8 +35,10 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["Estimate", "Comparison", "final_window", "final_return", "normalised_auc", "moving_average", "bootstrap_ci",
-           "compare_means", "welch_p_value", "student_t_sf", "make_rng", "summary_table"]
+__all__ = ["Estimate", "Comparison", "IqmComparison", "final_window", "final_return", "normalised_auc", "moving_average",
+           "bootstrap_ci", "compare_means", "welch_p_value", "student_t_sf", "make_rng", "summary_table", "iqm",
+           "stratified_bootstrap", "iqm_ci", "compare_iqm", "permutation_p_value", "holm", "minmax_normalise",
+           "performance_profile", "CLOCKS", "matched_budget", "matched_scores", "iqm_table", "profile_scores"]
 
 # Elements of the [resamples, columns] matrix of bootstrap means built at once (32 MB of float64).
 _CHUNK_ELEMENTS = 1 << 22
@@ -52,6 +63,17 @@ class Comparison:
     high: float
     significant: bool
     p_welch: float  # two-sided Welch t-test p-value; NaN where undefined (fewer than 2 seeds, no spread)
+
+
+@dataclasses.dataclass(frozen=True)
+class IqmComparison:
+    """``iqm(a) − iqm(b)`` with its percentile-bootstrap interval (each group resampled on its own) and the
+    two-sided p-value of the permutation test of that difference (``permutation_p_value``)."""
+
+    diff: float
+    low: float
+    high: float
+    p: float
 
 
 def make_rng(seed: int, *names: str) -> np.random.Generator:
@@ -285,6 +307,154 @@ def _beta_continued_fraction(x: float, a: float, b: float, *, eps: float = 1e-15
     raise ArithmeticError(f"incomplete beta: no convergence for x={x}, a={a}, b={b}")
 
 
+# --------------------------------------------------------------------------- robust aggregates (rliable)
+
+
+def iqm(values: Any, axis: int = -1) -> Any:
+    """Interquartile mean along ``axis``: the mean of what is left after dropping the ⌊n/4⌋ smallest and
+    the ⌊n/4⌋ largest of the n values (of 10 seeds, the middle 6), as ``scipy.stats.trim_mean(values, 0.25)``
+    and rliable's ``aggregate_iqm``; below 4 values the plain mean. The values must be finite."""
+    x = np.sort(np.asarray(values, dtype=float), axis=axis)
+    n = x.shape[axis]
+    if n == 0:
+        raise ValueError("iqm: no values")
+    cut = n // 4
+    return np.take(x, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
+
+
+def _strata(strata: Sequence[Any]) -> list[np.ndarray]:
+    """Each stratum's finite values as a flat array; ValueError where there is no stratum or one is empty."""
+    out = [_finite(np.asarray(s, dtype=float).ravel()) for s in strata]
+    if not out or any(s.size == 0 for s in out):
+        raise ValueError("each stratum (one task's per-seed scores) needs at least one finite value")
+    return out
+
+
+def stratified_bootstrap(strata: Sequence[Any], statistic, *, n_boot: int, rng: np.random.Generator) -> np.ndarray:
+    """``statistic`` of ``n_boot`` stratified resamples (rliable's ``StratifiedBootstrap``): each stratum
+    (one task's per-seed scores) resampled with replacement on its own, to its own size. ``statistic``
+    takes the list of resampled strata, each ``[n_boot, n_i]``, and returns ``[n_boot, ...]``."""
+    strata = _strata(strata)
+    return np.asarray(statistic([s[rng.integers(0, s.size, size=(n_boot, s.size))] for s in strata]))
+
+
+def _pooled_iqm(strata: Sequence[np.ndarray]) -> Any:
+    return iqm(np.concatenate(strata, axis=-1), axis=-1)
+
+
+def iqm_ci(*strata: Any, level: float = 0.95, n_boot: int = 10_000, rng: np.random.Generator | None = None) -> Estimate:
+    """The IQM of the pooled per-seed scores of one task (``iqm_ci(scores)``) or several
+    (``iqm_ci(*tasks)``, scores normalised to pool them: ``minmax_normalise``), and its stratified
+    percentile-bootstrap interval; ``Estimate.mean`` holds the IQM. Missing values are left out."""
+    _check_level(level, n_boot)
+    strata = _strata(strata)
+    rng = make_rng(0) if rng is None else rng
+    boot = stratified_bootstrap(strata, _pooled_iqm, n_boot=n_boot, rng=rng)
+    low, high = _quantiles(boot[:, None], level)
+    return Estimate(float(_pooled_iqm(strata)), float(low[0]), float(high[0]), int(sum(s.size for s in strata)))
+
+
+@functools.lru_cache(maxsize=2)
+def _combinations(n: int, k: int) -> np.ndarray:
+    """Every k-subset of range(n) as the rows of a read-only [C(n, k), k] index array."""
+    rows = np.fromiter(itertools.chain.from_iterable(itertools.combinations(range(n), k)), dtype=np.int64)
+    rows = rows.reshape(-1, k)
+    rows.setflags(write=False)
+    return rows
+
+
+def permutation_p_value(a: Any, b: Any, *, statistic=iqm, max_exact: int = 200_000, n_perm: int = 20_000,
+                        rng: np.random.Generator | None = None) -> float:
+    """Two-sided permutation test of ``statistic(a) − statistic(b)`` = 0 (Good 2005, §3): the share of
+    the splits of the pooled values into groups of the two sizes whose |difference| is at least the
+    observed one. Exact over every split when there are at most ``max_exact`` (10 seeds against 10:
+    184,756); else ``n_perm`` random splits, p = (1 + hits) / (1 + n_perm). ``statistic(x, axis=-1)``
+    reduces the last axis. Missing values are left out; NaN where a group has none."""
+    a, b = (_finite(np.asarray(x, dtype=float).ravel()) for x in (a, b))
+    if a.size == 0 or b.size == 0:
+        return math.nan
+    pooled, n, na = np.concatenate([a, b]), a.size + b.size, a.size
+    observed = abs(float(statistic(a, axis=-1)) - float(statistic(b, axis=-1)))
+    exact = math.comb(n, na) <= max_exact
+    if exact:
+        first = _combinations(n, na)
+    else:
+        rng = make_rng(0) if rng is None else rng
+        first = np.argsort(rng.random((n_perm, n)), axis=1)[:, :na]
+    rest = np.ones((len(first), n), bool)
+    rest[np.arange(len(first))[:, None], first] = False
+    others = np.nonzero(rest)[1].reshape(len(first), n - na)
+    diffs = np.abs(statistic(pooled[first], axis=-1) - statistic(pooled[others], axis=-1))
+    # the same split in another order can differ from the observed value in its last bits
+    hits = int(np.sum(diffs >= observed - 1e-12 * max(1.0, float(np.max(np.abs(pooled))))))
+    return hits / len(first) if exact else (hits + 1) / (n_perm + 1)
+
+
+def compare_iqm(a: Any, b: Any, *, level: float = 0.95, n_boot: int = 10_000,
+                rng: np.random.Generator | None = None, **permutation: Any) -> IqmComparison:
+    """``iqm(a) − iqm(b)`` of two independent groups of per-seed scores, its percentile-bootstrap
+    interval (each group resampled on its own: rliable's ``StratifiedIndependentBootstrap`` on one task)
+    and the permutation test's p-value (``permutation`` goes to ``permutation_p_value``)."""
+    _check_level(level, n_boot)
+    a, b = _strata([a, b])
+    rng = make_rng(0) if rng is None else rng
+    diffs = stratified_bootstrap([a], _pooled_iqm, n_boot=n_boot, rng=rng) - stratified_bootstrap(
+        [b], _pooled_iqm, n_boot=n_boot, rng=rng)
+    low, high = (float(x[0]) for x in _quantiles(diffs[:, None], level))
+    return IqmComparison(diff=float(iqm(a) - iqm(b)), low=low, high=high,
+                         p=permutation_p_value(a, b, rng=rng, **permutation))
+
+
+def holm(p_values: Any) -> np.ndarray:
+    """Holm–Bonferroni adjusted p-values of one family of tests (Holm 1979): the i-th smallest of m
+    p-values becomes max over j ≤ i of min(1, (m − j + 1)·p₍ⱼ₎), so that rejecting where the adjusted
+    p is below α holds the family-wise error rate at α. NaN stays NaN and does not count in m."""
+    p = np.asarray(p_values, dtype=float)
+    if np.any((p < 0) | (p > 1)):
+        raise ValueError(f"p_values: must be in [0, 1]; got {p.tolist()}")
+    out = np.full(p.shape, np.nan)
+    present = np.isfinite(p)
+    m = int(present.sum())
+    order = np.argsort(p[present], kind="stable")
+    adjusted = np.maximum.accumulate(np.minimum(1.0, (m - np.arange(m)) * p[present][order]))
+    values = np.empty(m)
+    values[order] = adjusted
+    out[present] = values
+    return out
+
+
+def minmax_normalise(groups: dict[Any, Any], low: float | None = None, high: float | None = None) -> dict[Any, np.ndarray]:
+    """Each group's scores as (x − low) / (high − low). By default ``low`` and ``high`` are the smallest
+    and largest finite score of all the groups (one task's runs of every algorithm): the task's worst run
+    scores 0 and its best 1. Pass a random policy's score as ``low`` and a reference score as ``high``
+    for a rule fixed across grids."""
+    values = [np.asarray(v, dtype=float) for v in groups.values()]
+    finite = np.concatenate([_finite(v.ravel()) for v in values]) if values else np.zeros(0)
+    low = float(finite.min()) if low is None and finite.size else low
+    high = float(finite.max()) if high is None and finite.size else high
+    if low is None or high is None or not high > low:
+        raise ValueError(f"minmax_normalise: need high > low to normalise; got low={low}, high={high}")
+    return {key: (np.asarray(v, dtype=float) - low) / (high - low) for key, v in groups.items()}
+
+
+def performance_profile(*strata: Any, taus: Any, level: float = 0.95, n_boot: int = 2_000,
+                        rng: np.random.Generator | None = None) -> Estimate:
+    """The performance profile of one algorithm over tasks (rliable's score distribution): at each τ of
+    ``taus`` the fraction of runs whose normalised score exceeds τ, each task weighted equally (the mean
+    over tasks of its runs' fraction), with a stratified percentile-bootstrap band; arrays ``[len(taus)]``.
+    ``strata`` are the tasks' per-seed normalised scores; missing values are left out."""
+    _check_level(level, n_boot)
+    strata = _strata(strata)
+    taus = np.asarray(taus, dtype=float)
+    rng = make_rng(0) if rng is None else rng
+
+    def fraction(groups):
+        return np.mean([np.mean(g[..., None] > taus, axis=-2) for g in groups], axis=0)
+
+    low, high = _quantiles(stratified_bootstrap(strata, fraction, n_boot=n_boot, rng=rng), level)
+    return Estimate(fraction(strata), low, high, np.full(taus.shape, sum(s.size for s in strata)))
+
+
 # --------------------------------------------------------------------------- the comparison table
 
 
@@ -337,3 +507,106 @@ def _comparison_fields(metric: str, cmp: Comparison | None) -> dict[str, Any]:
     names = ("diff", "diff_low", "diff_high", "significant", "p_welch")
     values = (cmp.diff, cmp.low, cmp.high, cmp.significant, cmp.p_welch) if cmp else (None,) * len(names)
     return {f"{metric}_{name}": value for name, value in zip(names, values)}
+
+
+# --------------------------------------------------------------------------- matched budgets and the IQM table
+
+CLOCKS = ("env_steps", "wall_s")  # what a matched budget is counted in: env steps per seed, or the run's seconds
+
+
+def _clock(cell: Any, clock: str) -> np.ndarray:
+    if clock not in CLOCKS:
+        raise ValueError(f"clock: must be one of {', '.join(CLOCKS)}; got {clock!r}")
+    return np.asarray(getattr(cell, clock), dtype=float)
+
+
+def _clocked(cell: Any, clock: str) -> bool:
+    """Does ``cell`` have a usable ``clock``: finite and strictly increasing at every evaluation?"""
+    x = _clock(cell, clock)
+    return x.size > 0 and bool(np.all(np.isfinite(x))) and bool(np.all(np.diff(x) > 0))
+
+
+def matched_budget(cells: Iterable[Any], clock: str = "env_steps") -> dict[str, float]:
+    """Per env, the budget every one of its cells reached: the smallest last value of ``clock`` (env
+    steps per seed, or the run's wall-clock seconds at its evaluations) over the env's cells. Cells
+    without a usable clock (``wall_s`` missing or not increasing) take no part."""
+    budgets: dict[str, float] = {}
+    for c in cells:
+        if _clocked(c, clock):
+            end = float(_clock(c, clock)[-1])
+            budgets[c.env] = min(budgets.get(c.env, end), end)
+    return budgets
+
+
+def matched_scores(cells: Iterable[Any], clock: str = "env_steps", *, k: int = 10) -> dict[tuple[str, str], dict]:
+    """Per (env, algo), the per-seed final return (``final_return``) and normalised AUC of the cell's
+    evaluations up to its env's ``matched_budget``, with the AUC taken over ``clock`` (the step-weighted
+    or the time-weighted mean return); ``budget`` and ``evaluations`` say what was used. A cell with no
+    evaluation within the budget, or without the clock, is left out."""
+    cells = list(cells)
+    budgets = matched_budget(cells, clock)
+    out = {}
+    for c in cells:
+        if c.env not in budgets or not _clocked(c, clock):
+            continue
+        x = _clock(c, clock)
+        keep = x <= budgets[c.env]
+        if not keep.any():
+            continue
+        curves = np.asarray(c.eval_return, dtype=float)[..., keep]
+        out[(c.env, c.algo)] = dict(final=final_return(curves, k), auc=normalised_auc(x[keep], curves),
+                                    budget=budgets[c.env], evaluations=int(keep.sum()))
+    return out
+
+
+def iqm_table(cells: Iterable[Any], *, reference: str = "apaa", clock: str = "env_steps", k: int = 10,
+              level: float = 0.95, n_boot: int = 10_000, seed: int = 0) -> list[dict[str, Any]]:
+    """One row per (env, algo) at the env's matched budget (``matched_scores``): final return and
+    normalised AUC, each the IQM over seeds with its stratified bootstrap interval (``iqm_ci``), and for
+    algorithms other than ``reference`` the reference's IQM difference (reference − algo, ``compare_iqm``)
+    with its interval, the permutation test's p and that p Holm-adjusted over the env's baselines
+    (``holm``, one family per env and metric); ``significant`` where the adjusted p < 1 − level."""
+    scores = matched_scores(cells, clock, k=k)
+    rows = []
+    for (env, algo), s in scores.items():
+        ref = scores.get((env, reference)) if algo != reference else None
+        row: dict[str, Any] = dict(env=env, algo=algo, seeds=int(np.size(s["final"])), clock=clock,
+                                   budget=s["budget"], evaluations=s["evaluations"], reference=reference if ref else None)
+        for metric in ("final", "auc"):
+            est = iqm_ci(s[metric], level=level, n_boot=n_boot, rng=make_rng(seed, env, algo, metric, clock))
+            row.update({f"{metric}_iqm": est.mean, f"{metric}_low": est.low, f"{metric}_high": est.high})
+            cmp = (compare_iqm(ref[metric], s[metric], level=level, n_boot=n_boot,
+                               rng=make_rng(seed, env, reference, algo, metric, clock)) if ref else None)
+            row.update({f"{metric}_diff": cmp.diff if cmp else None, f"{metric}_diff_low": cmp.low if cmp else None,
+                        f"{metric}_diff_high": cmp.high if cmp else None, f"{metric}_p": cmp.p if cmp else None})
+        rows.append(row)
+    for env in dict.fromkeys(r["env"] for r in rows):
+        family = [r for r in rows if r["env"] == env and r["reference"]]
+        for metric in ("final", "auc"):
+            adjusted = holm([r[f"{metric}_p"] for r in family])
+            for r, p in zip(family, adjusted):
+                r[f"{metric}_p_holm"] = float(p)
+                r[f"{metric}_significant"] = bool(p < 1.0 - level)
+    for r in rows:
+        for metric in ("final", "auc"):
+            r.setdefault(f"{metric}_p_holm", None)
+            r.setdefault(f"{metric}_significant", None)
+    return rows
+
+
+def profile_scores(cells: Iterable[Any], clock: str = "env_steps", metric: str = "final", *,
+                   k: int = 10) -> dict[str, list[np.ndarray]]:
+    """Per algorithm, its per-seed ``metric`` (``final`` or ``auc``) at each env's matched budget,
+    min-max normalised per env over the runs of every algorithm there (``minmax_normalise``): one
+    array per env it ran, in the order of the envs. An env whose runs all score the same is left out."""
+    scores = matched_scores(cells, clock, k=k)
+    out: dict[str, list[np.ndarray]] = {}
+    for env in dict.fromkeys(env for env, _ in scores):
+        groups = {algo: s[metric] for (e, algo), s in scores.items() if e == env}
+        try:
+            normalised = minmax_normalise(groups)
+        except ValueError:
+            continue
+        for algo, values in normalised.items():
+            out.setdefault(algo, []).append(values)
+    return out

@@ -235,3 +235,175 @@ def test_runs_of_unequal_budgets_are_compared_at_the_shorter_one():
     for metric in ("final", "auc"):
         assert (sac[f"{metric}_diff"], sac[f"{metric}_diff_low"], sac[f"{metric}_diff_high"]) == (6.0, 6.0, 6.0)
     assert "(at 300)" in plots.table_markdown(rows)
+
+
+# --------------------------------------------------------------------------- robust aggregates (rliable)
+
+# 10 seeds x 3 tasks of made-up scores, and the numbers rliable 1.2.0 gives for them: computed in a
+# separate environment (rliable 1.2.0, arch 7.2.0, numpy 2.4, pandas 2.x, scipy 1.17) by
+#   np.random.seed(0); library.get_interval_estimates({"x": scores[:, j:j + 1]},
+#       lambda x: np.array([metrics.aggregate_iqm(x)]), reps=50000)              # one task
+#   library.get_interval_estimates({"x": norm}, ..., reps=50000)                  # the three pooled
+#   library.create_performance_profile({"x": norm}, [0, 0.25, 0.5, 0.75], reps=20000)
+# with norm = each task min-max normalised over its 10 runs. Their bootstrap draws are not ours, so the
+# intervals agree to Monte Carlo error (and the IQM of 10 values moves in steps of 1/6 of a score gap).
+RLIABLE_SCORES = np.array([
+    [1.0, 10.0, -3.0], [4.0, 12.0, -1.0], [2.0, 30.0, 0.5], [9.0, 11.0, 2.0], [3.0, 14.0, -2.5],
+    [7.0, 13.0, 1.0], [5.0, 9.0, 0.0], [6.0, 15.0, 4.0], [8.0, 12.5, -0.5], [0.0, 16.0, 3.0]])
+RLIABLE_TASKS = [(4.5, 2.1666666666666665, 6.833333333333333), (12.916666666666666, 11.083333333333334, 16.833333333333332),
+                 (0.3333333333333333, -1.25, 1.9166666666666667)]
+RLIABLE_POOLED = (0.35763889, 0.24107142857142855, 0.5074404761904762)
+RLIABLE_PROFILE = ([0.9, 0.6, 0.3333333333333333, 0.2], [0.7666666666666667, 0.43333333333333335, 0.16666666666666666,
+                   0.06666666666666667], [1.0, 0.7666666666666667, 0.5, 0.3333333333333333])
+
+
+def test_iqm_worked_by_hand():
+    assert stats.iqm(np.arange(10.0)[::-1]) == pytest.approx(4.5)  # drops 0, 1 and 8, 9: the mean of 2..7
+    assert stats.iqm([1.0, 2.0, 100.0]) == pytest.approx(103.0 / 3)  # under 4 values: the plain mean
+    assert stats.iqm([0.0, 1.0, 2.0, 1000.0]) == pytest.approx(1.5)  # ⌊4/4⌋ = 1 off each end
+    np.testing.assert_allclose(stats.iqm(RLIABLE_SCORES, axis=0), [t[0] for t in RLIABLE_TASKS])
+    scipy_stats = pytest.importorskip("scipy.stats")
+    x = np.random.default_rng(0).normal(size=(7, 13))
+    np.testing.assert_allclose(stats.iqm(x, axis=1), scipy_stats.trim_mean(x, 0.25, axis=1))
+
+
+def test_iqm_intervals_match_rliable():
+    for j, (point, low, high) in enumerate(RLIABLE_TASKS):
+        est = stats.iqm_ci(RLIABLE_SCORES[:, j], n_boot=50_000)
+        gap = np.ptp(RLIABLE_SCORES[:, j]) / 6  # one step of the IQM of 10 values, at most
+        assert est.mean == pytest.approx(point) and est.n == 10
+        assert est.low == pytest.approx(low, abs=gap) and est.high == pytest.approx(high, abs=gap)
+    norm = (RLIABLE_SCORES - RLIABLE_SCORES.min(0)) / np.ptp(RLIABLE_SCORES, axis=0)
+    pooled = stats.iqm_ci(*norm.T, n_boot=50_000)
+    assert pooled.mean == pytest.approx(RLIABLE_POOLED[0]) and pooled.n == 30
+    assert pooled.low == pytest.approx(RLIABLE_POOLED[1], abs=0.01)
+    assert pooled.high == pytest.approx(RLIABLE_POOLED[2], abs=0.01)
+    profile = stats.performance_profile(*norm.T, taus=[0.0, 0.25, 0.5, 0.75], n_boot=20_000)
+    np.testing.assert_allclose(profile.mean, RLIABLE_PROFILE[0])
+    np.testing.assert_allclose(profile.low, RLIABLE_PROFILE[1], atol=0.034)  # one run of 30 either way
+    np.testing.assert_allclose(profile.high, RLIABLE_PROFILE[2], atol=0.034)
+
+
+def test_stratified_bootstrap_resamples_within_each_task():
+    # two tasks whose values never mix: a resample of task 0 holds only its own values, at its own size
+    seen = []
+    means = stats.stratified_bootstrap([[1.0, 2.0], [10.0, 20.0, 30.0]],
+                                       lambda groups: seen.extend(groups) or np.mean(groups[1], axis=1), n_boot=200,
+                                       rng=stats.make_rng(0))
+    assert means.shape == (200,) and 10.0 <= means.min() < means.max() <= 30.0
+    assert seen[0].shape == (200, 2) and seen[1].shape == (200, 3)
+    assert set(np.unique(seen[0])) == {1.0, 2.0} and set(np.unique(seen[1])) == {10.0, 20.0, 30.0}
+    assert stats.iqm_ci(np.full(10, 3.0)) == stats.Estimate(3.0, 3.0, 3.0, 10)
+    with pytest.raises(ValueError, match="at least one finite value"):
+        stats.iqm_ci([1.0, 2.0], [np.nan])
+
+
+def test_profile_counts_runs_strictly_above_tau_each_task_weighted_equally():
+    # task A: 2 runs (0, 1), task B: 4 runs (0, 0.5, 0.5, 1): at τ = 0.5, A has 1/2 above, B 1/4: mean 3/8
+    profile = stats.performance_profile([0.0, 1.0], [0.0, 0.5, 0.5, 1.0], taus=[-0.1, 0.0, 0.5, 1.0], n_boot=100)
+    np.testing.assert_allclose(profile.mean, [1.0, (1 / 2 + 3 / 4) / 2, (1 / 2 + 1 / 4) / 2, 0.0])
+    assert np.all(profile.low <= profile.mean) and np.all(profile.mean <= profile.high)
+
+
+def test_minmax_normalise_maps_the_worst_run_to_0_and_the_best_to_1():
+    out = stats.minmax_normalise({"a": [2.0, 4.0], "b": [np.nan, 6.0, 3.0]})
+    np.testing.assert_allclose(out["a"], [0.0, 0.5])
+    np.testing.assert_allclose(out["b"], [np.nan, 1.0, 0.25])
+    np.testing.assert_allclose(stats.minmax_normalise({"a": [5.0]}, low=0.0, high=10.0)["a"], [0.5])  # a fixed rule
+    with pytest.raises(ValueError, match="need high > low"):
+        stats.minmax_normalise({"a": [1.0, 1.0]})
+
+
+def test_holm_worked_by_hand():
+    # sorted: 0.01·4 = 0.04, 0.03·3 = 0.09, 0.04·2 = 0.08 → 0.09 (monotone), 0.2·1 = 0.2
+    np.testing.assert_allclose(stats.holm([0.01, 0.04, 0.03, 0.2]), [0.04, 0.09, 0.09, 0.2])
+    np.testing.assert_allclose(stats.holm([0.5, 0.4]), [0.8, 0.8])  # capped by the monotone step, not 1
+    # m = 2: 0.7·2 capped at 1, and 0.9·1 raised to it (an adjusted p never falls below a smaller p's)
+    np.testing.assert_allclose(stats.holm([0.9, 0.7, np.nan]), [1.0, 1.0, np.nan])
+    assert stats.holm([]).shape == (0,)
+    with pytest.raises(ValueError, match="p_values: must be in"):
+        stats.holm([1.5])
+
+
+def test_permutation_test_worked_by_hand():
+    # 3 against 3, means (IQM of 3 values): 20 splits; |diff| = 3 only for {1,2,3}|{4,5,6} and its mirror
+    assert stats.permutation_p_value([1.0, 2.0, 3.0], [4.0, 5.0, 6.0]) == pytest.approx(2 / 20)
+    assert stats.permutation_p_value([1.0, 2.0], [1.0, 2.0]) == pytest.approx(1.0)  # every split is as far
+    assert math.isnan(stats.permutation_p_value([np.nan], [1.0]))
+    # more splits than max_exact: random ones, p = (1 + hits) / (1 + n_perm) > 0
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(0, 1, 10), rng.normal(5, 1, 10)
+    assert stats.permutation_p_value(a, b, max_exact=10, n_perm=999) == pytest.approx(1 / 1000)
+    # 10 against 10 runs exactly (184,756 splits). The IQM keeps the middle 6 of each group, so a split
+    # keeps the observed difference while each group's middle 6 stay: the low group must hold its own two
+    # smallest, and its two largest may be any 2 of {its 2 largest, the other's 2 smallest}: C(4, 2) = 6,
+    # and as many mirrored, 12 splits in all
+    assert stats.permutation_p_value(np.arange(10.0), np.arange(10.0) + 100) == pytest.approx(12 / 184_756)
+
+
+def test_compare_iqm_of_separated_and_identical_groups():
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(1000.0, 50.0, 10), rng.normal(500.0, 50.0, 10)
+    cmp = stats.compare_iqm(a, b)
+    assert cmp.diff == pytest.approx(stats.iqm(a) - stats.iqm(b)) and 0 < cmp.low < cmp.diff < cmp.high
+    assert cmp.p == pytest.approx(12 / 184_756)  # every a above every b: test_permutation_test_worked_by_hand
+    same = stats.compare_iqm(a, a.copy())
+    assert same.diff == 0.0 and same.low < 0 < same.high and same.p == pytest.approx(1.0)
+
+
+def timed_cell(env, algo, returns, steps, wall):
+    returns = np.asarray(returns, dtype=float)
+    return types.SimpleNamespace(env=env, algo=algo, env_steps=np.asarray(steps), wall_s=np.asarray(wall, dtype=float),
+                                 eval_return=returns)
+
+
+def test_matched_budgets_cut_every_cell_of_an_env_at_its_shortest_run_by_steps_or_by_seconds():
+    # APAA: 3 evaluations at 100, 200, 300 steps taking 10, 20, 30 s; SAC: 2 at 100, 200 steps taking 5, 40 s
+    apaa = timed_cell("hopper", "apaa", [[1.0, 2.0, 3.0]] * 2, [100, 200, 300], [10, 20, 30])
+    sac = timed_cell("hopper", "sac", [[5.0, 7.0]] * 2, [100, 200], [5, 40])
+    assert stats.matched_budget([apaa, sac]) == {"hopper": 200.0}
+    assert stats.matched_budget([apaa, sac], "wall_s") == {"hopper": 30.0}
+    by_steps = stats.matched_scores([apaa, sac], k=1)
+    np.testing.assert_allclose(by_steps[("hopper", "apaa")]["final"], [2.0, 2.0])  # at 200 steps
+    np.testing.assert_allclose(by_steps[("hopper", "apaa")]["auc"], [1.5, 1.5])
+    by_time = stats.matched_scores([apaa, sac], "wall_s", k=1)
+    np.testing.assert_allclose(by_time[("hopper", "apaa")]["final"], [3.0, 3.0])  # at 30 s: all of APAA's
+    np.testing.assert_allclose(by_time[("hopper", "sac")]["final"], [5.0, 5.0])  # at 30 s SAC has only its first
+    assert by_time[("hopper", "sac")]["evaluations"] == 1
+    # the AUC of a clock in seconds: steps 10, 20, 30 s and returns 1, 2, 3: the mean return 2
+    np.testing.assert_allclose(by_time[("hopper", "apaa")]["auc"], [2.0, 2.0])
+    no_wall = timed_cell("hopper", "td3", [[1.0, 1.0]], [100, 200], [np.nan, np.nan])
+    assert ("hopper", "td3") not in stats.matched_scores([apaa, sac, no_wall], "wall_s")
+    with pytest.raises(ValueError, match="clock: must be one of env_steps, wall_s"):
+        stats.matched_budget([apaa], "epochs")
+
+
+def test_iqm_table_holm_adjusts_over_the_baselines_of_each_env():
+    rng = np.random.default_rng(5)
+    steps, wall = [100, 200, 300], [1.0, 2.0, 3.0]
+    cells = [timed_cell("hopper", algo, rng.normal(level, 1.0, (10, 3)), steps, wall)
+             for algo, level in (("apaa", 10.0), ("sac", 10.5), ("td3", 0.0), ("ddpg", 9.0))]
+    cells.append(timed_cell("ant", "sac", rng.normal(0, 1, (10, 3)), steps, wall))
+    rows = stats.iqm_table(cells, n_boot=500)
+    assert [(r["env"], r["algo"]) for r in rows] == [("hopper", a) for a in ("apaa", "sac", "td3", "ddpg")] + [
+        ("ant", "sac")]
+    apaa, *baselines, lone = rows
+    assert apaa["final_diff"] is None and apaa["final_p_holm"] is None and lone["reference"] is None
+    for metric in ("final", "auc"):
+        raw = [r[f"{metric}_p"] for r in baselines]
+        np.testing.assert_allclose([r[f"{metric}_p_holm"] for r in baselines], stats.holm(raw))
+        assert [r[f"{metric}_significant"] for r in baselines] == [p < 0.05 for p in stats.holm(raw)]
+    td3 = baselines[1]
+    assert td3["final_significant"] and td3["final_diff"] == pytest.approx(
+        stats.iqm(stats.final_return(cells[0].eval_return)) - stats.iqm(stats.final_return(cells[2].eval_return)))
+
+
+def test_profile_scores_normalise_each_env_over_every_algorithm():
+    steps, wall = [100, 200], [1.0, 2.0]
+    cells = [timed_cell("hopper", "apaa", [[0.0, 10.0], [0.0, 20.0]], steps, wall),
+             timed_cell("hopper", "sac", [[0.0, 30.0], [0.0, 0.0]], steps, wall),
+             timed_cell("ant", "apaa", [[1.0, 1.0]], steps, wall), timed_cell("ant", "sac", [[1.0, 1.0]], steps, wall)]
+    scores = stats.profile_scores(cells, k=1)
+    assert list(scores) == ["apaa", "sac"] and len(scores["apaa"]) == 1  # ant: all runs alike, left out
+    np.testing.assert_allclose(scores["apaa"][0], [1 / 3, 2 / 3])
+    np.testing.assert_allclose(scores["sac"][0], [1.0, 0.0])
