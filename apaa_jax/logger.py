@@ -56,7 +56,7 @@ class MetricsLogger:
 
 
 # Per-seed fields of a metrics row that a process's own log keeps for its seeds.
-_PER_SEED_KEYS = ("eval_return", "value_bias", "value_bias_std")
+_PER_SEED_KEYS = ("eval_return", "value_bias", "value_bias_std", "value_bias_soft")
 
 
 class ProcessLog:

@@ -268,6 +268,7 @@ def _row(cfg: TrainConfig, epoch: int, env_steps: int, wall: float, train_s: flo
         else None,
         value_bias=evaluation["value_bias"].tolist(),
         value_bias_std=evaluation["value_bias_std"].tolist(),
+        value_bias_soft=evaluation["value_bias_soft"].tolist(),
         env_steps_per_s=cfg.steps_per_epoch / train_s,
         total_env_steps_per_s=cfg.steps_per_epoch * cfg.num_seeds / train_s,
         learning_iterations=int(summary["learning_iterations"]),

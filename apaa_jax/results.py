@@ -4,8 +4,10 @@ One *cell* is one (env, algo) run with all its seeds. Its results are two files 
 folder (e.g. ``results/<grid name>/``):
 
 * ``<env>-<algo>.json``: ``env``, ``algo``, ``seeds`` (the seed of each row), ``env_steps``
-  ``[E]``, ``eval_return`` and ``value_bias`` ``[seeds][E]`` (null = no step qualified for the
-  bias, docs/algorithm.md#value-bias), ``wall_s`` ``[E]`` (wall-clock seconds of the run at each evaluation),
+  ``[E]``, ``eval_return``, ``value_bias`` and ``value_bias_soft`` ``[seeds][E]`` (null = no step
+  qualified for the bias, docs/algorithm.md#value-bias; all null in files from before the soft one was
+  logged), ``metrics`` (every per-seed metric of the algorithm's update, ``{name: [seeds][E]}``, the
+  epoch means of ``metrics.jsonl``'s ``per_seed``), ``wall_s`` ``[E]`` (wall-clock seconds of the run at each evaluation),
   ``total_steps`` (the env steps per seed the run is to reach) and ``finished``, the run's
   full ``config``, the package ``versions``, the ``git`` commit of the code, the ``device``;
 * ``<env>-<algo>.csv``: the same curves as a tidy table, one row per (seed, evaluation).
@@ -63,6 +65,12 @@ class CellResult:
     device: str = ""
     grid: str = ""
     synthetic: bool = False  # made up by ``synthetic_cells`` (tests, the notebook's tiny mode)
+    value_bias_soft: np.ndarray | None = None  # [S, E] mean Q − soft return-to-go; None: all NaN (not logged)
+    metrics: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # update metrics per seed, each [S, E]
+
+    def __post_init__(self):
+        if self.value_bias_soft is None:
+            self.value_bias_soft = np.full(np.shape(self.eval_return), math.nan)
 
     @property
     def name(self) -> str:
@@ -103,9 +111,16 @@ def final_env_steps(cfg: Any) -> int:
 
 
 def _per_seed(rows: Sequence[Mapping[str, Any]], key: str, num_seeds: int) -> np.ndarray:
-    """``[seeds, evaluations]`` of a per-seed list field of the rows, null → NaN."""
-    table = [[math.nan if v is None else float(v) for v in row[key]] for row in rows]
+    """``[seeds, evaluations]`` of a per-seed list field of the rows, null (or a row without it) → NaN."""
+    table = [[math.nan if v is None else float(v) for v in row.get(key) or [None] * num_seeds] for row in rows]
     return np.asarray(table, dtype=float).reshape(len(rows), num_seeds).T
+
+
+def _update_metrics(rows: Sequence[Mapping[str, Any]], num_seeds: int) -> dict[str, np.ndarray]:
+    """Every metric of the rows' ``per_seed`` (the algorithm's update metrics) as ``[seeds, evaluations]``."""
+    per_seed = [row.get("per_seed") or {} for row in rows]
+    names = dict.fromkeys(name for seeds in per_seed for name in seeds)
+    return {name: _per_seed(per_seed, name, num_seeds) for name in names}
 
 
 def read_run(run_dir: Path | str) -> CellResult:
@@ -125,7 +140,8 @@ def read_run(run_dir: Path | str) -> CellResult:
         eval_return=_per_seed(rows, "eval_return", cfg.num_seeds),
         value_bias=_per_seed(rows, "value_bias", cfg.num_seeds),
         wall_s=np.asarray([math.nan if row.get("wall_s") is None else row["wall_s"] for row in rows], dtype=float),
-        total_steps=final_env_steps(cfg), config=config)
+        total_steps=final_env_steps(cfg), config=config,
+        value_bias_soft=_per_seed(rows, "value_bias_soft", cfg.num_seeds), metrics=_update_metrics(rows, cfg.num_seeds))
 
 
 load_run = read_run  # the name a run directory's reader also goes by (a torn last line is left out)
@@ -185,13 +201,14 @@ def write_cell(cell: CellResult, results_dir: Path | str) -> Path:
         format=FORMAT, kind=KIND, grid=cell.grid, env=cell.env, algo=cell.algo, seeds=list(cell.seeds),
         total_steps=int(cell.total_steps), finished=cell.finished,
         env_steps=[int(s) for s in cell.env_steps], eval_return=_matrix(cell.eval_return),
-        value_bias=_matrix(cell.value_bias), wall_s=[_num(float(w)) for w in cell.wall_s],
+        value_bias=_matrix(cell.value_bias), value_bias_soft=_matrix(cell.value_bias_soft),
+        metrics={name: _matrix(values) for name, values in cell.metrics.items()}, wall_s=[_num(float(w)) for w in cell.wall_s],
         config=cell.config, versions=cell.versions, git=cell.git, device=cell.device, synthetic=cell.synthetic,
         exported_at=time.strftime("%Y-%m-%d %H:%M:%S"))
     path = cell_path(results_dir, cell.env, cell.algo)
     _write_atomic(path, _json_lines(data))
     rows = [dict(env=cell.env, algo=cell.algo, seed=seed, env_steps=int(step), eval_return=cell.eval_return[i, j],
-                 value_bias=cell.value_bias[i, j])
+                 value_bias=cell.value_bias[i, j], value_bias_soft=cell.value_bias_soft[i, j])
             for i, seed in enumerate(cell.seeds) for j, step in enumerate(cell.env_steps)]
     write_csv(cell_path(results_dir, cell.env, cell.algo, ".csv"), rows)
     return path
@@ -226,11 +243,16 @@ def _cell_from_data(data: Mapping[str, Any], path: Path) -> CellResult:
         raise ValueError(f"{path}: results format {data.get('format')!r}; this code reads format {FORMAT}")
     try:
         seeds, steps = list(data["seeds"]), len(data["env_steps"])
+
+        def matrix(table):
+            return _array(table).reshape(len(seeds), steps)
         return CellResult(
             env=data["env"], algo=data["algo"], seeds=seeds,
             env_steps=np.asarray(data["env_steps"], dtype=np.int64),
-            eval_return=_array(data["eval_return"]).reshape(len(seeds), steps),
-            value_bias=_array(data["value_bias"]).reshape(len(seeds), steps),
+            eval_return=matrix(data["eval_return"]),
+            value_bias=matrix(data["value_bias"]),
+            value_bias_soft=matrix(data["value_bias_soft"]) if "value_bias_soft" in data else None,
+            metrics={name: matrix(table) for name, table in (data.get("metrics") or {}).items()},
             wall_s=np.asarray([math.nan if w is None else w for w in data["wall_s"]], dtype=float),
             total_steps=int(data["total_steps"]), config=data["config"], versions=data.get("versions") or {},
             git=data.get("git"), device=data.get("device", ""), grid=data.get("grid", ""),
@@ -334,6 +356,7 @@ def synthetic_cells(envs: Sequence[str] = ("hopper", "walker2d"), algos: Sequenc
 
     algos = tuple(algos or ALGORITHMS)
     rng = np.random.default_rng(seed)
+    extra = np.random.default_rng([seed, 1])  # the soft bias and the update metrics, apart from the curves' draws
     steps = eval_every * np.arange(1, evaluations + 1)
     progress = steps / steps[-1]
     cells = []
@@ -343,11 +366,18 @@ def synthetic_cells(envs: Sequence[str] = ("hopper", "walker2d"), algos: Sequenc
             returns = level * (1 - np.exp(-3 * progress)) + rng.normal(0, 100, (seeds, evaluations))
             bias = (40.0 * (i - len(algos) / 2)) * np.exp(-2 * progress) + rng.normal(0, 5, (seeds, evaluations))
             bias[:, 0] = math.nan  # as when no step of the first evaluation qualifies
+            entropy = 0.0 if algo in ("ddpg", "td3") else 30.0  # the deterministic learners have no soft return
+            gap = extra.normal(0, 2, (seeds, 1)) * (1 - np.exp(-3 * progress)) + extra.normal(0, 0.5, (seeds, evaluations))
+            metrics = dict(critic_gap=gap, q=returns / 10 + bias)
+            if algo == "apaa":
+                metrics.update(gate=1 / (1 + np.exp(-gap)), lam=0.5 * np.exp(-progress) + extra.normal(0, 0.02, gap.shape),
+                               k=np.broadcast_to(1 - 0.9995 ** (steps * 0.5), gap.shape).copy())
             cells.append(CellResult(
                 env=env, algo=algo, seeds=list(range(seeds)), env_steps=steps.astype(np.int64), eval_return=returns,
                 value_bias=bias, wall_s=progress * 60.0, total_steps=int(steps[-1]),
                 config=dict(env=env, algo=algo, num_seeds=seeds, eval_every=eval_every, synthetic=True),
-                versions=package_versions(), grid="synthetic", synthetic=True))
+                versions=package_versions(), grid="synthetic", synthetic=True, value_bias_soft=bias - entropy,
+                metrics=metrics))
     return cells
 
 

@@ -29,7 +29,7 @@ from apaa_jax.config import TrainConfig
 from apaa_jax.envs import EnvState, VectorEnv, make_env, _strong
 from apaa_jax.errors import ConfigError
 
-__all__ = ["TrainerState", "Trainer", "check_run_memory", "run_memory", "seed_keys"]
+__all__ = ["TrainerState", "Trainer", "check_run_memory", "run_memory", "seed_keys", "returns_to_go"]
 
 
 @struct.dataclass
@@ -121,6 +121,27 @@ def check_run_memory(trainer: "Trainer", fraction: float = 0.8) -> int:
     raise ConfigError(f"{key}: the run needs {need / 2**30:.1f} GiB per device ({listed} GiB) but a device has "
                       f"{have / 2**30:.1f} GiB; {key}={value if not isinstance(value, tuple) else ','.join(map(str, value))} "
                       f"is too large: allowed {allowed} with the other settings")
+
+
+def returns_to_go(reward: jax.Array, terminal: jax.Array, alive: jax.Array, bonus: jax.Array,
+                  gamma: float) -> tuple[jax.Array, jax.Array]:
+    """The discounted return-to-go G_t and the soft one G^soft_t of rollouts, along the leading (time) axis.
+
+    G_t = alive_t·(r_t + γ(1 − terminal_t)·G_{t+1}) and G^soft_t = alive_t·(r_t + γ(1 − terminal_t)·V_{t+1}),
+    V_t = alive_t·(bonus_t + G^soft_t): the soft return adds the entropy term ``bonus`` of every later
+    state, as a soft Q(s_t, a_t) does (docs/algorithm.md#value-bias). All arrays are [T, ...] floats, 0/1
+    for ``terminal`` and ``alive``; zero ``bonus`` gives G^soft = G.
+    """
+    def step(carry, r):
+        g_next, soft_value_next = carry
+        reward, terminal, alive, bonus = r
+        g = alive * (reward + gamma * (1.0 - terminal) * g_next)
+        g_soft = alive * (reward + gamma * (1.0 - terminal) * soft_value_next)
+        return (g, alive * (bonus + g_soft)), (g, g_soft)
+
+    zeros = jnp.zeros_like(reward[0])
+    _, (g, g_soft) = jax.lax.scan(step, (zeros, zeros), (reward, terminal, alive, bonus), reverse=True)
+    return g, g_soft
 
 
 def _discount_horizon(discount: float, tolerance: float = 1e-2) -> int:
@@ -313,7 +334,10 @@ class Trainer:
         Returns per-seed mean undiscounted returns [S], every episode's return [S, N], and the
         value bias (docs/algorithm.md#value-bias): mean and spread of Q(s_t, a_t) − G_t over the steps whose
         discounted return-to-go G_t is exact up to γ^h < 1e-2 (the episode terminated, or at
-        least h steps remained before the time limit); NaN where no step qualifies.
+        least h steps remained before the time limit); NaN where no step qualifies. The soft value
+        bias is the mean of Q(s_t, a_t) − G^soft_t over the same steps, G^soft_t adding from step t + 1
+        on the algorithm's entropy term (``entropy_bonus``, one sample per state, keys apart from the
+        rollout's); it equals the hard one for an algorithm without an entropy term.
         """
         self.trace_counts["evaluate"] += 1
         cfg, env = self.cfg, self.env
@@ -321,31 +345,30 @@ class Trainer:
         env_keys = jax.vmap(lambda k: jax.random.split(k, n))(key)
         env_state = env.reset(env_keys, pool=False)
         length = env.episode_length
+        entropy_bonus = getattr(self.agent, "entropy_bonus", None)
+        bonus_keys = jax.vmap(lambda k: jax.random.fold_in(k, 0xB0))(key)  # [S]; the rollout keeps env_keys
 
-        def step(carry, _):
+        def step(carry, t):
             env_state, alive = carry
             obs = env_state.sim.obs
             action = jax.vmap(self.policy_mean)(agent, obs)
             q = jax.vmap(lambda a, o, u: self.agent.q_value(a, observe(a, o), u))(agent, obs, action)
+            bonus = (jax.vmap(lambda a, o, k: entropy_bonus(a, observe(a, o), jax.random.fold_in(k, t)))(
+                agent, obs, bonus_keys) if entropy_bonus else jnp.zeros_like(q))
             env_state, transition, info = env.step(env_state, action, auto_reset=False)
-            record = dict(reward=transition.reward * alive, q=q, alive=alive, terminal=info.terminal & alive)
+            record = dict(reward=transition.reward * alive, q=q, alive=alive, terminal=info.terminal & alive,
+                          bonus=bonus)
             alive = alive & ~(info.terminal | info.truncated)
             return (env_state, alive), record
 
         alive0 = jnp.ones(env_keys.shape[:2], bool)
-        _, rec = jax.lax.scan(step, (env_state, alive0), None, length=length)
+        _, rec = jax.lax.scan(step, (env_state, alive0), jnp.arange(length))
         returns = jnp.sum(rec["reward"], axis=0)  # [S, N]
 
         gamma = cfg.agent.discount
 
-        def return_to_go(g_next, r):
-            reward, terminal, alive = r
-            g = alive * (reward + gamma * (1.0 - terminal) * g_next)
-            return g, g
-
-        _, g = jax.lax.scan(return_to_go, jnp.zeros_like(returns),
-                            (rec["reward"], rec["terminal"].astype(jnp.float32), rec["alive"].astype(jnp.float32)),
-                            reverse=True)
+        g, g_soft = returns_to_go(rec["reward"], rec["terminal"].astype(jnp.float32),
+                                  rec["alive"].astype(jnp.float32), rec["bonus"], gamma)
         terminated = jnp.any(rec["terminal"], axis=0)  # [S, N]
         steps_left = length - jnp.arange(length)[:, None, None]
         valid = rec["alive"] & (terminated[None] | (steps_left >= _discount_horizon(gamma)))
@@ -354,12 +377,14 @@ class Trainer:
         bias = jnp.sum(err, axis=(0, 2)) / count
         spread = jnp.sqrt(jnp.maximum(jnp.sum(jnp.where(valid, (rec["q"] - g - bias[None, :, None]) ** 2, 0.0),
                                               axis=(0, 2)) / count, 0.0))
+        soft_bias = jnp.sum(jnp.where(valid, rec["q"] - g_soft, 0.0), axis=(0, 2)) / count
         nan = jnp.full_like(bias, jnp.nan)
         return dict(
             eval_return=jnp.mean(returns, axis=1),
             episode_returns=returns,
             value_bias=jnp.where(count > 0, bias, nan),
             value_bias_std=jnp.where(count > 0, spread, nan),
+            value_bias_soft=jnp.where(count > 0, soft_bias, nan),
         )
 
     def eval_keys(self, epoch: int) -> jax.Array:

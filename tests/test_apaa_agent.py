@@ -78,7 +78,8 @@ def test_every_leaf_and_metric_is_finite(one_update):
     _, new, metrics = one_update
     for leaf in jax.tree.leaves(new):
         assert np.all(np.isfinite(leaf))
-    assert set(metrics) == {"critic_loss", "actor_loss", "q", "critic_gap", "gate", "lam", "k", "logp", "policy_scale"}
+    assert set(metrics) == {"critic_loss", "actor_loss", "q", "critic_gap", "gate", "lam", "k", "logp", "policy_scale",
+                            "larger_critic_weight", "q_above_min"}
     for name, value in metrics.items():
         assert np.isfinite(value), name
     assert float(metrics["k"]) == 0.0  # t = 0 at the first update: k_0 = 1 - β^0
@@ -91,6 +92,32 @@ def test_critic_gap_is_the_mean_of_q2_minus_q1_before_the_critic_step(one_update
     q1, q2 = critic.apply(old.critic_params, batch.obs, batch.action)
     np.testing.assert_allclose(metrics["critic_gap"], jnp.mean(q2 - q1), rtol=1e-5, atol=1e-7)
     assert float(metrics["critic_gap"]) != 0.0  # two independently initialised critics
+
+
+def test_mechanism_metrics_are_the_weight_on_the_larger_critic_and_the_lift_above_the_min(one_update):
+    old, new, metrics = one_update
+    batch = random_batch(jax.random.PRNGKey(1))
+    actor, critic = apaa._nets(CFG, ACT)
+    q1, q2 = critic.apply(old.critic_params, batch.obs, batch.action)
+    gate = actor.apply(old.actor_params, batch.obs)[3]
+    np.testing.assert_allclose(metrics["larger_critic_weight"], jnp.mean(jnp.where(q2 > q1, gate, 1 - gate)), rtol=1e-5)
+    lift = (1 - gate) * q1 + gate * q2 - jnp.minimum(q1, q2)
+    np.testing.assert_allclose(metrics["q_above_min"], jnp.mean(lift), rtol=1e-4, atol=1e-7)
+    assert float(metrics["q_above_min"]) > 0.0  # a mixture of two critics is never below their min
+    # metrics only: the state of an update whose metrics are dropped (and so compiled away) is the same, bit for bit
+    state_alone = jax.jit(lambda s, b, k: apaa.update(s, b, k)[0])(old, batch, jax.random.PRNGKey(2))
+    for x, y in zip(jax.tree.leaves(state_alone), jax.tree.leaves(new)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_entropy_bonus_is_the_targets_entropy_term(one_update):
+    state = one_update[1]
+    obs, key = random_batch(jax.random.PRNGKey(3)).obs, jax.random.PRNGKey(4)
+    actor, _ = apaa._nets(CFG, ACT)
+    mean, scale, lam, _ = actor.apply(state.actor_params, obs)
+    _, logp = apaa.sample_gaussian(mean, scale, key, CFG.squash)
+    k = 1.0 - CFG.beta ** int(state.steps)
+    np.testing.assert_allclose(apaa.entropy_bonus(state, obs, key), -CFG.alpha * (lam + k) * logp, rtol=1e-5)
 
 
 def test_critic_targets_move_by_exactly_tau(one_update):

@@ -342,3 +342,14 @@ def test_learns_pendulum(name):
     result = train(build_config(overrides), write=False, progress=False)
     returns = [[round(x) for x in row["eval_return"]] for row in result.rows]
     assert median_final_return(result) > LEARNED_RETURN, returns
+
+
+@pytest.mark.parametrize("name", ["sac", "sac_t", "brac"])
+def test_entropy_bonus_is_minus_the_temperature_times_log_pi_of_a_sample(name):
+    state = init(name)
+    state = state.replace(extra_params={"log_alpha": jnp.log(jnp.float32(0.3))}) if name == "sac_t" else state
+    obs, key = random_batch(jax.random.PRNGKey(3)).obs, jax.random.PRNGKey(4)
+    _, logp = sample_gaussian(*gaussian_policy(CFG, ACT).apply(state.actor_params, obs), key, CFG.squash)
+    alpha = 0.3 if name == "sac_t" else CFG.alpha  # SAC-t's learned α, the others' fixed one
+    np.testing.assert_allclose(get_agent(name).entropy_bonus(state, obs, key), -alpha * logp, rtol=1e-5)
+    assert not hasattr(get_agent("ddpg"), "entropy_bonus") and not hasattr(get_agent("td3"), "entropy_bonus")

@@ -36,6 +36,10 @@ def assert_same_cell(a: results.CellResult, b: results.CellResult, rtol=1e-5):
     np.testing.assert_array_equal(a.env_steps, b.env_steps)
     np.testing.assert_allclose(a.eval_return, b.eval_return, rtol=rtol)
     np.testing.assert_allclose(a.value_bias, b.value_bias, rtol=rtol, atol=1e-4)  # NaN where NaN
+    np.testing.assert_allclose(a.value_bias_soft, b.value_bias_soft, rtol=rtol, atol=1e-4)
+    assert sorted(a.metrics) == sorted(b.metrics)
+    for name in a.metrics:
+        np.testing.assert_allclose(a.metrics[name], b.metrics[name], rtol=rtol, atol=1e-6)
 
 
 # --------------------------------------------------------------------------- results files
@@ -55,12 +59,13 @@ def test_tidy_csv_has_a_row_per_seed_and_evaluation(tmp_path):
     cell = results.synthetic_cells(envs=("hopper",), algos=("apaa",), seeds=3, evaluations=6)[0]
     results.write_cell(cell, tmp_path)
     lines = (tmp_path / "hopper-apaa.csv").read_text().splitlines()
-    assert lines[0] == "env,algo,seed,env_steps,eval_return,value_bias"
+    assert lines[0] == "env,algo,seed,env_steps,eval_return,value_bias,value_bias_soft"
     assert len(lines) == 1 + 3 * 6
-    env, algo, seed, steps, ret, bias = lines[2].split(",")  # seed 0, second evaluation
+    env, algo, seed, steps, ret, bias, soft = lines[2].split(",")  # seed 0, second evaluation
     assert (env, algo, seed, int(steps)) == ("hopper", "apaa", "0", int(cell.env_steps[1]))
     assert float(ret) == pytest.approx(cell.eval_return[0, 1], rel=1e-5)
-    assert lines[1].endswith(",")  # the first evaluation's NaN bias is an empty field
+    assert float(soft) == pytest.approx(cell.value_bias_soft[0, 1], rel=1e-5)
+    assert lines[1].endswith(",,")  # the first evaluation's NaN biases are empty fields
 
 
 def test_load_results_orders_cells_and_skips_other_json(synthetic):
@@ -91,8 +96,10 @@ def fake_run(run_dir: Path, rows: list[dict], **overrides) -> None:
 
 
 def test_read_run_turns_metrics_rows_into_per_seed_curves(tmp_path):
-    rows = [dict(env_steps=200, wall_s=5.0, eval_return=[-1500.0, -1400.0], value_bias=[None, 2.5]),
-            dict(env_steps=400, wall_s=9.5, eval_return=[-900.0, -1000.0], value_bias=[1.0, None])]
+    rows = [dict(env_steps=200, wall_s=5.0, eval_return=[-1500.0, -1400.0], value_bias=[None, 2.5],
+                 value_bias_soft=[None, 1.5], per_seed=dict(critic_gap=[0.5, -0.5], alpha=[0.1, 0.2])),
+            dict(env_steps=400, wall_s=9.5, eval_return=[-900.0, -1000.0], value_bias=[1.0, None],
+                 value_bias_soft=[0.25, None], per_seed=dict(critic_gap=[1.0, None], alpha=[0.3, 0.4]))]
     fake_run(tmp_path / "run", rows, algo="sac", seed=3)
     with (tmp_path / "run" / "metrics.jsonl").open("a") as fh:
         fh.write('{"env_steps": 600, "eval_ret')  # a kill mid-write leaves half a last line
@@ -102,6 +109,24 @@ def test_read_run_turns_metrics_rows_into_per_seed_curves(tmp_path):
     np.testing.assert_array_equal(cell.eval_return, [[-1500.0, -900.0], [-1400.0, -1000.0]])
     np.testing.assert_array_equal(cell.value_bias, [[np.nan, 1.0], [2.5, np.nan]])
     np.testing.assert_array_equal(cell.wall_s, [5.0, 9.5])
+    np.testing.assert_array_equal(cell.value_bias_soft, [[np.nan, 0.25], [1.5, np.nan]])
+    assert list(cell.metrics) == ["critic_gap", "alpha"]
+    np.testing.assert_array_equal(cell.metrics["critic_gap"], [[0.5, 1.0], [-0.5, np.nan]])
+    np.testing.assert_array_equal(cell.metrics["alpha"], [[0.1, 0.3], [0.2, 0.4]])
+
+
+def test_results_written_before_the_soft_bias_and_metrics_read_as_missing(tmp_path):
+    cell = results.synthetic_cells(envs=("hopper",), algos=("apaa",), seeds=2, evaluations=3)[0]
+    path = results.write_cell(cell, tmp_path)
+    data = json.loads(path.read_text())
+    del data["value_bias_soft"], data["metrics"]
+    path.write_text(json.dumps(data))
+    old = results.read_cell(path)
+    assert np.isnan(old.value_bias_soft).all() and old.value_bias_soft.shape == (2, 3) and old.metrics == {}
+    rows = [dict(env_steps=200, eval_return=[1.0, 2.0], value_bias=[0.5, 0.5])]  # a run logged before them
+    fake_run(tmp_path / "run", rows)
+    run = results.read_run(tmp_path / "run")
+    assert np.isnan(run.value_bias_soft).all() and run.metrics == {}
 
 
 def test_export_run_stamps_versions_and_commit(tmp_path):

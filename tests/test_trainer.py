@@ -20,7 +20,7 @@ from apaa_jax.agents.common import observe
 from apaa_jax.config import ConfigError, build_config, config_from_dict
 from apaa_jax.envs import Pendulum, VectorEnv
 from apaa_jax.loop import NonFiniteError, train
-from apaa_jax.trainer import Trainer, check_run_memory, run_memory
+from apaa_jax.trainer import Trainer, check_run_memory, returns_to_go, run_memory
 
 
 @pytest.fixture(scope="module")
@@ -98,6 +98,45 @@ def test_rows_carry_the_documented_metrics(learned):
     assert 0.0 < row["k"] < 1.0 and 0.0 < row["gate"] < 1.0 and 0.0 < row["lam"] < 1.0
     # pendulum episodes (200 steps) are shorter than the horizon γ^h < 1e-2 (h = 459): no exact G_t
     assert row["value_bias"] == [None] or np.isnan(row["value_bias"][0])
+    assert row["value_bias_soft"] == [None] or np.isnan(row["value_bias_soft"][0])
+    assert {"larger_critic_weight", "q_above_min"} <= set(row["per_seed"])  # APAA's mechanism metrics
+
+
+def test_returns_to_go_worked_by_hand():
+    # one episode of 3 steps terminating at the last, γ = 0.5, rewards 1, entropy terms 10, 20, 30:
+    # G = 1.75, 1.5, 1; G^soft_2 = 1, V_2 = 31, G^soft_1 = 1 + 0.5·31 = 16.5, V_1 = 36.5, G^soft_0 = 19.25
+    # a second episode ends after its first step (alive 1, 0, 0) and is cut by the time limit
+    reward = jnp.array([[1.0, 4.0], [1.0, 0.0], [1.0, 0.0]])
+    terminal = jnp.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0]])
+    alive = jnp.array([[1.0, 1.0], [1.0, 0.0], [1.0, 0.0]])
+    bonus = jnp.array([[10.0, 5.0], [20.0, 7.0], [30.0, 9.0]])
+    g, g_soft = returns_to_go(reward, terminal, alive, bonus, 0.5)
+    np.testing.assert_allclose(g, [[1.75, 4.0], [1.5, 0.0], [1.0, 0.0]])
+    np.testing.assert_allclose(g_soft, [[19.25, 4.0], [16.5, 0.0], [1.0, 0.0]])
+    g0, soft0 = returns_to_go(reward, terminal, alive, jnp.zeros_like(bonus), 0.5)
+    np.testing.assert_array_equal(soft0, g0)
+    np.testing.assert_array_equal(g0, g)
+
+
+@pytest.mark.parametrize("algo", ["sac", "apaa", "ddpg"])
+def test_the_soft_value_bias_leaves_the_evaluation_as_it_was(algo, monkeypatch):
+    """With γ = 0.5 (horizon 7 steps) pendulum's evaluation steps qualify. The entropy term's draws
+    change nothing else the evaluation returns; without an entropy term the soft bias is the hard one."""
+    cfg = build_config(dict(TINY, algo=algo, num_seeds=2, eval_episodes=3, **{"agent.discount": 0.5}))
+    trainer = Trainer(cfg)
+    agents = trainer.init().agent
+    got = jax.device_get(trainer.evaluate(agents, trainer.eval_keys(3)))
+    assert np.all(np.isfinite(got["value_bias"])) and got["value_bias_soft"].shape == (2,)
+    monkeypatch.delattr(trainer.agent, "entropy_bonus", raising=False)
+    plain = Trainer(cfg)
+    hard_only = jax.device_get(plain.evaluate(agents, plain.eval_keys(3)))
+    for key in ("eval_return", "episode_returns", "value_bias", "value_bias_std"):
+        np.testing.assert_array_equal(got[key], hard_only[key], err_msg=key)
+    np.testing.assert_array_equal(hard_only["value_bias_soft"], hard_only["value_bias"])
+    if algo == "ddpg":
+        np.testing.assert_array_equal(got["value_bias_soft"], got["value_bias"])
+    else:  # the soft return adds the entropy terms, so its bias differs
+        assert np.all(got["value_bias_soft"] != got["value_bias"]) and np.all(np.isfinite(got["value_bias_soft"]))
 
 
 def test_env_steps_per_s_times_the_epoch_itself_not_its_dispatch(learned):

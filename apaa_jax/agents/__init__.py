@@ -1,5 +1,9 @@
 """The learners, each one module with ``init``, ``act``, ``update`` and ``q_value``.
 
+A learner with a soft value (an entropy term in its target) also has ``entropy_bonus(state, obs, key)``:
+the term its soft value adds at each state, −w(s)·log π(ã|s) with ã ~ π(·|s) and w its entropy weight;
+the evaluation's soft value bias reads it (docs/algorithm.md#value-bias), zero for a learner without one.
+
 The training loop looks an algorithm up here by name and never asks which one it runs. A module
 may also hold ``CONFIG_DEFAULTS``, a nested mapping of config keys: the algorithm's own values,
 applied over the bare field values and under any preset (``apaa_jax.config.build_config``), e.g.

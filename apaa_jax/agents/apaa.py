@@ -20,7 +20,7 @@ from apaa_jax.agents.common import (AgentState, advance, gaussian_act, adam, app
 from apaa_jax.networks import APAAActor, TwinCritic, compute_dtype
 from apaa_jax.types import Transition
 
-__all__ = ["init", "act", "update", "q_value"]
+__all__ = ["init", "act", "update", "q_value", "entropy_bonus"]
 
 
 def _nets(config: AgentConfig, action_size: int) -> tuple[APAAActor, TwinCritic]:
@@ -47,6 +47,16 @@ def q_value(state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
     actor, critic = _nets(state.config, state.action_size)
     q1, q2 = critic.apply(state.critic_params, obs, action)
     return losses.pairwise_q(q1, q2, actor.apply(state.actor_params, obs)[3])
+
+
+def entropy_bonus(state: AgentState, obs: jax.Array, key: jax.Array) -> jax.Array:
+    """The entropy term of APAA's soft value at s, as its target adds it (Eq. 3, Eq. 8):
+    −α·(Λ(s) + k_t)·log π(ã|s), ã ~ π(·|s), one sample per state [N]."""
+    cfg = state.config
+    actor, _ = _nets(cfg, state.action_size)
+    mean, scale, lam, _ = actor.apply(state.actor_params, obs)
+    _, logp = sample_gaussian(mean, scale, key, cfg.squash)
+    return -cfg.alpha * (lam + losses.asymptotic_k(state.steps, cfg.beta)) * logp
 
 
 def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentState, dict[str, jax.Array]]:
@@ -96,6 +106,10 @@ def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentS
         actor_loss=actor_loss,
         q=jnp.mean(q),
         critic_gap=jnp.mean(critic_gap),
+        # Γ's weight on the larger critic (Eq. 14 moves Γ toward it), and how far that lifts the pairwise Q
+        # above min(Q1, Q2), the clipped double-Q of SAC and TD3: Γ·(Q2 − Q1) − min(Q2 − Q1, 0) = Q_Γ − min(Q1, Q2).
+        larger_critic_weight=jnp.mean(jnp.where(critic_gap > 0, gate, 1.0 - gate)),
+        q_above_min=jnp.mean(gate * critic_gap - jnp.minimum(critic_gap, 0.0)),
         gate=jnp.mean(gate),
         lam=jnp.mean(lam),
         k=k,

@@ -20,7 +20,7 @@ from apaa_jax.agents import sac
 from apaa_jax.agents.common import AgentState
 from apaa_jax.types import Transition
 
-__all__ = ["init", "act", "update", "q_value", "BRAC"]
+__all__ = ["init", "act", "update", "q_value", "entropy_bonus", "BRAC"]
 
 
 def _regularised_actor_loss(config: AgentConfig, q, logp, alpha, policy, old_policy):
@@ -32,6 +32,7 @@ BRAC = sac.SacVariant(actor_loss=_regularised_actor_loss)
 
 act = sac.act
 q_value = sac.q_value
+entropy_bonus = sac.entropy_bonus  # the KL term is in the actor loss only: the soft target is SAC's
 
 
 def init(key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> AgentState:

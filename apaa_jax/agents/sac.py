@@ -33,8 +33,8 @@ from apaa_jax.agents.common import (AgentState, advance, gaussian_act, apply_ada
                                     init_state, sample_gaussian, target_actor)
 from apaa_jax.types import Transition
 
-__all__ = ["init", "act", "update", "q_value", "SacVariant", "SAC", "family_init", "family_update",
-           "sac_actor_objective"]
+__all__ = ["init", "act", "update", "q_value", "entropy_bonus", "SacVariant", "SAC", "family_init", "family_update",
+           "family_entropy_bonus", "sac_actor_objective"]
 
 Params = Any
 Metrics = dict[str, jax.Array]
@@ -108,6 +108,14 @@ def q_value(state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
     return jnp.minimum(*critic.apply(state.critic_params, obs, action))
 
 
+def family_entropy_bonus(variant: SacVariant, state: AgentState, obs: jax.Array, key: jax.Array) -> jax.Array:
+    """The entropy term of the soft value at s, as the soft target adds it: −α·log π(ã|s), ã ~ π(·|s),
+    one sample per state [N], α this state's temperature (``variant.temperature``)."""
+    mean, scale = gaussian_policy(state.config, state.action_size).apply(state.actor_params, obs)
+    _, logp = sample_gaussian(mean, scale, key, state.config.squash)
+    return -variant.temperature(state) * logp
+
+
 def family_update(variant: SacVariant, state: AgentState, batch: Transition,
                   key: jax.Array) -> tuple[AgentState, Metrics]:
     """One iteration on a batch [B]: critic step, actor step, ``variant.update_extra``, target update."""
@@ -169,3 +177,8 @@ def init(key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -
 def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentState, Metrics]:
     """One SAC iteration with the fixed temperature α = ``config.alpha``."""
     return family_update(SAC, state, batch, key)
+
+
+def entropy_bonus(state: AgentState, obs: jax.Array, key: jax.Array) -> jax.Array:
+    """−α·log π(ã|s), ã ~ π(·|s), at the fixed α (``family_entropy_bonus``)."""
+    return family_entropy_bonus(SAC, state, obs, key)

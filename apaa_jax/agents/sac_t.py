@@ -21,7 +21,7 @@ from apaa_jax.agents import sac
 from apaa_jax.agents.common import AgentState, adam, apply_adam
 from apaa_jax.types import Transition
 
-__all__ = ["init", "act", "update", "q_value", "SAC_T"]
+__all__ = ["init", "act", "update", "q_value", "entropy_bonus", "SAC_T"]
 
 
 def _init_log_alpha(config: AgentConfig):
@@ -59,3 +59,8 @@ def init(key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -
 def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentState, dict[str, jax.Array]]:
     """One SAC iteration at α = exp(log α), then one Adam step on log α."""
     return sac.family_update(SAC_T, state, batch, key)
+
+
+def entropy_bonus(state: AgentState, obs: jax.Array, key: jax.Array) -> jax.Array:
+    """−α·log π(ã|s), ã ~ π(·|s), at the learned α = exp(log α) (``sac.family_entropy_bonus``)."""
+    return sac.family_entropy_bonus(SAC_T, state, obs, key)
