@@ -4,9 +4,14 @@
   bootstrap confidence band, every algorithm, one panel per env;
 * Fig. 3 ``apaa_vs_sac_t``: the same for APAA and SAC-t only;
 * Fig. 5 ``value_bias``: the value bias (mean Q − discounted return-to-go, docs/algorithm.md#value-bias) over
-  training, zero marked, so over- and under-estimation read off directly;
-* the table (``apaa_jax.stats.summary_table``): final return and normalised AUC with
-  bootstrap intervals and APAA's difference from each baseline; ``table_markdown`` renders it;
+  training, zero marked, so over- and under-estimation read off directly; ``value_bias(cells, soft=True)``
+  the same against the soft return-to-go (each algorithm's own entropy term added);
+* ``performance_profiles``: the fraction of runs above each normalised score τ, every algorithm over
+  the envs, at matched env steps and at matched wall-clock (``apaa_jax.stats.profile_scores``);
+* ``mechanism``: APAA's Γ, Λ, k_t, critic gap Q2 − Q1 and the lift of its pairwise Q above min(Q1, Q2)
+  over training, one line per seed, beside its value bias;
+* the tables: ``apaa_jax.stats.summary_table`` (means, Welch) rendered by ``table_markdown``, and
+  ``apaa_jax.stats.iqm_table`` (IQM, stratified bootstrap, Holm-adjusted permutation p) by ``iqm_markdown``;
 * ``time_to_return_figure``: evaluation return against wall-clock seconds from launch, one line
   per run of ``experiments/time_to_return.py`` (issue 9's curves).
 
@@ -29,8 +34,8 @@ from apaa_jax import stats
 from apaa_jax.results import CellResult, write_csv
 
 __all__ = ["ALGO_STYLE", "Band", "auto_smoothing", "curve_bands", "curves_figure", "learning_curves",
-           "apaa_vs_sac_t", "value_bias",
-           "band_rows", "table_markdown", "write_figures", "label", "color", "time_to_return_figure"]
+           "apaa_vs_sac_t", "value_bias", "performance_profiles", "profile_rows", "mechanism", "MECHANISM_METRICS",
+           "band_rows", "table_markdown", "iqm_markdown", "write_figures", "label", "color", "time_to_return_figure"]
 
 # Name and colour of every algorithm, the same in every figure; APAA in the strongest colour.
 ALGO_STYLE = {
@@ -46,7 +51,12 @@ PEER_STYLE = {"brax_sac": ("Brax SAC", "#000000"), "brax_ppo": ("Brax PPO", "#8c
 _STYLE = {**ALGO_STYLE, **PEER_STYLE}
 _UNKNOWN_COLOR = "#7f7f7f"
 _FEW_SEEDS = 5  # below this the table warns that the percentile bootstrap is unreliable
-_FIELD_LABEL = {"eval_return": "evaluation return", "value_bias": "value bias: mean Q − discounted return-to-go"}
+_FIELD_LABEL = {"eval_return": "evaluation return", "value_bias": "value bias: mean Q − discounted return-to-go",
+                "value_bias_soft": "soft value bias: mean Q − soft discounted return-to-go"}
+# APAA's update metrics the mechanism figure draws (docs/algorithm.md), with their axis labels.
+MECHANISM_METRICS = {"gate": "Γ(s), batch mean", "larger_critic_weight": "weight on the larger critic",
+                     "lam": "Λ(s), batch mean", "k": "k_t = 1 − β^t",
+                     "critic_gap": "critic gap: mean Q2 − Q1", "q_above_min": "Q_Γ − min(Q1, Q2)"}
 
 
 def label(algo: str) -> str:
@@ -79,9 +89,10 @@ def auto_smoothing(cells: Iterable[CellResult], points: int = 100) -> int:
 
 def curve_bands(cells: Iterable[CellResult], field: str = "eval_return", *, algos: Sequence[str] | None = None,
                 smooth: int | None = None, level: float = 0.95, n_boot: int = 2_000, seed: int = 0) -> list[Band]:
-    """The mean and percentile-bootstrap interval over seeds of ``field`` (``eval_return`` or
-    ``value_bias``) at every evaluation of every cell (of ``algos`` if given), each seed's curve
-    first smoothed by a trailing moving average over ``smooth`` evaluations (None: ``auto_smoothing``)."""
+    """The mean and percentile-bootstrap interval over seeds of ``field`` (``eval_return``,
+    ``value_bias`` or ``value_bias_soft``) at every evaluation of every cell (of ``algos`` if given), each
+    seed's curve first smoothed by a trailing moving average over ``smooth`` evaluations (None:
+    ``auto_smoothing``)."""
     cells = [c for c in cells if algos is None or c.algo in algos]
     smooth = auto_smoothing(cells) if smooth is None and cells else (smooth or 1)
     bands = []
@@ -229,12 +240,127 @@ def apaa_vs_sac_t(cells: Iterable[CellResult], *, bands: Sequence[Band] | None =
 
 
 def value_bias(cells: Iterable[CellResult], *, algos: Sequence[str] | None = None,
-               bands: Sequence[Band] | None = None, **band_options):
+               bands: Sequence[Band] | None = None, soft: bool = False, **band_options):
     """Fig. 5: value bias (mean Q − discounted return-to-go over the qualifying evaluation steps,
-    docs/algorithm.md#value-bias) over training per algorithm, zero marked: above it the critic over-estimates."""
-    bands = bands if bands is not None else curve_bands(cells, "value_bias", algos=algos, **band_options)
-    return curves_figure(bands, figure="Fig. 5: value estimate against true discounted return",
-                         ylabel=_FIELD_LABEL["value_bias"], zero_line=True)
+    docs/algorithm.md#value-bias) over training per algorithm, zero marked: above it the critic over-estimates.
+    ``soft``: against the soft return-to-go, each algorithm's own entropy term added (equal to the hard
+    one for DDPG and TD3), so that a soft Q is not read as over-estimating by its entropy bonus."""
+    field = "value_bias_soft" if soft else "value_bias"
+    bands = bands if bands is not None else curve_bands(cells, field, algos=algos, **band_options)
+    figure = ("Fig. 5b: value estimate against the soft discounted return (each algorithm's entropy term)" if soft
+              else "Fig. 5: value estimate against true discounted return")
+    return curves_figure(bands, figure=figure, ylabel=_FIELD_LABEL[field], zero_line=True)
+
+
+# --------------------------------------------------------------------------- performance profiles
+
+
+_PROFILE_TAUS = np.linspace(0.0, 1.0, 101)
+_METRIC_NAME = {"final": "final return", "auc": "AUC"}
+_CLOCK_NAME = {"env_steps": "matched env steps", "wall_s": "matched wall-clock"}
+
+
+def profile_rows(cells: Sequence[CellResult], *, k: int = 10, level: float = 0.95, n_boot: int = 2_000,
+                 seed: int = 0, taus: Sequence[float] = _PROFILE_TAUS) -> list[dict[str, Any]]:
+    """The performance profiles as tidy rows: per clock (matched env steps, matched wall-clock), metric
+    (final return, AUC), algorithm and τ, the fraction of runs whose per-env min-max normalised score
+    exceeds τ with its stratified bootstrap band (``stats.performance_profile``)."""
+    rows = []
+    for clock in stats.CLOCKS:
+        for metric in _METRIC_NAME:
+            for algo, strata in stats.profile_scores(cells, clock, metric, k=k).items():
+                est = stats.performance_profile(*strata, taus=taus, level=level, n_boot=n_boot,
+                                                rng=stats.make_rng(seed, algo, metric, clock, "profile"))
+                rows += [dict(clock=clock, metric=metric, algo=algo, envs=len(strata), runs=int(est.n[i]), tau=float(t),
+                              fraction=est.mean[i], low=est.low[i], high=est.high[i]) for i, t in enumerate(taus)]
+    return rows
+
+
+def performance_profiles(rows: Sequence[dict[str, Any]], *, level: float = 0.95):
+    """Performance profiles from ``profile_rows``: one panel per (metric, clock), a line and band per
+    algorithm; the fraction of runs (envs weighted equally) with normalised score above τ."""
+    from matplotlib.figure import Figure
+
+    panels = list(dict.fromkeys((r["metric"], r["clock"]) for r in rows))
+    fig = Figure(figsize=(5.2 * max(1, min(len(panels), 2)), 4.0 * math.ceil(max(len(panels), 1) / 2) + 0.8),
+                 layout="constrained")
+    axes = fig.subplots(math.ceil(max(len(panels), 1) / 2), min(max(len(panels), 1), 2), squeeze=False).ravel()
+    for ax in axes[len(panels):]:
+        ax.set_visible(False)
+    for ax, (metric, clock) in zip(axes, panels):
+        mine = [r for r in rows if (r["metric"], r["clock"]) == (metric, clock)]
+        for algo in dict.fromkeys(r["algo"] for r in mine):
+            line = [r for r in mine if r["algo"] == algo]
+            x = [r["tau"] for r in line]
+            ax.fill_between(x, [r["low"] for r in line], [r["high"] for r in line], color=color(algo), alpha=0.18,
+                            linewidth=0, step="post")
+            ax.step(x, [r["fraction"] for r in line], where="post", color=color(algo), label=label(algo),
+                    linewidth=1.6 if algo == "apaa" else 1.1)
+        envs = max(r["envs"] for r in mine)
+        ax.set_title(f"{_METRIC_NAME[metric]}, {_CLOCK_NAME[clock]} ({envs} envs)", fontsize=10)
+        ax.set_xlabel("normalised score τ (per env: worst run 0, best run 1)")
+        ax.set_ylabel("fraction of runs with score > τ")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3, linewidth=0.5)
+        ax.legend(fontsize=8, loc="lower left")
+    if not panels:
+        axes[0].set_axis_off()
+        axes[0].text(0.5, 0.5, "nothing to plot: no env has runs that differ", transform=axes[0].transAxes,
+                     ha="center", va="center", fontsize=10, color="0.35")
+    fig.suptitle(f"Performance profiles ({level:.0%} stratified bootstrap bands)", fontsize=11)
+    return fig
+
+
+# --------------------------------------------------------------------------- the mechanism
+
+
+def mechanism(cells: Iterable[CellResult], *, algo: str = "apaa", metrics: Sequence[str] = tuple(MECHANISM_METRICS),
+              smooth: int = 1):
+    """APAA's mechanism over training: one row of panels per env, one panel per update metric of
+    ``metrics`` (Γ, its weight on the larger critic, Λ, k_t, the critic gap Q2 − Q1, the lift of Q_Γ above
+    min(Q1, Q2); epoch means of
+    the update's batch means) and the hard and soft value bias, one thin line per seed and the mean
+    over seeds in bold. Eq. 14 moves Γ toward the larger critic: a positive gap with Γ above ½ (or a
+    negative one with Γ below) lifts Q_Γ above the clipped double-Q, which the value bias then shows."""
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import EngFormatter
+
+    cells = [c for c in cells if c.algo == algo and any(m in c.metrics for m in metrics)]
+    columns = [*metrics, "value_bias", "value_bias_soft"]
+    fig = Figure(figsize=(2.9 * len(columns), 2.6 * max(1, len(cells)) + 0.8), layout="constrained")
+    axes = fig.subplots(max(1, len(cells)), len(columns), squeeze=False)
+    if not cells:
+        for ax in axes.ravel():
+            ax.set_axis_off()
+        axes[0, 0].text(0.0, 0.5, f"nothing to plot: no {label(algo)} cell holds its update metrics",
+                        transform=axes[0, 0].transAxes, fontsize=10, color="0.35")
+    for row, c in zip(axes, cells):
+        for ax, name in zip(row, columns):
+            values = getattr(c, name) if name.startswith("value_bias") else c.metrics.get(name)
+            if values is None or not np.isfinite(values).any():
+                ax.text(0.5, 0.5, "not logged", transform=ax.transAxes, ha="center", va="center", color="0.35")
+                ax.set_xlim(0, int(c.env_steps[-1]))
+            else:
+                values = stats.moving_average(values, smooth)
+                for seed_curve in values:
+                    ax.plot(c.env_steps, seed_curve, color=color(algo), linewidth=0.6, alpha=0.35)
+                with np.errstate(all="ignore"):
+                    ax.plot(c.env_steps, stats._nanmean(values), color="black", linewidth=1.4)
+            if name in ("critic_gap", "q_above_min", "value_bias", "value_bias_soft"):
+                ax.axhline(0.0, color="0.5", linewidth=0.8, linestyle="--")
+            if name in ("gate", "larger_critic_weight"):
+                ax.axhline(0.5, color="0.5", linewidth=0.8, linestyle=":")
+            ax.set_title(f"{c.env}: {MECHANISM_METRICS.get(name) or _FIELD_LABEL[name].split(':')[0]}", fontsize=9)
+            ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+            ax.grid(alpha=0.3, linewidth=0.5)
+        row[0].set_ylabel(f"{c.num_seeds} seeds")
+    for ax in axes[-1]:
+        ax.set_xlabel("env steps per seed")
+    synthetic = "\nSYNTHETIC DATA, made up for a demonstration: not results" if any(c.synthetic for c in cells) else ""
+    fig.suptitle(f"The mechanism: {label(algo)}'s switches, critic gap and value bias per seed (thin) and their "
+                 f"mean (black){synthetic}", fontsize=11)
+    return fig
 
 
 # --------------------------------------------------------------------------- the table
@@ -286,6 +412,45 @@ def table_markdown(rows: Sequence[dict[str, Any]], *, level: float = 0.95, k: in
     return "\n".join(lines) + "\n" + note + "\n"
 
 
+def _p_text(p: float | None) -> str:
+    return "" if p is None or not math.isfinite(p) else (f"p={p:.2g}" if p >= 1e-4 else "p<0.0001")
+
+
+def iqm_markdown(tables: dict[str, Sequence[dict[str, Any]]], *, level: float = 0.95, k: int = 10) -> str:
+    """``stats.iqm_table`` rows, one table per clock (``{clock: rows}``), as Markdown; a difference whose
+    Holm-adjusted p is below 1 − level is bold."""
+    out = []
+    for clock, rows in tables.items():
+        reference = next((r["reference"] for r in rows if r.get("reference")), "apaa")
+        ref = label(reference)
+        unit = "env steps" if clock == "env_steps" else "s"
+        out += [f"### At {_CLOCK_NAME[clock]}", "",
+                f"| env | algorithm | seeds | budget ({unit}) | evals | final return, IQM | AUC, IQM | "
+                f"{ref} − it, final | {ref} − it, AUC |", "|" + "---|" * 9]
+        for r in rows:
+            cells = [r["env"], label(r["algo"]), str(r["seeds"]), f"{r['budget']:,.0f}", str(r["evaluations"]),
+                     _interval(r["final_iqm"], r["final_low"], r["final_high"]),
+                     _interval(r["auc_iqm"], r["auc_low"], r["auc_high"])]
+            for metric in ("final", "auc"):
+                text = _interval(r[f"{metric}_diff"], r[f"{metric}_diff_low"], r[f"{metric}_diff_high"], signed=True)
+                if r[f"{metric}_diff"] is not None:
+                    text += f" {_p_text(r[f'{metric}_p_holm'])}"
+                    text = f"**{text}**" if r[f"{metric}_significant"] else text
+                cells.append(text)
+            out.append("| " + " | ".join(cells) + " |")
+        out.append("")
+    out.append(
+        f"IQM: the interquartile mean over seeds (the mean of the middle half: of 10 seeds, the middle 6), with its "
+        f"{level:.0%} stratified percentile-bootstrap interval (Agarwal et al. 2021). Every cell of an env is cut at "
+        f"that env's matched budget, the shortest run's last env step or wall-clock second; final = mean of the last "
+        f"{k} evaluations within it, or of the last tenth of them if fewer (at least the last one); AUC = trapezoid "
+        f"area under the return curve over the budget's clock / its span. Differences: IQM of {ref} − IQM of the "
+        f"algorithm with a bootstrap interval; p: two-sided permutation test of that difference (exact over every "
+        f"split of the seeds up to 200,000 splits), Holm-adjusted over the env's baselines, per metric. Bold: "
+        f"adjusted p < {1 - level:.2g}.")
+    return "\n".join(out) + "\n"
+
+
 # --------------------------------------------------------------------------- everything at once
 
 
@@ -294,8 +459,11 @@ def write_figures(cells: Sequence[CellResult], out_dir: Path | str, *, k: int = 
                   dpi: int = 130) -> list[Path]:
     """Figs. 2, 3 and 5 as PNG with the plotted numbers as CSV, and the table as CSV and Markdown,
     into ``out_dir``; returns the paths written. Fig. 3 is left out where no env has both APAA and
-    SAC-t. ``smooth`` is the curves' moving-average window (None: ``auto_smoothing``); the table
-    uses the raw evaluations."""
+    SAC-t. ``smooth`` is the curves' moving-average window (None: ``auto_smoothing``); the tables
+    use the raw evaluations. Besides: ``fig5_value_bias_soft`` where some cell holds the soft bias,
+    ``fig_profiles`` (performance profiles; bands of ``band_boot`` resamples) where some env has runs
+    that differ, ``fig_mechanism`` where an APAA cell holds its update metrics, and ``table_iqm``
+    (``stats.iqm_table`` at matched env steps and at matched wall-clock) as CSV and Markdown."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     options = dict(smooth=smooth, level=level, n_boot=band_boot, seed=seed)
@@ -307,6 +475,9 @@ def write_figures(cells: Sequence[CellResult], out_dir: Path | str, *, k: int = 
     if any({"apaa", "sac_t"} <= {b.algo for b in pair if b.env == env} for env in {b.env for b in pair}):
         figures.insert(1, ("fig3_apaa_vs_sac_t", apaa_vs_sac_t(cells, bands=pair), pair))
     written = []
+    if any(np.isfinite(c.value_bias_soft).any() for c in cells):
+        soft = curve_bands(cells, "value_bias_soft", **options)
+        figures.append(("fig5_value_bias_soft", value_bias(cells, bands=soft, soft=True), soft))
     for name, fig, bands in figures:
         fig.savefig(out / f"{name}.png", dpi=dpi)
         written += [out / f"{name}.png", write_csv(out / f"{name}.csv", band_rows(bands))]
@@ -314,6 +485,18 @@ def write_figures(cells: Sequence[CellResult], out_dir: Path | str, *, k: int = 
     written.append(write_csv(out / "table_returns.csv", rows))
     (out / "table_returns.md").write_text(table_markdown(rows, level=level, k=k))
     written.append(out / "table_returns.md")
+    tables = {clock: stats.iqm_table(cells, clock=clock, k=k, level=level, n_boot=n_boot, seed=seed)
+              for clock in stats.CLOCKS}
+    written.append(write_csv(out / "table_iqm.csv", [row for clock_rows in tables.values() for row in clock_rows]))
+    (out / "table_iqm.md").write_text(iqm_markdown(tables, level=level, k=k))
+    written.append(out / "table_iqm.md")
+    profiles = profile_rows(cells, k=k, level=level, n_boot=band_boot, seed=seed)
+    if profiles:
+        performance_profiles(profiles, level=level).savefig(out / "fig_profiles.png", dpi=dpi)
+        written += [out / "fig_profiles.png", write_csv(out / "fig_profiles.csv", profiles)]
+    if any(c.algo == "apaa" and any(m in c.metrics for m in MECHANISM_METRICS) for c in cells):
+        mechanism(cells, smooth=options["smooth"] or auto_smoothing(cells)).savefig(out / "fig_mechanism.png", dpi=dpi)
+        written.append(out / "fig_mechanism.png")
     return written
 
 

@@ -370,8 +370,11 @@ def synthetic_cells(envs: Sequence[str] = ("hopper", "walker2d"), algos: Sequenc
             gap = extra.normal(0, 2, (seeds, 1)) * (1 - np.exp(-3 * progress)) + extra.normal(0, 0.5, (seeds, evaluations))
             metrics = dict(critic_gap=gap, q=returns / 10 + bias)
             if algo == "apaa":
-                metrics.update(gate=1 / (1 + np.exp(-gap)), lam=0.5 * np.exp(-progress) + extra.normal(0, 0.02, gap.shape),
-                               k=np.broadcast_to(1 - 0.9995 ** (steps * 0.5), gap.shape).copy())
+                gate = 1 / (1 + np.exp(-gap))
+                metrics.update(gate=gate, lam=0.5 * np.exp(-progress) + extra.normal(0, 0.02, gap.shape),
+                               k=np.broadcast_to(1 - 0.9995 ** (steps * 0.5), gap.shape).copy(),
+                               larger_critic_weight=np.where(gap > 0, gate, 1 - gate),
+                               q_above_min=gate * gap - np.minimum(gap, 0.0))
             cells.append(CellResult(
                 env=env, algo=algo, seeds=list(range(seeds)), env_steps=steps.astype(np.int64), eval_return=returns,
                 value_bias=bias, wall_s=progress * 60.0, total_steps=int(steps[-1]),

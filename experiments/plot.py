@@ -4,9 +4,14 @@
 
 Writes into the folder (or ``--out``): ``fig2_learning_curves.png`` (return against env steps,
 every algorithm, one panel per env), ``fig3_apaa_vs_sac_t.png``, ``fig5_value_bias.png``
-(mean Q − discounted return-to-go, zero marked), each with a CSV of the plotted means and
-intervals, and ``table_returns.csv`` / ``.md`` (final return and normalised AUC with bootstrap
-intervals, APAA's difference from each baseline and whether it is significant).
+(mean Q − discounted return-to-go, zero marked) and ``fig5_value_bias_soft.png`` (against the
+soft return, where logged), each with a CSV of the plotted means and intervals;
+``table_returns.csv`` / ``.md`` (final return and normalised AUC, means with bootstrap
+intervals, APAA's difference from each baseline, Welch's p); ``table_iqm.csv`` / ``.md`` (the
+same as interquartile means with stratified bootstrap intervals and Holm-adjusted permutation
+p-values, at matched env steps and at matched wall-clock); ``fig_profiles.png`` / ``.csv``
+(performance profiles over the envs) and ``fig_mechanism.png`` (APAA's Γ, Λ, k_t, critic gap and
+value bias per seed, where its update metrics were exported). docs/results.md#method says how.
 Exit codes: 0 written, 2 bad input (no results folder, no cells, a bad option).
 """
 

@@ -399,3 +399,81 @@ def test_brax_eval_interval_maps_to_num_evals_and_keeps_the_notebooks_200_by_def
     assert 100_000 <= per_epoch < 100_300
     with pytest.raises(SystemExit, match="--brax-eval-every"):
         time_to_return.brax_num_evals(0)
+
+
+# --------------------------------------------------------------------------- a 10-seed grid, end to end
+
+
+@pytest.fixture(scope="module")
+def ten_seed_grid(tmp_path_factory) -> Path:
+    """3 tasks × 5 algorithms × 10 seeds written with the results module; each algorithm at its own speed."""
+    folder = tmp_path_factory.mktemp("ten-seed-grid")
+    cells = results.synthetic_cells(envs=("hopper", "walker2d", "halfcheetah"),
+                                    algos=("apaa", "sac", "sac_t", "td3", "ddpg"), seeds=10, evaluations=24)
+    for i, cell in enumerate(cells):
+        cell.wall_s = cell.wall_s * (1.0 + 0.25 * (i % 5))  # APAA fastest: matched wall-clock cuts the others
+        results.write_cell(cell, folder)
+    return folder
+
+
+def test_a_ten_seed_grid_turns_into_every_table_and_figure(ten_seed_grid, tmp_path):
+    proc = plot_cli(ten_seed_grid, "--out", tmp_path, "--boot", 500, "--band-boot", 200, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("fig2_learning_curves", "fig3_apaa_vs_sac_t", "fig5_value_bias", "fig5_value_bias_soft",
+                 "fig_profiles", "fig_mechanism"):
+        assert (tmp_path / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    cells = {c.name: c for c in results.load_results(ten_seed_grid)}
+    iqm = (tmp_path / "table_iqm.csv").read_text().splitlines()
+    rows = [dict(zip(iqm[0].split(","), line.split(","))) for line in iqm[1:]]
+    assert len(rows) == 2 * 15 and {r["clock"] for r in rows} == {"env_steps", "wall_s"}
+    for row in rows:
+        cell = cells[f"{row['env']}-{row['algo']}"]
+        keep = getattr(cell, row["clock"]) <= float(row["budget"])
+        assert int(row["evaluations"]) == keep.sum()
+        assert float(row["final_iqm"]) == pytest.approx(stats.iqm(stats.final_return(cell.eval_return[:, keep])),
+                                                        rel=1e-5)
+    slow = [r for r in rows if r["clock"] == "wall_s" and r["algo"] == "ddpg"]
+    assert all(int(r["evaluations"]) < 24 for r in slow)  # the slowest is cut at the fastest's last second
+    for env in ("hopper", "walker2d", "halfcheetah"):  # Holm over the four baselines of each env
+        family = [r for r in rows if r["env"] == env and r["clock"] == "env_steps" and r["algo"] != "apaa"]
+        np.testing.assert_allclose([float(r["final_p_holm"]) for r in family],
+                                   stats.holm([float(r["final_p"]) for r in family]), rtol=1e-5)
+    text = (tmp_path / "table_iqm.md").read_text()
+    assert "### At matched env steps" in text and "### At matched wall-clock" in text and "Holm" in text
+    assert "| walker2d | SAC-t | 10 |" in text
+    profile = (tmp_path / "fig_profiles.csv").read_text().splitlines()
+    prows = [dict(zip(profile[0].split(","), line.split(","))) for line in profile[1:]]
+    assert {(r["clock"], r["metric"]) for r in prows} == {(c, m) for c in stats.CLOCKS for m in ("final", "auc")}
+    assert {r["algo"] for r in prows} == {"apaa", "sac", "sac_t", "td3", "ddpg"} and {r["envs"] for r in prows} == {"3"}
+    at_zero = [float(r["fraction"]) for r in prows if float(r["tau"]) == 0.0 and r["metric"] == "final"]
+    assert all(0.0 <= f <= 1.0 for f in at_zero)
+    soft = (tmp_path / "fig5_value_bias_soft.csv").read_text().splitlines()
+    assert {line.split(",")[2] for line in soft[1:]} == {"value_bias_soft"}
+
+
+def test_mechanism_figure_draws_a_line_per_seed_and_their_mean(ten_seed_grid):
+    from apaa_jax import plots
+
+    cells = results.load_results(ten_seed_grid)
+    fig = plots.mechanism(cells)
+    axes = [ax for ax in fig.axes if ax.get_visible()]
+    columns = len(plots.MECHANISM_METRICS) + 2  # and the hard and soft value bias
+    assert len(axes) == 3 * columns
+    gate, apaa = axes[0], next(c for c in cells if c.algo == "apaa")  # the first env's row
+    assert gate.get_title() == f"{apaa.env}: Γ(s), batch mean" and len(gate.get_lines()) == 10 + 1 + 1  # seeds, mean, ½
+    np.testing.assert_allclose(gate.get_lines()[10].get_ydata(), apaa.metrics["gate"].mean(axis=0))
+    empty = plots.mechanism([c for c in cells if c.algo == "sac"])
+    assert any("no APAA cell holds its update metrics" in t.get_text() for ax in empty.axes for t in ax.texts)
+
+
+def test_iqm_markdown_bolds_what_survives_holm():
+    from apaa_jax import plots
+    import types
+
+    def cell(algo, value):
+        return types.SimpleNamespace(env="hopper", algo=algo, env_steps=np.array([1, 2]), wall_s=np.array([1.0, 2.0]),
+                                     eval_return=np.full((10, 2), float(value)) + np.arange(10)[:, None])
+    tables = {"env_steps": stats.iqm_table([cell("apaa", 100), cell("sac", 0), cell("td3", 100)], n_boot=200)}
+    text = plots.iqm_markdown(tables)
+    sac, td3 = [line for line in text.splitlines() if "| SAC |" in line or "| TD3 |" in line]
+    assert sac.count("**+100 [") == 2 and "**" not in td3 and "p=1" in td3
