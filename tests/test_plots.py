@@ -36,6 +36,10 @@ def assert_same_cell(a: results.CellResult, b: results.CellResult, rtol=1e-5):
     np.testing.assert_array_equal(a.env_steps, b.env_steps)
     np.testing.assert_allclose(a.eval_return, b.eval_return, rtol=rtol)
     np.testing.assert_allclose(a.value_bias, b.value_bias, rtol=rtol, atol=1e-4)  # NaN where NaN
+    np.testing.assert_allclose(a.value_bias_soft, b.value_bias_soft, rtol=rtol, atol=1e-4)
+    assert sorted(a.metrics) == sorted(b.metrics)
+    for name in a.metrics:
+        np.testing.assert_allclose(a.metrics[name], b.metrics[name], rtol=rtol, atol=1e-6)
 
 
 # --------------------------------------------------------------------------- results files
@@ -55,12 +59,13 @@ def test_tidy_csv_has_a_row_per_seed_and_evaluation(tmp_path):
     cell = results.synthetic_cells(envs=("hopper",), algos=("apaa",), seeds=3, evaluations=6)[0]
     results.write_cell(cell, tmp_path)
     lines = (tmp_path / "hopper-apaa.csv").read_text().splitlines()
-    assert lines[0] == "env,algo,seed,env_steps,eval_return,value_bias"
+    assert lines[0] == "env,algo,seed,env_steps,eval_return,value_bias,value_bias_soft"
     assert len(lines) == 1 + 3 * 6
-    env, algo, seed, steps, ret, bias = lines[2].split(",")  # seed 0, second evaluation
+    env, algo, seed, steps, ret, bias, soft = lines[2].split(",")  # seed 0, second evaluation
     assert (env, algo, seed, int(steps)) == ("hopper", "apaa", "0", int(cell.env_steps[1]))
     assert float(ret) == pytest.approx(cell.eval_return[0, 1], rel=1e-5)
-    assert lines[1].endswith(",")  # the first evaluation's NaN bias is an empty field
+    assert float(soft) == pytest.approx(cell.value_bias_soft[0, 1], rel=1e-5)
+    assert lines[1].endswith(",,")  # the first evaluation's NaN biases are empty fields
 
 
 def test_load_results_orders_cells_and_skips_other_json(synthetic):
@@ -91,8 +96,10 @@ def fake_run(run_dir: Path, rows: list[dict], **overrides) -> None:
 
 
 def test_read_run_turns_metrics_rows_into_per_seed_curves(tmp_path):
-    rows = [dict(env_steps=200, wall_s=5.0, eval_return=[-1500.0, -1400.0], value_bias=[None, 2.5]),
-            dict(env_steps=400, wall_s=9.5, eval_return=[-900.0, -1000.0], value_bias=[1.0, None])]
+    rows = [dict(env_steps=200, wall_s=5.0, eval_return=[-1500.0, -1400.0], value_bias=[None, 2.5],
+                 value_bias_soft=[None, 1.5], per_seed=dict(critic_gap=[0.5, -0.5], alpha=[0.1, 0.2])),
+            dict(env_steps=400, wall_s=9.5, eval_return=[-900.0, -1000.0], value_bias=[1.0, None],
+                 value_bias_soft=[0.25, None], per_seed=dict(critic_gap=[1.0, None], alpha=[0.3, 0.4]))]
     fake_run(tmp_path / "run", rows, algo="sac", seed=3)
     with (tmp_path / "run" / "metrics.jsonl").open("a") as fh:
         fh.write('{"env_steps": 600, "eval_ret')  # a kill mid-write leaves half a last line
@@ -102,6 +109,24 @@ def test_read_run_turns_metrics_rows_into_per_seed_curves(tmp_path):
     np.testing.assert_array_equal(cell.eval_return, [[-1500.0, -900.0], [-1400.0, -1000.0]])
     np.testing.assert_array_equal(cell.value_bias, [[np.nan, 1.0], [2.5, np.nan]])
     np.testing.assert_array_equal(cell.wall_s, [5.0, 9.5])
+    np.testing.assert_array_equal(cell.value_bias_soft, [[np.nan, 0.25], [1.5, np.nan]])
+    assert list(cell.metrics) == ["critic_gap", "alpha"]
+    np.testing.assert_array_equal(cell.metrics["critic_gap"], [[0.5, 1.0], [-0.5, np.nan]])
+    np.testing.assert_array_equal(cell.metrics["alpha"], [[0.1, 0.3], [0.2, 0.4]])
+
+
+def test_results_written_before_the_soft_bias_and_metrics_read_as_missing(tmp_path):
+    cell = results.synthetic_cells(envs=("hopper",), algos=("apaa",), seeds=2, evaluations=3)[0]
+    path = results.write_cell(cell, tmp_path)
+    data = json.loads(path.read_text())
+    del data["value_bias_soft"], data["metrics"]
+    path.write_text(json.dumps(data))
+    old = results.read_cell(path)
+    assert np.isnan(old.value_bias_soft).all() and old.value_bias_soft.shape == (2, 3) and old.metrics == {}
+    rows = [dict(env_steps=200, eval_return=[1.0, 2.0], value_bias=[0.5, 0.5])]  # a run logged before them
+    fake_run(tmp_path / "run", rows)
+    run = results.read_run(tmp_path / "run")
+    assert np.isnan(run.value_bias_soft).all() and run.metrics == {}
 
 
 def test_export_run_stamps_versions_and_commit(tmp_path):
@@ -374,3 +399,81 @@ def test_brax_eval_interval_maps_to_num_evals_and_keeps_the_notebooks_200_by_def
     assert 100_000 <= per_epoch < 100_300
     with pytest.raises(SystemExit, match="--brax-eval-every"):
         time_to_return.brax_num_evals(0)
+
+
+# --------------------------------------------------------------------------- a 10-seed grid, end to end
+
+
+@pytest.fixture(scope="module")
+def ten_seed_grid(tmp_path_factory) -> Path:
+    """3 tasks × 5 algorithms × 10 seeds written with the results module; each algorithm at its own speed."""
+    folder = tmp_path_factory.mktemp("ten-seed-grid")
+    cells = results.synthetic_cells(envs=("hopper", "walker2d", "halfcheetah"),
+                                    algos=("apaa", "sac", "sac_t", "td3", "ddpg"), seeds=10, evaluations=24)
+    for i, cell in enumerate(cells):
+        cell.wall_s = cell.wall_s * (1.0 + 0.25 * (i % 5))  # APAA fastest: matched wall-clock cuts the others
+        results.write_cell(cell, folder)
+    return folder
+
+
+def test_a_ten_seed_grid_turns_into_every_table_and_figure(ten_seed_grid, tmp_path):
+    proc = plot_cli(ten_seed_grid, "--out", tmp_path, "--boot", 500, "--band-boot", 200, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("fig2_learning_curves", "fig3_apaa_vs_sac_t", "fig5_value_bias", "fig5_value_bias_soft",
+                 "fig_profiles", "fig_mechanism"):
+        assert (tmp_path / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    cells = {c.name: c for c in results.load_results(ten_seed_grid)}
+    iqm = (tmp_path / "table_iqm.csv").read_text().splitlines()
+    rows = [dict(zip(iqm[0].split(","), line.split(","))) for line in iqm[1:]]
+    assert len(rows) == 2 * 15 and {r["clock"] for r in rows} == {"env_steps", "wall_s"}
+    for row in rows:
+        cell = cells[f"{row['env']}-{row['algo']}"]
+        keep = getattr(cell, row["clock"]) <= float(row["budget"])
+        assert int(row["evaluations"]) == keep.sum()
+        assert float(row["final_iqm"]) == pytest.approx(stats.iqm(stats.final_return(cell.eval_return[:, keep])),
+                                                        rel=1e-5)
+    slow = [r for r in rows if r["clock"] == "wall_s" and r["algo"] == "ddpg"]
+    assert all(int(r["evaluations"]) < 24 for r in slow)  # the slowest is cut at the fastest's last second
+    for env in ("hopper", "walker2d", "halfcheetah"):  # Holm over the four baselines of each env
+        family = [r for r in rows if r["env"] == env and r["clock"] == "env_steps" and r["algo"] != "apaa"]
+        np.testing.assert_allclose([float(r["final_p_holm"]) for r in family],
+                                   stats.holm([float(r["final_p"]) for r in family]), rtol=1e-5)
+    text = (tmp_path / "table_iqm.md").read_text()
+    assert "### At matched env steps" in text and "### At matched wall-clock" in text and "Holm" in text
+    assert "| walker2d | SAC-t | 10 |" in text
+    profile = (tmp_path / "fig_profiles.csv").read_text().splitlines()
+    prows = [dict(zip(profile[0].split(","), line.split(","))) for line in profile[1:]]
+    assert {(r["clock"], r["metric"]) for r in prows} == {(c, m) for c in stats.CLOCKS for m in ("final", "auc")}
+    assert {r["algo"] for r in prows} == {"apaa", "sac", "sac_t", "td3", "ddpg"} and {r["envs"] for r in prows} == {"3"}
+    at_zero = [float(r["fraction"]) for r in prows if float(r["tau"]) == 0.0 and r["metric"] == "final"]
+    assert all(0.0 <= f <= 1.0 for f in at_zero)
+    soft = (tmp_path / "fig5_value_bias_soft.csv").read_text().splitlines()
+    assert {line.split(",")[2] for line in soft[1:]} == {"value_bias_soft"}
+
+
+def test_mechanism_figure_draws_a_line_per_seed_and_their_mean(ten_seed_grid):
+    from apaa_jax import plots
+
+    cells = results.load_results(ten_seed_grid)
+    fig = plots.mechanism(cells)
+    axes = [ax for ax in fig.axes if ax.get_visible()]
+    columns = len(plots.MECHANISM_METRICS) + 2  # and the hard and soft value bias
+    assert len(axes) == 3 * columns
+    gate, apaa = axes[0], next(c for c in cells if c.algo == "apaa")  # the first env's row
+    assert gate.get_title() == f"{apaa.env}: Γ(s), batch mean" and len(gate.get_lines()) == 10 + 1 + 1  # seeds, mean, ½
+    np.testing.assert_allclose(gate.get_lines()[10].get_ydata(), apaa.metrics["gate"].mean(axis=0))
+    empty = plots.mechanism([c for c in cells if c.algo == "sac"])
+    assert any("no APAA cell holds its update metrics" in t.get_text() for ax in empty.axes for t in ax.texts)
+
+
+def test_iqm_markdown_bolds_what_survives_holm():
+    from apaa_jax import plots
+    import types
+
+    def cell(algo, value):
+        return types.SimpleNamespace(env="hopper", algo=algo, env_steps=np.array([1, 2]), wall_s=np.array([1.0, 2.0]),
+                                     eval_return=np.full((10, 2), float(value)) + np.arange(10)[:, None])
+    tables = {"env_steps": stats.iqm_table([cell("apaa", 100), cell("sac", 0), cell("td3", 100)], n_boot=200)}
+    text = plots.iqm_markdown(tables)
+    sac, td3 = [line for line in text.splitlines() if "| SAC |" in line or "| TD3 |" in line]
+    assert sac.count("**+100 [") == 2 and "**" not in td3 and "p=1" in td3
