@@ -20,10 +20,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from apaa_jax.agents import AgentState
-from apaa_jax.checkpoint import Checkpoints, load_run_config
 from apaa_jax.cli import arguments, asks_for_help, fail
 from apaa_jax.config import config_from_dict, parse_overrides
 from apaa_jax.errors import ConfigError
+from apaa_jax.resume import restore_newest
+from apaa_jax.rundir import read_config
 from apaa_jax.trainer import Trainer
 
 __all__ = ["load_run", "load_policy", "run_dir_errors", "main"]
@@ -48,15 +49,11 @@ def load_run(run_dir: Path | str, **changes: Any) -> tuple[Trainer, AgentState, 
     # One local device by default: a run trained over several devices (or another machine's) loads anywhere.
     one_device = {"devices": [jax.local_devices()[0].id]}
     with run_dir_errors():
-        saved = load_run_config(run_dir)
+        saved = read_config(run_dir)
     cfg = config_from_dict({**saved, "resume": "", **one_device, **changes})
     trainer = Trainer(cfg)
-    reader = Checkpoints(run_dir, write=False)
-    try:
-        with run_dir_errors():
-            state, meta = reader.restore_newest(trainer, buffer=False)
-    finally:
-        reader.close()
+    with run_dir_errors():
+        state, meta = restore_newest(run_dir, trainer, buffer=False)
     return trainer, state.agent, meta
 
 

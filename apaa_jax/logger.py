@@ -1,13 +1,16 @@
-"""Run-directory output: ``metrics.jsonl``, TensorBoard events and a console progress line."""
+"""Run-directory output: ``metrics.jsonl``, TensorBoard events and a console progress line.
+
+The files' names, and the appends and truncations themselves, are ``apaa_jax.rundir``'s."""
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Mapping
+
+from apaa_jax import rundir
 
 __all__ = ["MetricsLogger", "ProcessLog", "ProgressLine"]
 
@@ -29,7 +32,7 @@ class MetricsLogger:
     """Appends one JSON object per evaluation to ``metrics.jsonl`` and mirrors scalars to TensorBoard."""
 
     def __init__(self, run_dir: Path, tensorboard: bool = True):
-        self.path = Path(run_dir) / "metrics.jsonl"
+        self.run_dir = Path(run_dir)
         self._writer = None
         if tensorboard:
             try:
@@ -37,12 +40,11 @@ class MetricsLogger:
             except ImportError:  # pragma: no cover - tensorboardX ships with brax
                 print("warning: tensorboardX is not installed; no TensorBoard events", file=sys.stderr)
             else:
-                self._writer = SummaryWriter(str(Path(run_dir) / "tensorboard"))
+                self._writer = SummaryWriter(str(rundir.tensorboard_dir(run_dir)))
 
     def write(self, row: Mapping[str, Any]) -> None:
         row = _json_safe(dict(row))
-        with self.path.open("a") as fh:
-            fh.write(json.dumps(row) + "\n")
+        rundir.append_row(self.run_dir, row)
         if self._writer is not None:
             step = row["env_steps"]
             for key, value in row.items():
@@ -66,18 +68,16 @@ class ProcessLog:
     (seed indices, per-seed eval returns and value bias), cut back to ``first_epoch`` rows on resume.
     """
 
-    def __init__(self, directory: Path, process: int, seeds: list[int], first_epoch: int = 0):
-        directory.mkdir(parents=True, exist_ok=True)
-        self.path = directory / f"process-{process}.jsonl"
+    def __init__(self, run_dir: Path, process: int, seeds: list[int], first_epoch: int = 0):
+        self.path = rundir.process_log_path(run_dir, process)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.process, self.seeds = process, seeds
-        kept = self.path.read_text().splitlines()[:first_epoch] if self.path.is_file() else []
-        self.path.write_text("".join(line + "\n" for line in kept))
+        rundir.truncate_lines(self.path, first_epoch)
 
     def write(self, row: Mapping[str, Any]) -> None:
         shard = dict(epoch=row["epoch"], env_steps=row["env_steps"], process=self.process, seeds=self.seeds)
         shard.update({key: [row[key][i] for i in self.seeds] for key in _PER_SEED_KEYS if key in row})
-        with self.path.open("a") as fh:
-            fh.write(json.dumps(_json_safe(shard)) + "\n")
+        rundir.append_json(self.path, _json_safe(shard))
 
 
 class ProgressLine:

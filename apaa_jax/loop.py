@@ -1,9 +1,9 @@
 """The thin Python loop over jitted epochs: evaluate, log, checkpoint, stop on non-finite values.
 
 ``train(cfg)`` is what the CLI and the notebooks call. With ``cfg.resume`` set it continues
-that run directory from its newest valid checkpoint (see ``apaa_jax.checkpoint``): the
+that run directory from its newest valid checkpoint (the rules: ``apaa_jax.resume``): the
 metrics file is cut back to the rows the checkpoint had seen, and the run then goes on
-exactly as the uninterrupted one would have.
+exactly as the uninterrupted one would have. The run directory's files are ``apaa_jax.rundir``'s.
 """
 
 from __future__ import annotations
@@ -11,8 +11,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import os
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -20,12 +18,11 @@ from typing import Any, Callable, Sequence
 
 import jax
 import numpy as np
-import yaml
 
-from apaa_jax import checkpoint, runlock, signals
+from apaa_jax import checkpoint, resume, rundir, runlock, signals
 from apaa_jax.cohort import Cohort
 from apaa_jax.compile_ahead import CompileAhead
-from apaa_jax.config import TrainConfig, config_to_dict
+from apaa_jax.config import TrainConfig
 from apaa_jax.distributed import barrier, is_primary
 from apaa_jax.envs import MJX_ENV_NAMES
 from apaa_jax.errors import ConfigError, NonFiniteError
@@ -33,8 +30,8 @@ from apaa_jax.logger import MetricsLogger, ProcessLog, ProgressLine, hms
 from apaa_jax.sharding import local_seeds
 from apaa_jax.trainer import Trainer, TrainerState, check_run_memory
 
-__all__ = ["train", "train_cohort", "runs_in_dirs", "TrainResult", "NonFiniteError", "prepare_run_dir", "check_run_dir",
-           "default_run_dir", "run_summary", "cpu_budget_note", "CPU_BUDGET_STEPS"]
+__all__ = ["train", "train_cohort", "TrainResult", "NonFiniteError", "prepare_run_dir", "run_summary", "cpu_budget_note",
+           "CPU_BUDGET_STEPS"]
 
 # The entries of the trainer's epoch summary that are counts and checks. Every other entry is a per-seed
 # training scalar (each metric the algorithm's ``update`` returns, and ``train_return``): a metrics row
@@ -136,65 +133,18 @@ def run_summary(result: "TrainResult", cfg: TrainConfig | None = None) -> str:
     return "\n".join(lines)
 
 
-def default_run_dir(cfg: TrainConfig) -> Path:
-    return Path("runs") / f"{cfg.env}-{cfg.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
-
-
-def check_run_dir(cfg: TrainConfig) -> tuple[Path, bool]:
-    """The run directory ``cfg`` would write and whether it already holds a run; ConfigError if it
-    cannot be used (not a directory, or used and ``overwrite`` is off). Reads only."""
-    run_dir = Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
-    if run_dir.exists() and not run_dir.is_dir():
-        raise ConfigError(f"run_dir: {run_dir} exists and is not a directory")
-    try:
-        used = run_dir.is_dir() and any(p.name != runlock.LOCK_NAME for p in run_dir.iterdir())
-    except OSError as err:
-        raise ConfigError(f"run_dir: cannot read {run_dir} ({err.strerror})") from None
-    if used and not cfg.overwrite:
-        raise ConfigError(f"run_dir: {run_dir} already holds a run; pick another run_dir or pass overwrite=true")
-    return run_dir, used
-
-
 def prepare_run_dir(cfg: TrainConfig) -> Path:
     """Create the run directory and write the resolved config; refuse a used one unless ``overwrite``.
 
     With several processes every one checks (so that all refuse together), then process 0
     writes while the others wait.
     """
-    run_dir, used = check_run_dir(cfg)
+    run_dir, used = rundir.check_run_dir(cfg)
     barrier("apaa_jax:run_dir_checked")
     if is_primary():
-        if used:
-            for name in ("metrics.jsonl",):
-                (run_dir / name).unlink(missing_ok=True)
-            for name in (checkpoint.CHECKPOINT_DIR, checkpoint.SET_ASIDE_DIR, PROCESS_LOG_DIR, TENSORBOARD_DIR):
-                shutil.rmtree(run_dir / name, ignore_errors=True)
-        run_dir.mkdir(parents=True, exist_ok=True)
-        _write_config(run_dir, cfg)
+        rundir.create(run_dir, cfg, used=used)
     barrier("apaa_jax:run_dir_ready")
     return run_dir
-
-
-def _write_config(run_dir: Path, cfg: TrainConfig) -> None:
-    """config.yaml, replaced atomically: a kill mid-write must not leave a resume without its config."""
-    tmp = run_dir / "config.yaml.tmp"
-    with tmp.open("w") as fh:
-        yaml.safe_dump(config_to_dict(dataclasses.replace(cfg, run_dir=str(run_dir), resume="")), fh,
-                       sort_keys=False)
-    os.replace(tmp, run_dir / "config.yaml")
-
-
-def _truncate_metrics(run_dir: Path, rows: int) -> None:
-    """Keep the first ``rows`` lines of metrics.jsonl, byte for byte (replaced atomically)."""
-    path = run_dir / "metrics.jsonl"
-    lines = path.read_bytes().split(b"\n")[:rows] if path.is_file() else []
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(b"".join(line + b"\n" for line in lines))
-    os.replace(tmp, path)
-
-
-PROCESS_LOG_DIR = "process_logs"
-TENSORBOARD_DIR = "tensorboard"  # MetricsLogger's events; cleared by overwrite, or TensorBoard mixes both runs' curves
 
 
 def _agreed(flag: bool) -> bool:
@@ -294,7 +244,7 @@ class _Run:
     def __init__(self, cfg: TrainConfig, trainer: Trainer, *, run_dir: Path | str | None, write: bool,
                  start: float):
         if run_dir or (write and not cfg.run_dir and not cfg.resume):  # fixed now: the default is timestamped
-            cfg = dataclasses.replace(cfg, run_dir=str(run_dir or default_run_dir(cfg)))
+            cfg = dataclasses.replace(cfg, run_dir=str(run_dir or rundir.default_run_dir(cfg)))
         self.cfg, self.trainer, self.write, self.start = cfg, trainer, write, start
         self.path, self.rows, self.first_epoch, self.state, self.resumed = None, [], 0, None, None
         self.lock = None
@@ -302,12 +252,11 @@ class _Run:
             # holds the lock for all processes of a run, so the others must not see it as another writer's)
             runlock.check_unlocked(cfg.resume or cfg.run_dir, "resume" if cfg.resume else "run_dir")
         if cfg.resume:
-            self.resumed = checkpoint.resume(cfg, trainer)  # refuses before anything is written
-            self.rows, self.first_epoch, self.state = (self.resumed.rows, self.resumed.meta["epoch"] + 1,
-                                                       self.resumed.state)
+            self.resumed = resume.resume(cfg, trainer)  # refuses before anything is written
+            self.rows, self.first_epoch, self.state = self.resumed.rows, self.resumed.first_epoch, self.resumed.state
             self.start -= (self.rows[-1].get("wall_s") or 0.0) if self.rows else 0.0
         elif write:
-            check_run_dir(cfg)
+            rundir.check_run_dir(cfg)
         self.logger = self.shard_log = self.saver = self.bar = None
         self.warned_diverging = False
         self.train_s = None  # the last epoch's training time, for the progress line's first ETA
@@ -335,12 +284,10 @@ class _Run:
             self.path = self.resumed.run_dir
             if is_primary():
                 print(f"resuming from the checkpoint at {self.resumed.step:,} env steps per seed: "
-                      f"{self.path / checkpoint.CHECKPOINT_DIR / str(self.resumed.step)}", file=sys.stderr, flush=True)
+                      f"{rundir.checkpoints_dir(self.path) / str(self.resumed.step)}", file=sys.stderr, flush=True)
             barrier("apaa_jax:resume_checked")
             if is_primary():
-                _truncate_metrics(self.path, len(self.rows))
-                _write_config(self.path, cfg)
-                checkpoint.set_aside_after(self.path, self.resumed.step)
+                resume.continue_in(self.resumed, cfg)
             barrier("apaa_jax:resume_ready")
         elif self.write:
             self.path = prepare_run_dir(cfg)
@@ -352,7 +299,7 @@ class _Run:
             self.state = new if self.state is None else self.state.replace(buffer=new.buffer)
         path = self.path
         self.logger = MetricsLogger(path, cfg.tensorboard) if path and is_primary() else None
-        self.shard_log = (ProcessLog(path / PROCESS_LOG_DIR, jax.process_index(),
+        self.shard_log = (ProcessLog(path, jax.process_index(),
                                      local_seeds(self.trainer.mesh, cfg.num_seeds), self.first_epoch)
                           if path and jax.process_count() > 1 else None)
         self.saver = checkpoint.Checkpoints(path, cfg.keep_checkpoints) if path else None
@@ -388,7 +335,7 @@ class _Run:
         """After the row: a checkpoint's rows are all on disk. Saved synchronously (run_epoch donates the state)."""
         if self.saver and ((epoch + 1) % _checkpoint_period(self.cfg) == 0 or epoch + 1 == self.cfg.num_epochs
                            or stopping):
-            self.saver.save(self.trainer, self.state, epoch=epoch, rows=len(self.rows))
+            resume.save(self.saver, self.trainer, self.state, epoch=epoch, rows=len(self.rows))
         if self.bar:
             self.bar.update(row["env_steps"], row["env_steps_per_s"], row["eval_return_mean"], train_s=self.train_s)
         if on_epoch:
@@ -527,16 +474,6 @@ def train(cfg: TrainConfig, *, run_dir: Path | str | None = None, write: bool = 
                                  progress)
     return TrainResult(state=run.state, rows=run.rows, run_dir=run.path, trainer=trainer, finished=finished,
                        diverged=run.diverged)
-
-
-def runs_in_dirs(cfgs: Sequence[TrainConfig], run_dirs: Sequence[Path | str], *, resume: bool
-                   ) -> tuple[list[TrainConfig], list[Path | str | None]]:
-    """The configs and run directories to give ``train`` / ``train_cohort`` for runs that live in
-    ``run_dirs``: each continues from its directory's checkpoint (``resume``; the directory comes
-    from the checkpoint, so None) or starts afresh there, replacing what it holds."""
-    if resume:
-        return [dataclasses.replace(c, resume=str(d)) for c, d in zip(cfgs, run_dirs)], [None] * len(cfgs)
-    return [dataclasses.replace(c, overwrite=True) for c in cfgs], list(run_dirs)
 
 
 def train_cohort(cfgs: Sequence[TrainConfig], *, run_dirs: Sequence[Path | str | None] | None = None,

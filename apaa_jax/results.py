@@ -31,9 +31,10 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
-import yaml
 
-__all__ = ["CellResult", "FORMAT", "read_metrics", "read_run", "load_run", "final_env_steps", "export_run", "write_cell",
+from apaa_jax import rundir
+
+__all__ = ["CellResult", "FORMAT", "read_run", "load_run", "final_env_steps", "export_run", "write_cell",
            "read_cell", "load_results", "cell_path", "write_csv", "package_versions", "git_info",
            "synthetic_cells", "write_synthetic_results", "newest_grid", "find_results", "overview", "device_name",
            "DEFAULT_RESULTS_ROOT"]
@@ -80,22 +81,6 @@ class CellResult:
 # --------------------------------------------------------------------------- run directories
 
 
-def read_metrics(run_dir: Path | str) -> list[dict[str, Any]]:
-    """The rows of ``RUN_DIR/metrics.jsonl`` ([] if there is none). A last line cut off by a kill
-    mid-write is left out; a damaged line before it raises ValueError."""
-    path = Path(run_dir) / "metrics.jsonl"
-    lines = [line for line in path.read_text().split("\n") if line.strip()] if path.is_file() else []
-    rows = []
-    for i, line in enumerate(lines):
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            if i == len(lines) - 1:
-                break
-            raise ValueError(f"{path}: line {i + 1} is not JSON") from None
-    return rows
-
-
 def final_env_steps(cfg: Any) -> int:
     """The env steps per seed a run of ``cfg`` (a ``TrainConfig``) ends at: total_steps rounded up
     to whole evaluation periods."""
@@ -109,16 +94,13 @@ def _per_seed(rows: Sequence[Mapping[str, Any]], key: str, num_seeds: int) -> np
 
 
 def read_run(run_dir: Path | str) -> CellResult:
-    """A run directory's ``config.yaml`` and ``metrics.jsonl`` as a ``CellResult`` (no versions yet)."""
+    """A run directory's ``config.yaml`` and ``metrics.jsonl`` as a ``CellResult`` (no versions yet);
+    ConfigError (a ValueError) if it holds no config.yaml."""
     from apaa_jax.config import config_from_dict
 
-    run_dir = Path(run_dir)
-    path = run_dir / "config.yaml"
-    if not path.is_file():
-        raise FileNotFoundError(f"{run_dir} holds no config.yaml, so it is not a run directory")
-    config = yaml.safe_load(path.read_text())
+    config = rundir.read_config(run_dir, key="run_dir")
     cfg = config_from_dict(config)
-    rows = read_metrics(run_dir)
+    rows = rundir.read_metrics(run_dir)
     return CellResult(
         env=cfg.env, algo=cfg.algo, seeds=[cfg.seed + i for i in range(cfg.num_seeds)],
         env_steps=np.asarray([row["env_steps"] for row in rows], dtype=np.int64),

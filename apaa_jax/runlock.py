@@ -16,10 +16,9 @@ import os
 from pathlib import Path
 
 from apaa_jax.errors import ConfigError
+from apaa_jax.rundir import LOCK_NAME
 
 __all__ = ["LOCK_NAME", "RunLock", "check_unlocked"]
-
-LOCK_NAME = "run.lock"
 
 
 def _holder(fd: int) -> str:

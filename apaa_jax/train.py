@@ -46,7 +46,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         overrides = parse_overrides(argv)
         if overrides.get("resume"):
-            from apaa_jax.checkpoint import resume_config  # the run's config.yaml under the overrides
+            from apaa_jax.resume import resume_config  # the run's config.yaml under the overrides
 
             cfg = resume_config(overrides)
         else:

@@ -21,6 +21,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
+from apaa_jax import resume, rundir
 from apaa_jax.checkpoint import Checkpoints
 from apaa_jax.config import build_config
 from apaa_jax.trainer import Trainer
@@ -44,17 +45,15 @@ def bench(env: str, seeds: int, buffer: int, iterations: int, directory: Path) -
         data=noise(state.buffer.data, jax.random.PRNGKey(0)), size=jnp.full_like(state.buffer.size, buffer)))
     saver = Checkpoints(directory, keep=2)
     t0 = time.perf_counter()
-    saver.save(trainer, state, epoch=0, rows=1)
+    resume.save(saver, trainer, state, epoch=0, rows=1)
     save_s = time.perf_counter() - t0
     saver.close()
-    size = _dir_bytes(directory / "checkpoints")
+    size = _dir_bytes(rundir.checkpoints_dir(directory))
     print(json.dumps(dict(epoch_s=epoch_s, save_s=save_s, checkpoint_bytes=size)), flush=True)
-    reader = Checkpoints(directory, write=False)
     t0 = time.perf_counter()
-    restored, _ = reader.restore_newest(trainer)
+    restored, _ = resume.restore_newest(directory, trainer)
     jax.block_until_ready(restored)
     restore_s = time.perf_counter() - t0
-    reader.close()
     steps_between = cfg.checkpoint_every
     train_s_between = epoch_s * steps_between / cfg.steps_per_epoch
     return dict(env=env, seeds=seeds, buffer_per_seed=buffer, checkpoint_bytes=size, save_s=save_s,

@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from apaa_jax import results
+from apaa_jax import results, rundir
 from apaa_jax.cli import OneLineParser, fail
 from apaa_jax.config import ConfigError, build_config, parse_overrides
 
@@ -96,8 +96,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfgs = variant_configs(args)
     except ConfigError as err:
         return fail(err, 2)
-    from apaa_jax.checkpoint import check_same_config, has_checkpoint
-    from apaa_jax.loop import NonFiniteError, runs_in_dirs, train_cohort
+    from apaa_jax.checkpoint import has_checkpoint
+    from apaa_jax.loop import NonFiniteError, train_cohort
+    from apaa_jax.resume import check_same_config, runs_in_dirs
 
     labels = [v[0] for v in args.variant]
     run_dirs = [args.runs_root / args.name / label for label in labels]
@@ -123,7 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     device = results.device_name()
     cells = {}
     for label, run_dir in zip(labels, run_dirs):
-        if results.read_metrics(run_dir):
+        if rundir.read_metrics(run_dir):
             cells[label] = results.export_run(run_dir, args.results_root / args.name / label,
                                               grid=args.name, device=device)
     print(table(cells))

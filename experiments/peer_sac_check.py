@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from apaa_jax.rundir import read_metrics
+
 HERE = Path(__file__).parent
 
 
@@ -80,7 +82,7 @@ def collect_env(env: str, args, workdir: Path, procs: list[subprocess.Popen], t0
         for name in [f"ours-{env}.log", *(f"brax-{env}-{s}.log" for s in range(args.seeds))]:
             print(f"--- {name}\n" + "\n".join((workdir / name).read_text().splitlines()[-15:]), flush=True)
         raise SystemExit(f"{env}: a run failed (exit codes {codes})")
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    rows = read_metrics(run_dir)
     ours_curve = dict(env_steps=[r["env_steps"] for r in rows], eval_return=[r["eval_return"] for r in rows])
     brax_runs = [json.loads((workdir / f"brax-{env}-{s}.json").read_text()) for s in range(args.seeds)]
     brax_curve = dict(env_steps=[p["env_steps"] for p in brax_runs[0]["points"]],

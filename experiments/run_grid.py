@@ -57,7 +57,7 @@ import traceback
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
-from apaa_jax import results, signals
+from apaa_jax import results, rundir, signals
 from apaa_jax.agents import ALGORITHMS
 from apaa_jax.cli import OneLineParser
 from apaa_jax.config import ConfigError, TrainConfig, build_config, parse_overrides
@@ -170,7 +170,7 @@ def plan(args: argparse.Namespace) -> list[Cell]:
 def cell_state(cell: Cell) -> str:
     """``done`` (last metrics row at the final env step), ``started`` (a complete checkpoint to
     resume from) or ``new``."""
-    rows = results.read_metrics(cell.run_dir)
+    rows = rundir.read_metrics(cell.run_dir)
     if rows and rows[-1]["env_steps"] >= results.final_env_steps(cell.cfg):
         return "done"
     from apaa_jax.checkpoint import has_checkpoint
@@ -180,13 +180,13 @@ def cell_state(cell: Cell) -> str:
 
 def _results_stale(cell: Cell) -> bool:
     path = results.cell_path(cell.results_dir, cell.env, cell.algo)
-    metrics = cell.run_dir / "metrics.jsonl"
+    metrics = rundir.metrics_path(cell.run_dir)
     return not path.is_file() or (metrics.is_file() and metrics.stat().st_mtime > path.stat().st_mtime)
 
 
 def export(cell: Cell, grid: str, device: str) -> None:
     """Write the cell's results if its run has logged any evaluation."""
-    if results.read_metrics(cell.run_dir):
+    if rundir.read_metrics(cell.run_dir):
         results.export_run(cell.run_dir, cell.results_dir, grid=grid, device=device)
 
 
@@ -212,7 +212,8 @@ def run_cell(cell: Cell, time_left: float | None, *, grid: str, device: str,
              on_first_epoch: Callable[[float], None] | None = None) -> str:
     """Train (or continue) one cell in this process and export it; returns ``done``, ``unfinished``
     or ``failed: ...``."""
-    from apaa_jax.loop import NonFiniteError, runs_in_dirs, train
+    from apaa_jax.loop import NonFiniteError, train
+    from apaa_jax.resume import runs_in_dirs
 
     state = cell_state(cell)
     if state == "done":
@@ -236,7 +237,8 @@ def run_cohort(cells: Sequence[Cell], time_left: float | None, *, grid: str, dev
                on_first_epoch: Callable[[float], None] | None = None) -> dict[str, str]:
     """Train (or continue) the cells of one env together and export them; each cell's status as
     ``run_cell`` gives it. The cells must all be new or all started."""
-    from apaa_jax.loop import NonFiniteError, runs_in_dirs, train_cohort
+    from apaa_jax.loop import NonFiniteError, train_cohort
+    from apaa_jax.resume import runs_in_dirs
 
     started = cell_state(cells[0]) == "started"
     cfgs, run_dirs = runs_in_dirs([c.cfg for c in cells], [c.run_dir for c in cells], resume=started)
@@ -473,7 +475,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cells = plan(args)
         states = {c.name: cell_state(c) for c in cells}
-        from apaa_jax.checkpoint import check_same_config
+        from apaa_jax.resume import check_same_config
 
         for c in cells:  # a done or started cell's run must have been made with a config that computes the same
             if states[c.name] != "new":
@@ -483,7 +485,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_CONFIG
     if args.status:
         for c in cells:
-            rows = results.read_metrics(c.run_dir)
+            rows = rundir.read_metrics(c.run_dir)
             reached = rows[-1]["env_steps"] if rows else 0
             print(f"{c.name:<24} {states[c.name]:<8} {reached:>10,}/{results.final_env_steps(c.cfg):,} env steps")
         return EXIT_DONE

@@ -25,7 +25,7 @@ import orbax.checkpoint as ocp
 import pytest
 import yaml
 
-from apaa_jax import checkpoint
+from apaa_jax import checkpoint, resume
 from apaa_jax.checkpoint import Checkpoints
 from apaa_jax.config import ConfigError, build_config
 from apaa_jax.trainer import Trainer
@@ -76,7 +76,7 @@ def restore(run_dir: Path, step: int = FINAL):
     cfg = build_config(ARGS)
     reader = Checkpoints(run_dir, write=False)
     try:
-        return reader.restore(step, Trainer(cfg))
+        return resume.restore(reader, step, Trainer(cfg))
     finally:
         reader.close()
 
@@ -140,7 +140,7 @@ def test_time_limited_run_chains_through_a_checkpoint(reference, tmp_path):
     first = train(build_config(ARGS), run_dir=run_dir, progress=False, time_limit_s=0.0)
     assert not first.finished and len(first.rows) == 1
     assert steps(run_dir) == ["200"]  # off the checkpoint period: saved because time ran out
-    second = train(checkpoint.resume_config({"resume": str(run_dir)}), progress=False)
+    second = train(resume.resume_config({"resume": str(run_dir)}), progress=False)
     assert second.finished and len(second.rows) == 10
     assert rows(run_dir) == rows(reference)
     assert_same_final_state(run_dir, reference)
@@ -218,11 +218,7 @@ def test_truncated_newest_checkpoint_is_skipped_with_a_warning_of_at_most_three_
     run_dir = copy_run(reference, tmp_path / "run")
     truncate_files(run_dir / "checkpoints" / "2000")
     capsys.readouterr()
-    reader = Checkpoints(run_dir, write=False)
-    try:
-        _, meta = reader.restore_newest(Trainer(build_config(ARGS)), buffer=False)
-    finally:
-        reader.close()
+    _, meta = resume.restore_newest(run_dir, Trainer(build_config(ARGS)), buffer=False)
     assert meta["env_steps"] == 1600
     err = capsys.readouterr().err.strip()  # not TensorStore's spec, which runs to ~1,100 lines
     assert "checkpoints/2000 is damaged" in err and len(err.splitlines()) <= 3, err[:2000]
@@ -317,9 +313,9 @@ def test_structure_tells_an_empty_field_apart_where_the_leaves_read_the_same():
     """An empty field (None: no leaf) changes the tree orbax restores into, not the leaves' layout."""
     plain = dict(a=np.zeros(2), b=dict(c=np.ones(3)))
     with_empty = dict(plain, starts=None)
-    assert checkpoint._layout(plain) == checkpoint._layout(with_empty)
-    assert checkpoint._structure(plain) != checkpoint._structure(with_empty)
-    assert checkpoint._structure(plain) == checkpoint._structure(jax.tree.map(np.asarray, plain))
+    assert checkpoint.layout(plain) == checkpoint.layout(with_empty)
+    assert checkpoint.structure(plain) != checkpoint.structure(with_empty)
+    assert checkpoint.structure(plain) == checkpoint.structure(jax.tree.map(np.asarray, plain))
 
 
 def test_a_checkpoint_written_before_the_structure_hash_restores(reference, tmp_path):
@@ -335,12 +331,12 @@ def test_resume_checks_total_steps_and_reads_only(reference, tmp_path):
     """Raising total_steps may resume; going below the newest checkpoint may not; neither writes."""
     run_dir = copy_run(reference, tmp_path / "run")
     before = snapshot(run_dir)
-    cfg = checkpoint.resume_config({"resume": str(run_dir), "total_steps": "3000"})
-    resumed = checkpoint.resume(cfg, Trainer(cfg))
+    cfg = resume.resume_config({"resume": str(run_dir), "total_steps": "3000"})
+    resumed = resume.resume(cfg, Trainer(cfg))
     assert (resumed.step, len(resumed.rows), resumed.state.buffer is not None) == (FINAL, 10, True)
     low = dataclasses.replace(cfg, total_steps=1000)
     with pytest.raises(ConfigError, match="total_steps"):
-        checkpoint.resume(low, Trainer(low))
+        resume.resume(low, Trainer(low))
     assert snapshot(run_dir) == before
 
 
@@ -349,12 +345,10 @@ def test_checkpoint_without_buffers_restores_empty_buffers(reference, tmp_path):
     trainer = Trainer(cfg)
     state, _ = restore(reference)
     saver = Checkpoints(tmp_path, keep=1)
-    saver.save(trainer, state, epoch=9, rows=10)
+    resume.save(saver, trainer, state, epoch=9, rows=10)
     saver.close()
     assert not (tmp_path / "checkpoints" / str(FINAL) / "buffer").exists()
-    reader = Checkpoints(tmp_path, write=False)
-    restored, meta = reader.restore_newest(trainer)
-    reader.close()
+    restored, meta = resume.restore_newest(tmp_path, trainer)
     assert restored.buffer is None and meta["buffer"] is False
     assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(restored.agent), jax.tree.leaves(state.agent)))
 
@@ -397,12 +391,12 @@ def saved_and_restored(trainer: Trainer, state, directory: Path):
     """``state`` saved as epoch 0's checkpoint in ``directory`` and read back into a fresh trainer of its config."""
     saver = Checkpoints(directory, keep=1)
     try:
-        step = saver.save(trainer, state, epoch=0, rows=1)
+        step = resume.save(saver, trainer, state, epoch=0, rows=1)
     finally:
         saver.close()
     reader = Checkpoints(directory, write=False)
     try:
-        restored, _ = reader.restore(step, Trainer(trainer.cfg))
+        restored, _ = resume.restore(reader, step, Trainer(trainer.cfg))
     finally:
         reader.close()
     return restored

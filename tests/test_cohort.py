@@ -79,7 +79,7 @@ def cohort_runs(tmp_path_factory):
 
 def test_train_cohort_writes_each_run_as_train_alone_would(cohort_runs, tmp_path):
     from apaa_jax.loop import train
-    from apaa_jax.results import read_metrics
+    from apaa_jax.rundir import read_metrics
 
     dirs, results = cohort_runs
     assert all(r.finished for r in results) and [r.run_dir for r in results] == dirs
@@ -101,7 +101,7 @@ def test_train_cohort_stopped_by_its_time_limit_resumes_exactly(cohort_runs, tmp
     assert [len(r.rows) for r in first] == [1, 1] and not any(r.finished for r in first)
     resumed = train_cohort([dataclasses.replace(cfg, resume=str(d)) for cfg, d in zip(configs(), cut)])
     assert all(r.finished for r in resumed)
-    from apaa_jax.results import read_metrics
+    from apaa_jax.rundir import read_metrics
 
     for done, again, d_whole, d_cut in zip(whole, resumed, dirs, cut):
         assert science(read_metrics(d_cut)) == science(read_metrics(d_whole))

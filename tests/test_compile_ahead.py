@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from apaa_jax import checkpoint
+from apaa_jax import resume
 from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.config import build_config
 from apaa_jax.loop import train, train_cohort
@@ -99,7 +99,7 @@ def test_training_compiles_init_the_epoch_and_the_evaluation_once_each(tmp_path)
 
     # A resume takes its state from the checkpoint: no init is compiled (nor run) at all.
     with counted_compiles() as counts:
-        resumed = train(checkpoint.resume_config({"resume": str(tmp_path / "run"), "total_steps": 800}),
+        resumed = train(resume.resume_config({"resume": str(tmp_path / "run"), "total_steps": 800}),
                         progress=False)
     assert len(resumed.rows) == 4
     assert counts["jit(_init)"] == 0 and counts["jit(_run_epoch)"] == 1 and counts["jit(_evaluate)"] == 1

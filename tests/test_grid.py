@@ -23,8 +23,8 @@ import yaml
 
 from conftest import load_experiment
 
-from apaa_jax import results, stats
-from apaa_jax.checkpoint import config_differences
+from apaa_jax import results, rundir, stats
+from apaa_jax.resume import config_differences
 from apaa_jax.config import config_to_dict
 
 REPO = Path(__file__).resolve().parents[1]
@@ -86,7 +86,7 @@ def assert_same_results(root: Path, reference: Path) -> None:
 def test_reference_results_hold_the_runs_curves(reference):
     cells = results.load_results(reference / "results" / "tiny")
     for cell in cells:
-        rows = results.read_metrics(reference / "runs" / "tiny" / cell.name)
+        rows = rundir.read_metrics(reference / "runs" / "tiny" / cell.name)
         np.testing.assert_allclose(cell.eval_return, np.array([r["eval_return"] for r in rows]).T, rtol=1e-5)
         assert cell.total_steps == 600 and cell.config["algo"] == cell.algo
     spec = json.loads((reference / "results" / "tiny" / "grid.json").read_text())

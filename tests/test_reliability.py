@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from apaa_jax import checkpoint, runlock
+from apaa_jax import checkpoint, resume, runlock
 from apaa_jax.config import ConfigError
 from apaa_jax.train import main as train_main
 from test_checkpoint import (ARGS, FINAL, assert_same_arrays, assert_same_final_state, cli, copy_run, env,  # noqa: F401
@@ -155,7 +155,7 @@ def test_a_failed_save_exits_74_naming_the_path_and_resume_continues(reference, 
     assert "400" in steps(run_dir) and "800" not in steps(run_dir)  # the previous one is there ...
     monkeypatch.setattr(ocp.CheckpointManager, "save", real_save)
     restore(run_dir, 400)  # ... and intact
-    resumed = checkpoint.resume_config({"resume": str(run_dir)})
+    resumed = resume.resume_config({"resume": str(run_dir)})
     from apaa_jax.loop import train
 
     assert train(resumed, progress=False).finished

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from apaa_jax.checkpoint import Checkpoints
+from apaa_jax.resume import restore_newest
 from conftest import TINY_TASK, train_tiny_task
 
 TASKS = ["ant", "halfcheetah", "hopper", "walker2d", "humanoid"]
@@ -27,7 +27,7 @@ def test_task_trains_end_to_end(env, tmp_path, request):
     assert np.isfinite(last["critic_loss"]) and np.isfinite(last["eval_return_mean"])
     assert run.trace_counts == {"run_epoch": 1, "evaluate": 1}
     # MJX states hold zero-size arrays, which orbax cannot save as such: the checkpoint must round-trip
-    restored, meta = Checkpoints(result.run_dir, write=False).restore_newest(result.trainer)
+    restored, meta = restore_newest(result.run_dir, result.trainer)
     assert meta["env_steps"] == 200
     for a, b in zip(jax.tree.leaves(result.state), jax.tree.leaves(restored)):
         assert a.shape == b.shape and a.dtype == b.dtype
