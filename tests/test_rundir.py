@@ -124,6 +124,11 @@ def _science(rows):
     return [{k: v for k, v in row.items() if k != "wall_s" and not k.endswith("_per_s")} for row in rows]
 
 
+def _within(row, was):
+    """``row`` cut to the keys of ``was``, at every level of nesting (``per_seed``)."""
+    return {k: _within(row[k], v) if isinstance(v, dict) else row[k] for k, v in was.items() if k in row}
+
+
 def _restore(run_dir: Path, step: int):
     cfg = resume.resume_config({"resume": str(run_dir)})
     reader = checkpoint.Checkpoints(run_dir, write=False)
@@ -152,7 +157,10 @@ def test_a_run_directory_of_commit_171dbd1_resumes_bit_identically(tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "resuming from the checkpoint at 200 env steps per seed" in proc.stderr
-    assert _science(rundir.read_metrics(run_dir)) == _science(rundir.read_metrics(old))
+    resumed, before = _science(rundir.read_metrics(run_dir)), _science(rundir.read_metrics(old))
+    # Every figure the old run logged is logged again, bit for bit; this version may log more of them.
+    assert [_within(row, was) for row, was in zip(resumed, before)] == before
+    assert len(resumed) == len(before)
     (state, got), (want, wanted) = _restore(run_dir, 400), _restore(old, 400)
     assert (got["epoch"], got["rows"]) == (wanted["epoch"], wanted["rows"]) == (3, 4)
     assert_same_arrays(state, want)
