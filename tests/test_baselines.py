@@ -11,8 +11,9 @@ import pytest
 from conftest import LEARN, LEARNED_RETURN, median_final_return
 
 from apaa_jax import losses
-from apaa_jax.agents import get_agent, sac_t
+from apaa_jax.agents import get_agent
 from apaa_jax.agents.common import gaussian_policy, sample_gaussian
+from apaa_jax.agents.sac import SAC_T as sac_t
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import Critic, DeterministicPolicy, TwinCritic
 from apaa_jax.testing import first_adam_moment, random_transitions

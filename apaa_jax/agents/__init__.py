@@ -1,39 +1,43 @@
-"""The learners, each one module with ``init``, ``act``, ``update`` and ``q_value``.
+"""The learners and their registry: ``algo=NAME`` trains the ``Agent`` registered as NAME.
 
-The training loop looks an algorithm up here by name and never asks which one it runs. A module
-may also hold ``CONFIG_DEFAULTS``, a nested mapping of config keys: the algorithm's own values,
-applied over the bare field values and under any preset (``apaa_jax.config.build_config``), e.g.
-DDPG's and TD3's target actor.
+Each line below registers one algorithm (``apaa_jax.agents.base.Algorithm``): its agent, the agent
+keys it reads, its own config values and its label and colour in the figures. A variant of a
+family is its family's update with options, not a module: TD3 is DDPG's (``ddpg.TD3``), SAC-t and
+BRAC are SAC's (``sac.SAC_T``, ``sac.BRAC``). The training loop looks an algorithm up here by name
+and never asks which one it runs; ``register`` adds one from outside the package
+(docs/architecture.md#adding-an-algorithm). ``ALGORITHMS`` is the registered names, read at each
+access.
 """
 
 from __future__ import annotations
 
-import types
-
-from apaa_jax.agents import apaa, brac, ddpg, sac, sac_t, td3
+from apaa_jax.agents import apaa, ddpg, sac
+from apaa_jax.agents.base import Agent, Algorithm, algorithm, names, register, unregister
 from apaa_jax.agents.common import AgentState
 
-__all__ = ["ALGORITHMS", "get_agent", "algorithm_defaults", "AgentState"]
+__all__ = ["ALGORITHMS", "Agent", "Algorithm", "AgentState", "register", "unregister", "algorithm", "names",
+           "get_agent", "algorithm_defaults"]
 
-_REGISTRY: dict[str, types.ModuleType] = {
-    "apaa": apaa,
-    "ddpg": ddpg,
-    "td3": td3,
-    "sac": sac,
-    "sac_t": sac_t,
-    "brac": brac,
-}
-ALGORITHMS = tuple(_REGISTRY)
+# APAA in the strongest colour.
+register(Algorithm("apaa", apaa, apaa.KEYS, label="APAA", color="#d62728"))
+register(Algorithm("ddpg", ddpg, ddpg.KEYS, defaults=ddpg.CONFIG_DEFAULTS, label="DDPG", color="#9467bd"))
+register(Algorithm("td3", ddpg.TD3, ddpg.TD3_KEYS, defaults=ddpg.CONFIG_DEFAULTS, label="TD3", color="#2ca02c"))
+register(Algorithm("sac", sac, sac.KEYS, label="SAC", color="#17becf"))
+register(Algorithm("sac_t", sac.SAC_T, sac.SAC_T_KEYS, label="SAC-t", color="#1f77b4"))
+register(Algorithm("brac", sac.BRAC, sac.BRAC_KEYS, label="BRAC", color="#ff7f0e"))
 
 
-def get_agent(name: str) -> types.ModuleType:
-    """The algorithm module registered as ``name`` (``init``, ``act``, ``update``, ``q_value``)."""
-    try:
-        return _REGISTRY[name]
-    except KeyError:
-        raise ValueError(f"algo: unknown algorithm {name!r}; allowed: {', '.join(ALGORITHMS)}") from None
+def __getattr__(name: str):
+    if name == "ALGORITHMS":  # the names registered now, also after a ``register`` from outside
+        return names()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def get_agent(name: str) -> Agent:
+    """The ``Agent`` registered as ``name`` (``init``, ``act``, ``update``, ``q_value``)."""
+    return algorithm(name).agent
 
 
 def algorithm_defaults(name: str) -> dict:
-    """The config values algorithm ``name`` sets for itself (its module's ``CONFIG_DEFAULTS``; {} for none)."""
-    return dict(getattr(get_agent(name), "CONFIG_DEFAULTS", {}))
+    """The config values algorithm ``name`` sets for itself (its registration's ``defaults``)."""
+    return dict(algorithm(name).defaults)

@@ -15,12 +15,15 @@ import optax
 
 from apaa_jax import losses
 from apaa_jax.agent_config import AgentConfig
-from apaa_jax.agents.common import (AgentState, advance, gaussian_act, adam, apply_adam, critic_network, init_state,
-                                    sample_gaussian, target_actor)
+from apaa_jax.agents.common import (GAUSSIAN_KEYS, LEARNER_KEYS, AgentState, advance, gaussian_act, adam, apply_adam,
+                                    critic_network, init_state, sample_gaussian, target_actor)
 from apaa_jax.networks import APAAActor, TwinCritic, compute_dtype
 from apaa_jax.types import Transition
 
-__all__ = ["init", "act", "update", "q_value"]
+__all__ = ["init", "act", "update", "q_value", "KEYS"]
+
+# The agent keys APAA reads (apaa_jax.agents.base.Algorithm.keys): α fixed, β of k_t, the critic loss.
+KEYS = LEARNER_KEYS | GAUSSIAN_KEYS | {"alpha", "beta", "critic_loss"}
 
 
 def _nets(config: AgentConfig, action_size: int) -> tuple[APAAActor, TwinCritic]:

@@ -13,10 +13,18 @@ from apaa_jax import losses, normalization
 from apaa_jax.agent_config import AgentConfig
 from apaa_jax.networks import Critic, GaussianPolicy, TwinCritic, compute_dtype
 
-__all__ = ["AgentState", "observe", "record_observations", "gaussian_act", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "critic_network", "apply_adam",
+__all__ = ["LEARNER_KEYS", "GAUSSIAN_KEYS", "AgentState", "observe", "record_observations", "gaussian_act", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "critic_network", "apply_adam",
            "tree_select", "advance", "target_actor"]
 
 Params = Any
+
+# The agent keys every learner built on this module reads (its networks, Adam, targets, exploration
+# noise, ``observe``) and the loop reads (γ of its n-step sampling); a registration names them among
+# its own (``apaa_jax.agents.base.Algorithm.keys``).
+LEARNER_KEYS = frozenset({"hidden_sizes", "actor_lr", "critic_lr", "discount", "tau_critic", "tau_actor",
+                          "exploration_noise_std", "critic_layer_norm", "normalize_observations", "compute_dtype"})
+# What the Gaussian policy head reads besides (``gaussian_policy``, ``gaussian_act``).
+GAUSSIAN_KEYS = frozenset({"min_scale", "squash"})
 
 
 @struct.dataclass

@@ -6,8 +6,9 @@ See docs/algorithm.md#baselines. A deterministic actor μ(s) = tanh(MLP(s))
 (docs/algorithm.md#one-iteration-and-the-loop): critic step, actor step (on the critics just
 updated), target update.
 
-``DeterministicVariant`` names the three things TD3 (Fujimoto et al. 2018) adds, so TD3 is
-this module's update with them switched on (``apaa_jax.agents.td3``):
+``DeterministicVariant`` names the three things TD3 (Fujimoto et al. 2018) adds; a variant is
+an ``Agent`` (``apaa_jax.agents.base``), and ``TD3``, this module's update with all three on, is
+registered as ``td3`` (``apaa_jax.agents``):
 
 - ``twin``: two critics (``TwinCritic``), the min of the target twins in the target
   (clipped double Q); the actor follows Q1. Off: one ``Critic``.
@@ -34,30 +35,47 @@ import jax.numpy as jnp
 
 from apaa_jax import losses
 from apaa_jax.agent_config import AgentConfig
-from apaa_jax.agents.common import (AgentState, advance, apply_adam, critic_network, explore, init_state,
-                                    target_actor, tree_select)
+from apaa_jax.agents.common import (LEARNER_KEYS, AgentState, advance, apply_adam, critic_network, explore,
+                                    init_state, target_actor, tree_select)
 from apaa_jax.networks import DeterministicPolicy, compute_dtype
 from apaa_jax.types import Transition
 
-__all__ = ["init", "act", "update", "q_value", "DeterministicVariant", "DDPG", "family_init", "family_update",
-           "family_q_value", "CONFIG_DEFAULTS"]
+__all__ = ["init", "act", "update", "q_value", "DeterministicVariant", "DDPG", "TD3", "KEYS", "TD3_KEYS",
+           "family_init", "family_update", "family_q_value", "CONFIG_DEFAULTS"]
 
 # The canonical reading (Lillicrap et al.; Fujimoto et al.'s DDPG and TD3): a target actor μ' Polyak-averaged
 # at τ = 0.005, as the target critics are. ``agent.tau_actor=1`` is the APAA paper's Table 1 reading (τ_a = 1
-# for all algorithms: no target actor), which the ``paper`` preset keeps.
+# for all algorithms: no target actor), which the ``paper`` preset keeps. TD3's moves every policy_delay-th iteration.
 CONFIG_DEFAULTS = {"agent": {"tau_actor": 0.005}}
 
 
 @dataclasses.dataclass(frozen=True)
 class DeterministicVariant:
-    """Which of TD3's three changes to DDPG are on (see the module docstring)."""
+    """Which of TD3's three changes to DDPG are on (see the module docstring); an ``Agent`` with them."""
 
     twin: bool = False
     smooth_target: bool = False
     delay: bool = False
 
+    def init(self, key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> AgentState:
+        return family_init(self, key, obs_size, action_size, config)
+
+    def act(self, state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
+        return act(state, obs, key, deterministic)
+
+    def update(self, state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentState, dict[str, jax.Array]]:
+        return family_update(self, state, batch, key)
+
+    def q_value(self, state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
+        return family_q_value(self, state, obs, action)
+
 
 DDPG = DeterministicVariant()
+TD3 = DeterministicVariant(twin=True, smooth_target=True, delay=True)
+
+# The agent keys each reads (apaa_jax.agents.base.Algorithm.keys).
+KEYS = LEARNER_KEYS
+TD3_KEYS = KEYS | {"target_noise", "target_noise_clip", "policy_delay"}
 
 
 def _policy(config: AgentConfig, action_size: int) -> DeterministicPolicy:

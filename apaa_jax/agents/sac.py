@@ -1,4 +1,4 @@
-"""SAC (Haarnoja et al. 2018) with a fixed temperature, and the SAC family's shared update.
+"""SAC (Haarnoja et al. 2018) and its family: SAC-t (a learned temperature) and BRAC (a KL regulariser).
 
 See docs/algorithm.md#baselines. The policy is the Gaussian head of
 docs/algorithm.md#the-policy-head (``GaussianPolicy``: tanh-squashed if ``config.squash``, else
@@ -12,8 +12,24 @@ critics just updated. One ``update`` is one iteration in the order of Algorithm 
 (docs/algorithm.md#one-iteration-and-the-loop): critic step, actor step, temperature step (if
 any), target update.
 
-``SacVariant`` holds the hooks by which SAC-t (``sac_t``: learned α) and BRAC (``brac``: a KL
-term in the actor loss) differ from SAC; each of those modules is this update with its hooks.
+``SacVariant`` holds the hooks by which a member of the family differs from SAC; each variant
+is an ``Agent`` (``apaa_jax.agents.base``), and ``SAC_T`` and ``BRAC`` are SAC with their hooks,
+registered as ``sac_t`` and ``brac`` (``apaa_jax.agents``):
+
+- SAC-t (Haarnoja et al. 2018b, §5 "automating entropy adjustment"): α = exp(log α),
+  log α ∈ ``extra_params["log_alpha"]``, starts at log ``config.alpha`` and takes one
+  Adam(``alpha_lr``) step per iteration on ``losses.sac_alpha_loss`` with the target entropy
+  H̄ = ``config.target_entropy`` (paper: 0.5), after the actor step and with that step's log π
+  (so α rises while the policy entropy −log π is below H̄ and falls while above). The target and
+  the actor loss of an iteration use α before its step; the ``alpha`` metric is that value.
+- BRAC as the APAA paper runs it: the actor loss ``losses.brac_actor_loss`` = mean[α·log π_θ(a|s)
+  − min(Q1, Q2)(s, a)] + α_d·mean KL(π_θ(·|s) ‖ π_θ_old(·|s)), α_d = ``config.kl_weight`` (paper:
+  0.1), θ_old the actor parameters before this update (held constant), KL in closed form
+  (``losses.gaussian_kl``, valid for the squashed head too: KL is invariant under the shared
+  tanh). The ``kl`` metric is the batch-mean KL inside the loss. Note: the loss is differentiated
+  at θ = θ_old, where the KL is 0 and so is its gradient, so with one gradient step per
+  iteration this term does not change the update.
+
 Collection samples a ~ π_θ(·|s) and adds exploration noise (``explore``), as APAA does;
 evaluation acts with the mean. ``q`` and ``q_value`` are min(Q1, Q2).
 """
@@ -21,6 +37,7 @@ evaluation acts with the mean. ``q`` and ``q_value`` are min(Q1, Q2).
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, Callable
 
 import jax
@@ -29,12 +46,13 @@ import optax
 
 from apaa_jax import losses
 from apaa_jax.agent_config import AgentConfig
-from apaa_jax.agents.common import (AgentState, advance, gaussian_act, apply_adam, critic_network, gaussian_policy,
-                                    init_state, sample_gaussian, target_actor)
+from apaa_jax.agents.common import (GAUSSIAN_KEYS, LEARNER_KEYS, AgentState, adam, advance, apply_adam,
+                                    critic_network, gaussian_act, gaussian_policy, init_state, sample_gaussian,
+                                    target_actor)
 from apaa_jax.types import Transition
 
-__all__ = ["init", "act", "update", "q_value", "SacVariant", "SAC", "family_init", "family_update",
-           "sac_actor_objective"]
+__all__ = ["init", "act", "update", "q_value", "SacVariant", "SAC", "SAC_T", "BRAC", "KEYS", "SAC_T_KEYS",
+           "BRAC_KEYS", "family_init", "family_update", "sac_actor_objective"]
 
 Params = Any
 Metrics = dict[str, jax.Array]
@@ -71,13 +89,26 @@ class SacVariant:
       differentiable; ``old_policy`` = (mean, scale) of the actor before this update, held constant.
     - ``update_extra(state, logp) -> (extra_params, extra_opt_state, metrics)``: after the actor step,
       with this iteration's actor log π (held constant).
-    Every metrics dict must have the same keys on every iteration.
+    Every metrics dict must have the same keys on every iteration. A variant is an ``Agent``: its
+    ``init`` and ``update`` are ``family_init`` and ``family_update`` with its hooks.
     """
 
     init_extra: Callable[[AgentConfig], tuple[Params, optax.OptState]] = _no_extra
     temperature: Callable[[AgentState], jax.Array] = fixed_temperature
     actor_loss: Callable[..., tuple[jax.Array, Metrics]] = sac_actor_objective
     update_extra: Callable[[AgentState, jax.Array], tuple[Params, optax.OptState, Metrics]] = _keep_extra
+
+    def init(self, key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> AgentState:
+        return family_init(self, key, obs_size, action_size, config)
+
+    def act(self, state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
+        return act(state, obs, key, deterministic)
+
+    def update(self, state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentState, Metrics]:
+        return family_update(self, state, batch, key)
+
+    def q_value(self, state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
+        return q_value(state, obs, action)
 
 
 SAC = SacVariant()
@@ -169,3 +200,49 @@ def init(key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -
 def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentState, Metrics]:
     """One SAC iteration with the fixed temperature α = ``config.alpha``."""
     return family_update(SAC, state, batch, key)
+
+
+# --------------------------------------------------------------------------- SAC-t: a learned temperature
+
+
+def _init_log_alpha(config: AgentConfig) -> tuple[Params, optax.OptState]:
+    if config.alpha <= 0.0:
+        raise ValueError(f"agent.alpha: SAC-t learns log α from the initial α, which must be > 0; got {config.alpha}")
+    params = {"log_alpha": jnp.asarray(math.log(config.alpha), jnp.float32)}
+    return params, adam(config.alpha_lr).init(params)
+
+
+def _learned_temperature(state: AgentState) -> jax.Array:
+    """α = exp(log α), the value before this iteration's temperature step."""
+    return jnp.exp(state.extra_params["log_alpha"])
+
+
+def _alpha_step(state: AgentState, logp: jax.Array) -> tuple[Params, optax.OptState, Metrics]:
+    """One Adam(``alpha_lr``) step on ``losses.sac_alpha_loss`` at H̄ = ``target_entropy``."""
+    cfg = state.config
+
+    def loss_fn(params):
+        return losses.sac_alpha_loss(params["log_alpha"], logp, jnp.float32(cfg.target_entropy)), ()
+
+    params, opt_state, loss, _ = apply_adam(cfg.alpha_lr, loss_fn, state.extra_params, state.extra_opt_state)
+    return params, opt_state, dict(alpha_loss=loss)
+
+
+SAC_T = SacVariant(init_extra=_init_log_alpha, temperature=_learned_temperature, update_extra=_alpha_step)
+
+
+# --------------------------------------------------------------------------- BRAC: a KL policy regulariser
+
+
+def _regularised_actor_loss(config: AgentConfig, q, logp, alpha, policy, old_policy) -> tuple[jax.Array, Metrics]:
+    """``losses.brac_actor_loss`` with α_d = ``kl_weight`` and the closed-form KL(π_θ ‖ π_θ_old)."""
+    kl = losses.gaussian_kl(*policy, *old_policy)
+    return losses.brac_actor_loss(q, logp, alpha, kl, jnp.float32(config.kl_weight)), dict(kl=jnp.mean(kl))
+
+
+BRAC = SacVariant(actor_loss=_regularised_actor_loss)
+
+# The agent keys each reads (apaa_jax.agents.base.Algorithm.keys).
+KEYS = LEARNER_KEYS | GAUSSIAN_KEYS | {"alpha"}
+SAC_T_KEYS = KEYS | {"target_entropy", "alpha_lr"}
+BRAC_KEYS = KEYS | {"kl_weight"}

@@ -1,0 +1,122 @@
+"""The algorithm interface: the ``Agent`` protocol every learner provides, and the registry of algorithms.
+
+An algorithm is an ``Agent`` (four functions the training loop traces under ``jit`` and ``vmap``)
+and its registration, an ``Algorithm``: its name, the agent keys it reads, its own config values,
+and how the figures show it. ``register(Algorithm(...))`` is the one line that makes
+``python -m apaa_jax.train algo=NAME`` train it; ``unregister(NAME)`` takes it back.
+docs/architecture.md#adding-an-algorithm works one example through.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Mapping, Protocol, runtime_checkable
+
+import jax
+
+from apaa_jax.agent_config import AgentConfig
+from apaa_jax.types import Transition
+
+__all__ = ["Agent", "Algorithm", "register", "unregister", "algorithm", "names"]
+
+Metrics = dict[str, jax.Array]
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """What the loop calls of a learner, for one seed (the loop vmaps every call over seeds).
+
+    The state is an ``apaa_jax.agents.common.AgentState`` (or any pytree carrying ``config``,
+    ``steps`` and ``obs_stats`` as it does); observations reach ``act``, ``update`` and ``q_value``
+    as the learner sees them (``apaa_jax.agents.common.observe``). A module whose top level defines
+    these four functions is an ``Agent``, as is an object with them as methods.
+    """
+
+    def init(self, key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> Any:
+        """A fresh state: parameters, targets, optimiser states, 0 iterations done."""
+
+    def act(self, state: Any, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
+        """Actions in [-1, 1] for ``obs`` [N, obs_size]: the collecting policy, or the evaluated one if
+        ``deterministic``."""
+
+    def update(self, state: Any, batch: Transition, key: jax.Array) -> tuple[Any, Metrics]:
+        """One gradient iteration on a batch [B]; the metrics are scalars, the same keys on every call
+        (the loop logs each one, as a mean over seeds and per seed)."""
+
+    def q_value(self, state: Any, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """The value estimate Q(s, a) [N] the algorithm bootstraps from (the value bias is measured on it)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Algorithm:
+    """One registered algorithm: ``algo=name`` trains ``agent``.
+
+    - ``keys``: the agent keys (``agent.X`` without the prefix) the learner and the loop read. The
+      run's config holds these (``--help algo=NAME`` lists them); a preset's or a shared setting's
+      value of another key is not taken, and a key=value override of one is refused.
+    - ``config``: the agent config class, ``AgentConfig`` or a subclass adding the algorithm's own keys.
+    - ``defaults``: the algorithm's own config values (a mapping of config keys, nested or dotted),
+      over the field defaults and under any preset (DDPG's and TD3's target actor).
+    - ``label`` and ``color``: its name and line colour in the figures (``apaa_jax.plots``); no colour
+      = the next of a fallback cycle.
+    """
+
+    name: str
+    agent: Agent
+    keys: frozenset[str]
+    config: type[AgentConfig] = AgentConfig
+    defaults: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    label: str = ""
+    color: str | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "keys", frozenset(self.keys))
+        object.__setattr__(self, "label", self.label or self.name)
+        missing = [fn for fn in ("init", "act", "update", "q_value") if not callable(getattr(self.agent, fn, None))]
+        if missing:
+            raise TypeError(f"algorithm {self.name!r}: its agent lacks {', '.join(missing)} (see apaa_jax.agents.base.Agent)")
+        if not (isinstance(self.config, type) and issubclass(self.config, AgentConfig)):
+            raise TypeError(f"algorithm {self.name!r}: config must be AgentConfig or a subclass of it; got {self.config!r}")
+        fields = {f.name for f in dataclasses.fields(self.config)}
+        if unknown := sorted(self.keys - fields):
+            raise ValueError(f"algorithm {self.name!r}: keys {', '.join(unknown)} are not fields of "
+                             f"{self.config.__name__}")
+        if unread := sorted(k for k in _dotted(self.defaults) if k.startswith("agent.") and k[6:] not in self.keys):
+            raise ValueError(f"algorithm {self.name!r}: defaults set {', '.join(unread)}, which are not among its keys")
+
+
+def _dotted(mapping: Mapping[str, Any], prefix: str = "") -> list[str]:
+    out = []
+    for k, v in mapping.items():
+        out += _dotted(v, f"{prefix}{k}.") if isinstance(v, Mapping) else [prefix + str(k)]
+    return out
+
+
+_REGISTRY: dict[str, Algorithm] = {}
+
+
+def register(spec: Algorithm) -> Algorithm:
+    """Make ``algo=spec.name`` train ``spec.agent``; ValueError if the name is taken."""
+    if spec.name in _REGISTRY:
+        raise ValueError(f"algo: {spec.name!r} is registered already; unregister it first")
+    _REGISTRY[spec.name] = spec
+    return spec
+
+
+def unregister(name: str) -> Algorithm:
+    """Take algorithm ``name`` out of the registry; returns its registration."""
+    algorithm(name)
+    return _REGISTRY.pop(name)
+
+
+def names() -> tuple[str, ...]:
+    """The registered algorithms' names, in the order they were registered."""
+    return tuple(_REGISTRY)
+
+
+def algorithm(name: str) -> Algorithm:
+    """The registration of ``name``; ValueError naming the registered ones if there is none."""
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"algo: unknown algorithm {name!r}; allowed: {', '.join(_REGISTRY)}") from None
