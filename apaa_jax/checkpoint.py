@@ -100,7 +100,7 @@ def resume_config(overrides: Mapping[str, Any]) -> TrainConfig:
 
     _check_path("resume", str(overrides["resume"]))  # before the filesystem is asked: ENAMETOOLONG
     saved = _flat(load_run_config(overrides["resume"]))
-    return config_from_dict({**saved, "run_dir": "", **_flat(overrides)})
+    return config_from_dict({**saved, "run_dir": ""}, _flat(overrides))
 
 
 def config_differences(saved: Mapping[str, Any], asked: Mapping[str, Any]) -> list[str]:

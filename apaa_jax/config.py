@@ -6,10 +6,17 @@ frozen dataclasses, so a jitted function can close over them. Each field carries
 ``doc`` and the range it allows in its metadata; ``validate`` checks them all and raises
 ``ConfigError`` with a message that names the key.
 
-Configs are built as: dataclass defaults < preset file (``preset=NAME``, a YAML file in
-``apaa_jax/presets/``: its ``defaults``, then its optional sections for the algorithm (``algos``),
-for the env (``envs``) and for the algorithm on that env (``envs.<env>.algos``)) < ``key=value``
-overrides.
+Configs are built as: dataclass defaults < the algorithm's own values (its registration's
+``defaults``) < preset file (``preset=NAME``, a YAML file in ``apaa_jax/presets/``: its
+``defaults``, then its optional sections for the algorithm (``algos``), for the env (``envs``) and
+for the algorithm on that env (``envs.<env>.algos``)) < shared overrides < ``key=value`` overrides.
+
+Each algorithm reads some of the agent keys (its registration's ``keys``,
+``apaa_jax.agents.base.Algorithm``); a run's config holds those, and ``--help algo=NAME`` lists
+them. The others keep their field values and are not written to config.yaml: a preset, a shared
+override (a grid's ``--set``, which spans algorithms) or a saved config.yaml may set any
+algorithm's keys and each run takes those its algorithm reads, while a ``key=value`` override of
+a key the algorithm does not read is refused (it would change nothing).
 """
 
 from __future__ import annotations
@@ -118,6 +125,44 @@ def _leaf_fields(cls, prefix: str = ""):
             yield from _leaf_fields(_field_type(cls, f), prefix + f.name + ".")
         else:
             yield prefix + f.name, f, cls
+
+
+def _config_fields(agent_class: type[AgentConfig] = AgentConfig):
+    """``_leaf_fields(TrainConfig)`` for a config whose agent section is an ``agent_class``."""
+    yield from ((key, f, owner) for key, f, owner in _leaf_fields(TrainConfig) if not key.startswith("agent."))
+    yield from (("agent." + f.name, f, agent_class) for f in dataclasses.fields(agent_class))
+
+
+def _registered(algo: str):
+    """The registration of ``algo`` (``apaa_jax.agents.algorithm``), or None for an unknown name
+    (``validate`` refuses it with the list of algorithms)."""
+    return agents.algorithm(algo) if algo in agents.ALGORITHMS else None
+
+
+def _fresh(algo: str) -> TrainConfig:
+    """The bare config of a run of ``algo``: its agent section of the algorithm's config class."""
+    spec = _registered(algo)
+    return TrainConfig(algo=algo, agent=spec.config()) if spec else TrainConfig(algo=algo)
+
+
+def _taken(flat: Mapping[str, Any], algo: str, *, strict: bool) -> dict[str, Any]:
+    """``flat`` without the agent keys ``algo`` does not read (a preset's, a shared override's or a
+    saved config's value of one is not taken); ``strict`` (a ``key=value`` override) refuses one
+    instead. A key that no registered algorithm has is left for ``_apply`` to refuse."""
+    spec = _registered(algo)
+    if spec is None:
+        return dict(flat)
+    known = {f.name for name in agents.ALGORITHMS for f in dataclasses.fields(agents.algorithm(name).config)}
+    out = {}
+    for key, value in flat.items():
+        section, _, name = key.rpartition(".")
+        if section == "agent" and name in known and name not in spec.keys:
+            if strict:
+                own = [f.name for f in dataclasses.fields(spec.config) if f.name in spec.keys]
+                raise ConfigError(f"{key}: algo={algo} does not read it; its agent keys: {', '.join(own)}")
+            continue
+        out[key] = value
+    return out
 
 
 def _field_type(cls, f):
@@ -273,7 +318,7 @@ def _unknown_key_message(key: str, known: Sequence[str]) -> str:
 
 def _apply(cfg: TrainConfig, flat: Mapping[str, Any]) -> TrainConfig:
     """Return ``cfg`` with dotted-key values set, each coerced to its field's type."""
-    leaves = {k: (f, owner) for k, f, owner in _leaf_fields(TrainConfig)}
+    leaves = {k: (f, owner) for k, f, owner in _config_fields(type(cfg.agent))}
     sections: dict[str, dict[str, Any]] = {"": {}}
     for key, raw in flat.items():
         if key not in leaves:
@@ -315,45 +360,59 @@ def _algorithm_defaults(algo: str) -> dict[str, Any]:
     return agents.algorithm_defaults(algo) if algo in agents.ALGORITHMS else {}
 
 
-def build_config(overrides: Mapping[str, Any] | Sequence[str] = ()) -> TrainConfig:
+def _as_flat(overrides: Mapping[str, Any] | Sequence[str]) -> dict[str, Any]:
+    return _flatten(overrides) if isinstance(overrides, Mapping) else parse_overrides(overrides)
+
+
+def build_config(overrides: Mapping[str, Any] | Sequence[str] = (), *,
+                 shared: Mapping[str, Any] | Sequence[str] = ()) -> TrainConfig:
     """Defaults < the algorithm's own values < preset < the preset's section for the algorithm < its
-    section for the env < that env section's own section for the algorithm < overrides; validated.
+    section for the env < that env section's own section for the algorithm < ``shared`` <
+    ``overrides``; validated.
 
     The preset is ``DEFAULT_PRESET`` unless the overrides name another; ``preset=none`` (or an
     empty value) leaves the field values bare, as ``TrainConfig()`` has them with the algorithm's
     own values (DDPG's and TD3's target actor, ``apaa_jax.agents.algorithm_defaults``) over them.
+    Agent keys the algorithm does not read are taken from none of the layers; an ``overrides`` key
+    of that kind is refused, a ``shared`` one (a setting of several runs of different algorithms,
+    as a grid's ``--set``) is passed over as a preset's is.
 
-    ``overrides`` is a mapping of dotted keys or a list of ``key=value`` strings.
+    ``overrides`` and ``shared`` are mappings of dotted keys or lists of ``key=value`` strings.
     """
-    flat = _flatten(overrides) if isinstance(overrides, Mapping) else parse_overrides(overrides)
-    cfg = TrainConfig()
-    algo = str(flat.get("algo", cfg.algo))
-    cfg = _apply(cfg, _flatten(_algorithm_defaults(algo)))
-    preset = str(flat.get("preset", DEFAULT_PRESET) or NO_PRESET)
+    flat, common = _as_flat(overrides), _as_flat(shared)
+    given = {**common, **flat}
+    algo = str(given.get("algo", TrainConfig.algo))
+
+    def under(cfg: TrainConfig, layer: Mapping[str, Any] | None) -> TrainConfig:
+        return _apply(cfg, _taken(_flatten(layer or {}), algo, strict=False))
+
+    cfg = under(_fresh(algo), _algorithm_defaults(algo))
+    preset = str(given.get("preset", DEFAULT_PRESET) or NO_PRESET)
     if preset != NO_PRESET:
         data = _load_preset(preset)
-        cfg = _apply(cfg, _flatten(data.get("defaults") or {}))
-        env = str(flat.get("env", cfg.env))
+        cfg = under(cfg, data.get("defaults"))
+        env = str(given.get("env", cfg.env))
         env_section = dict((data.get("envs") or {}).get(env) or {})
         env_algos = env_section.pop("algos", None) or {}
         for section in ((data.get("algos") or {}).get(algo), env_section, env_algos.get(algo)):
-            cfg = _apply(cfg, _flatten(section or {}))
-    cfg = dataclasses.replace(_apply(cfg, flat), preset=preset)  # the preset applied, by name
+            cfg = under(cfg, section)
+    cfg = under(cfg, common)
+    cfg = dataclasses.replace(_apply(cfg, _taken(flat, algo, strict=True)), preset=preset)  # the preset, by name
     validate(cfg)
     return cfg
 
 
 def validate(cfg: TrainConfig) -> None:
     """Check every field's range and the cross-field rules; raise ConfigError naming the key."""
-    for key, f, _ in _leaf_fields(TrainConfig):
-        value = cfg
-        for part in key.split("."):
-            value = getattr(value, part)
-        _check_range(key, f, value)
+    for key, f, _ in _config_fields(type(cfg.agent)):
+        _check_range(key, f, _value(cfg, key))
     if cfg.env not in envs.ENV_NAMES:
         raise ConfigError(f"env: unknown env {cfg.env!r}; allowed: {', '.join(envs.ENV_NAMES)}")
     if cfg.algo not in agents.ALGORITHMS:
         raise ConfigError(f"algo: unknown algorithm {cfg.algo!r}; allowed: {', '.join(agents.ALGORITHMS)}")
+    if not isinstance(cfg.agent, agent_class := agents.algorithm(cfg.algo).config):
+        raise ConfigError(f"agent: algo={cfg.algo} takes an {agent_class.__name__}; got an {type(cfg.agent).__name__} "
+                          f"(build the config with build_config)")
     if error := envs.ls_iterations_error(cfg.env, cfg.ls_iterations):
         raise ConfigError(error)
     _check_path("run_dir", cfg.run_dir)
@@ -377,18 +436,33 @@ def validate(cfg: TrainConfig) -> None:
 # --------------------------------------------------------------------------- serialisation
 
 
+def _value(cfg: TrainConfig, key: str) -> Any:
+    value = cfg
+    for part in key.split("."):
+        value = getattr(value, part)
+    return value
+
+
 def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
-    """A nested plain dict (tuples as lists) fit for YAML or JSON."""
+    """A nested plain dict (tuples as lists) fit for YAML or JSON; of the agent keys, those the
+    algorithm reads."""
     def plain(v):
         return list(v) if isinstance(v, tuple) else v
+    spec = _registered(cfg.algo)
     d = {f.name: plain(getattr(cfg, f.name)) for f in dataclasses.fields(cfg) if f.name != "agent"}
-    d["agent"] = {f.name: plain(getattr(cfg.agent, f.name)) for f in dataclasses.fields(cfg.agent)}
+    d["agent"] = {f.name: plain(getattr(cfg.agent, f.name)) for f in dataclasses.fields(cfg.agent)
+                  if spec is None or f.name in spec.keys}
     return d
 
 
-def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:
-    """Inverse of ``config_to_dict``: every key checked and coerced, no preset re-applied."""
-    cfg = _apply(TrainConfig(), _flatten(data))
+def config_from_dict(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> TrainConfig:
+    """Inverse of ``config_to_dict``, then ``overrides`` (dotted or nested keys) on top: every key
+    checked and coerced, no preset re-applied. ``data`` may hold agent keys its algorithm does not
+    read (a config.yaml written before the run's config held only its algorithm's keys): they are
+    passed over; ``overrides`` may not (``build_config``'s rule)."""
+    flat, asked = _flatten(data), _flatten(overrides or {})
+    algo = str(asked.get("algo", flat.get("algo", TrainConfig.algo)))
+    cfg = _apply(_apply(_fresh(algo), _taken(flat, algo, strict=False)), _taken(asked, algo, strict=True))
     validate(cfg)
     return cfg
 
@@ -397,42 +471,54 @@ def _table_value(value: Any) -> str:
     return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
 
 
-def _key_rows() -> list[tuple[str, str, str, str, str]]:
-    """(key, type, bare value, the default preset's value, doc) for every key, in field order.
+def _key_rows(algo: str | None = None, preset: str = DEFAULT_PRESET) -> list[tuple[str, str, str, str, str]]:
+    """(key, type, bare value, the preset's value, doc) for every key, in field order.
 
-    The default preset's value is what its ``defaults`` set, followed by ``per task`` / ``per
-    algorithm`` where its ``envs`` / ``algos`` sections (or an algorithm's own values) set the key
-    too; empty where it leaves the key bare.
+    The preset's value is what its ``defaults`` set, followed by ``per task`` / ``per algorithm``
+    where its ``envs`` / ``algos`` sections (or an algorithm's own values) set the key too; empty
+    where it leaves the key bare. With ``algo``: the run's keys and the agent keys ``algo`` reads,
+    valued as ``algo`` gets them (its own values over the bare fields; the preset's ``algos``
+    section for it over its ``defaults``; ``per task`` where an env section sets the key for it).
     """
-    data = _load_preset(DEFAULT_PRESET)
-    in_defaults = _flatten(data.get("defaults") or {})
+    data = _load_preset(preset) if preset != NO_PRESET else {}
+    spec = agents.algorithm(algo) if algo is not None else None
     env_sections = data.get("envs") or {}
+    in_defaults = _flatten(data.get("defaults") or {})
     per_task = {k for section in env_sections.values()
                 for k in _flatten({k: v for k, v in (section or {}).items() if k != "algos"})}
-    per_algo = {k for section in (data.get("algos") or {}).values() for k in _flatten(section or {})}
-    per_algo |= {k for section in env_sections.values() for algo in ((section or {}).get("algos") or {}).values()
-                 for k in _flatten(algo or {})}
-    per_algo |= {k for algo in agents.ALGORITHMS for k in _flatten(agents.algorithm_defaults(algo))}
+    if spec is None:
+        bare, fields = TrainConfig(), list(_leaf_fields(TrainConfig))
+        per_algo = {k for section in (data.get("algos") or {}).values() for k in _flatten(section or {})}
+        per_algo |= {k for section in env_sections.values() for algo_section in
+                     ((section or {}).get("algos") or {}).values() for k in _flatten(algo_section or {})}
+        per_algo |= {k for name in agents.ALGORITHMS for k in _flatten(agents.algorithm_defaults(name))}
+    else:
+        bare = _apply(_fresh(algo), _taken(_flatten(spec.defaults), algo, strict=False))
+        fields = [(k, f, owner) for k, f, owner in _config_fields(spec.config)
+                  if not k.startswith("agent.") or k[len("agent."):] in spec.keys]
+        in_defaults |= _flatten((data.get("algos") or {}).get(algo) or {})
+        per_task |= {k for section in env_sections.values()
+                     for k in _flatten(((section or {}).get("algos") or {}).get(algo) or {})}
+        per_algo = set()
     rows = []
-    bare = TrainConfig()
-    for key, f, owner in _leaf_fields(TrainConfig):
-        value = bare
-        for part in key.split("."):
-            value = getattr(value, part)
+    for key, f, owner in fields:
+        value = _value(bare, key)
         preset_value = ", ".join(part for part in (_table_value(in_defaults[key]) if key in in_defaults else "",
                                                    "per task" if key in per_task else "",
                                                    "per algorithm" if key in per_algo else "") if part)
         if key == "preset":
-            value, preset_value = NO_PRESET, DEFAULT_PRESET
+            value, preset_value = NO_PRESET, preset
         rows.append((key, _type_name(_field_type(owner, f)), _table_value(value), preset_value, f.metadata["doc"]))
     return rows
 
 
-def describe_fields() -> str:
-    """The ``--help`` table: every key with its type, bare value, the default preset's value and doc."""
-    head = f"  {'key':<30} {'type':<12} {'bare':<10} {DEFAULT_PRESET + ' (default)':<16} meaning"
-    return "\n".join([head] + [f"  {key:<30} {tp:<12} {value:<10} {preset:<16} {doc}"
-                               for key, tp, value, preset, doc in _key_rows()])
+def describe_fields(algo: str | None = None, preset: str = DEFAULT_PRESET) -> str:
+    """The ``--help`` table: every key with its type, bare value, the preset's value and doc; with
+    ``algo``, only the keys that algorithm reads, valued as it gets them (``_key_rows``)."""
+    shown = preset + (" (default)" if preset == DEFAULT_PRESET else "")
+    head = f"  {'key':<30} {'type':<12} {'bare':<10} {shown:<16} meaning"
+    return "\n".join([head] + [f"  {key:<30} {tp:<12} {value:<10} {value_in_preset:<16} {doc}"
+                               for key, tp, value, value_in_preset, doc in _key_rows(algo, preset)])
 
 
 def key_table() -> str:

@@ -49,7 +49,7 @@ def load_run(run_dir: Path | str, **changes: Any) -> tuple[Trainer, AgentState, 
     one_device = {"devices": [jax.local_devices()[0].id]}
     with run_dir_errors():
         saved = load_run_config(run_dir)
-    cfg = config_from_dict({**saved, "resume": "", **one_device, **changes})
+    cfg = config_from_dict({**saved, "resume": "", **one_device}, changes)
     trainer = Trainer(cfg)
     reader = Checkpoints(run_dir, write=False)
     try:

@@ -18,8 +18,9 @@ from __future__ import annotations
 import sys
 from typing import Sequence
 
-from apaa_jax.cli import arguments, asks_for_help, fail
-from apaa_jax.config import available_presets, build_config, describe_fields, parse_overrides
+from apaa_jax import agents
+from apaa_jax.cli import HELP_WORDS, arguments, asks_for_help, fail
+from apaa_jax.config import DEFAULT_PRESET, NO_PRESET, available_presets, build_config, describe_fields, parse_overrides
 from apaa_jax.errors import ConfigError, NonFiniteError
 
 USAGE = """usage: python -m apaa_jax.train [key=value ...]
@@ -33,15 +34,31 @@ Examples:
   python -m apaa_jax.train resume=runs/ant-alpha02            # continue it after a crash
 
 Presets: {presets}
-Keys (type, the bare field value, the default preset's, meaning):
+Algorithms: {algorithms}
+Keys (type, the bare field value, the preset's, meaning){which}:
 {fields}
 """
+
+
+def usage(overrides: dict[str, str]) -> str:
+    """The help text; ``algo=NAME`` (and ``preset=NAME``) among ``overrides`` narrow the key table to
+    the keys that algorithm reads, valued as it gets them under that preset."""
+    algo, preset = overrides.get("algo"), overrides.get("preset", DEFAULT_PRESET) or NO_PRESET
+    if algo is not None and algo not in agents.ALGORITHMS:
+        raise ConfigError(f"algo: unknown algorithm {algo!r}; allowed: {', '.join(agents.ALGORITHMS)}")
+    which = (f"; the keys algo={algo} reads, as it gets them" if algo is not None
+             else "; algo=NAME --help lists only the keys NAME reads")
+    return USAGE.format(presets=", ".join(available_presets()), algorithms=", ".join(agents.ALGORITHMS),
+                        which=which, fields=describe_fields(algo, preset))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = arguments(argv)
     if asks_for_help(argv):
-        print(USAGE.format(presets=", ".join(available_presets()), fields=describe_fields()))
+        try:
+            print(usage(parse_overrides([a for a in argv if a not in HELP_WORDS])))
+        except ConfigError as err:
+            return fail(err, 2)
         return 0
     try:
         overrides = parse_overrides(argv)

@@ -64,12 +64,13 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
 
 
 def variant_configs(args: argparse.Namespace) -> list:
-    """One ``TrainConfig`` per variant: preset, then the common ``--set``, then the variant's own."""
+    """One ``TrainConfig`` per variant: preset, then the common ``--set`` (each variant takes the agent keys
+    its algorithm reads), then the variant's own."""
     base = {"env": args.env, **({"preset": args.preset} if args.preset else {}), **parse_overrides(args.sets)}
     cfgs = []
     for label, *sets in args.variant:
         try:
-            cfgs.append(build_config({**base, **parse_overrides(sets)}))
+            cfgs.append(build_config(parse_overrides(sets), shared=base))
         except ConfigError as err:
             raise ConfigError(f"variant {label}: {err}") from None
     return cfgs

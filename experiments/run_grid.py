@@ -155,7 +155,8 @@ def plan(args: argparse.Namespace) -> list[Cell]:
     cells = []
     for env in args.envs:
         for algo in args.algos:
-            cfg = build_config({**base, "env": env, "algo": algo})  # names the allowed envs / algorithms
+            # --set spans the algorithms: each cell takes the agent keys its algorithm reads
+            cfg = build_config({"env": env, "algo": algo}, shared=base)  # names the allowed envs / algorithms
             cells.append(Cell(env, algo, cfg, args.runs_root / args.name / f"{env}-{algo}",
                               args.results_root / args.name))
     if args.only:

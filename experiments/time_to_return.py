@@ -50,11 +50,12 @@ class _OutOfTime(Exception):
 
 def our_config(env: str, overrides: list[str], algo: str = "apaa", preset: str = ""):
     """Our runs' config: ``preset`` (default: the library's) on ``env`` with ``--set``'s overrides,
-    unbounded in steps (the budget stops it); Brax's runs read their line-search cap from it too."""
+    unbounded in steps (the budget stops it); Brax's runs read their line-search cap from it too.
+    ``--set`` spans the runs: each takes the agent keys its algorithm reads."""
     from apaa_jax.config import DEFAULT_PRESET, build_config
 
-    return build_config([f"preset={preset or DEFAULT_PRESET}", f"env={env}", f"algo={algo}",
-                         "total_steps=1000000000", *overrides])
+    return build_config(shared=[f"preset={preset or DEFAULT_PRESET}", f"env={env}", f"algo={algo}",
+                                "total_steps=1000000000", *overrides])
 
 
 def our_point(row: dict, wall_s: float) -> dict:

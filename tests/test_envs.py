@@ -99,7 +99,7 @@ def test_fast_preset_gives_sac_t_brax_target_entropy_minus_half_the_action_size(
     from apaa_jax.envs import ENV_NAMES, make_env
 
     for name in ENV_NAMES:
-        agent = build_config(["preset=fast", f"env={name}"]).agent
+        agent = build_config(["preset=fast", f"env={name}", "algo=sac_t"]).agent  # the key is SAC-t's alone
         assert agent.target_entropy == -make_env(name).action_size / 2, name
         assert (agent.actor_lr, agent.critic_lr, agent.exploration_noise_std) == (6e-4, 6e-4, 0.0), name
 
