@@ -10,7 +10,9 @@
 * ``time_to_return_figure``: evaluation return against wall-clock seconds from launch, one line
   per run of ``experiments/time_to_return.py`` (issue 9's curves).
 
-Each algorithm keeps one colour everywhere and each line carries its name at its right end.
+Each algorithm keeps one colour everywhere and each line carries its name at its right end: the
+label and colour of its registration (``apaa_jax.agents.Algorithm``), or for one that names no
+colour the next of a fallback cycle.
 Figures are ``matplotlib.figure.Figure`` objects drawn without pyplot (Agg canvas, no global
 state); matplotlib is imported only here, when a figure is made. ``write_figures`` writes the
 PNGs with a CSV of the plotted numbers beside each, and the table as CSV and Markdown.
@@ -25,36 +27,40 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from apaa_jax import stats
+from apaa_jax import agents, stats
 from apaa_jax.results import CellResult, write_csv
 
-__all__ = ["ALGO_STYLE", "Band", "auto_smoothing", "curve_bands", "curves_figure", "learning_curves",
+__all__ = ["Band", "auto_smoothing", "curve_bands", "curves_figure", "learning_curves",
            "apaa_vs_sac_t", "value_bias",
            "band_rows", "table_markdown", "write_figures", "label", "color", "time_to_return_figure"]
 
-# Name and colour of every algorithm, the same in every figure; APAA in the strongest colour.
-ALGO_STYLE = {
-    "apaa": ("APAA", "#d62728"),
-    "ddpg": ("DDPG", "#9467bd"),
-    "td3": ("TD3", "#2ca02c"),
-    "sac": ("SAC", "#17becf"),
-    "sac_t": ("SAC-t", "#1f77b4"),
-    "brac": ("BRAC", "#ff7f0e"),
-}
 # Brax's own learners, beside ours in experiments/time_to_return.py.
 PEER_STYLE = {"brax_sac": ("Brax SAC", "#000000"), "brax_ppo": ("Brax PPO", "#8c564b")}
-_STYLE = {**ALGO_STYLE, **PEER_STYLE}
+# The colours of registered algorithms that name none, in registration order (more of matplotlib's tab10 and tab20).
+_FALLBACK_COLORS = ("#e377c2", "#bcbd22", "#aec7e8", "#ffbb78", "#98df8a", "#c5b0d5", "#c49c94", "#f7b6d2", "#dbdb8d",
+                    "#9edae5")
 _UNKNOWN_COLOR = "#7f7f7f"
 _FEW_SEEDS = 5  # below this the table warns that the percentile bootstrap is unreliable
 _FIELD_LABEL = {"eval_return": "evaluation return", "value_bias": "value bias: mean Q − discounted return-to-go"}
 
 
 def label(algo: str) -> str:
-    return _STYLE.get(algo, (algo, None))[0]
+    """The name figures give ``algo``: its registration's label, a peer's, else ``algo`` itself."""
+    if algo in agents.ALGORITHMS:
+        return agents.algorithm(algo).label
+    return PEER_STYLE.get(algo, (algo, None))[0]
 
 
 def color(algo: str) -> str:
-    return _STYLE.get(algo, (None, _UNKNOWN_COLOR))[1]
+    """The colour of ``algo`` in every figure: its registration's, or the next fallback colour for a
+    registered algorithm that names none (by its place among those), a peer's, else grey."""
+    if algo in agents.ALGORITHMS:
+        spec = agents.algorithm(algo)
+        if spec.color:
+            return spec.color
+        unnamed = [name for name in agents.ALGORITHMS if not agents.algorithm(name).color]
+        return _FALLBACK_COLORS[unnamed.index(algo) % len(_FALLBACK_COLORS)]
+    return PEER_STYLE.get(algo, (None, _UNKNOWN_COLOR))[1]
 
 
 @dataclasses.dataclass(frozen=True)

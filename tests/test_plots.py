@@ -13,6 +13,7 @@ import pytest
 import yaml
 
 from apaa_jax import results, stats
+from apaa_jax.agents import ALGORITHMS
 from apaa_jax.config import DEFAULT_PRESET, build_config, config_to_dict
 
 from conftest import TINY
@@ -146,7 +147,7 @@ def test_figures_keep_one_colour_per_algorithm_and_label_every_line(synthetic):
     assert "SYNTHETIC" in fig._suptitle.get_text()
     for ax in axes:
         lines = {line.get_label(): line.get_color() for line in ax.get_lines()}
-        assert lines == {plots.label(a): plots.color(a) for a in plots.ALGO_STYLE}
+        assert lines == {plots.label(a): plots.color(a) for a in ALGORITHMS}
         texts = {t.get_text(): t.get_color() for t in ax.texts}
         assert {name: texts[name] for name in lines} == lines  # a direct label in the line's colour
 
