@@ -29,7 +29,7 @@ from apaa_jax.config import TrainConfig
 from apaa_jax.envs import EnvState, VectorEnv, make_env, _strong
 from apaa_jax.errors import ConfigError
 
-__all__ = ["TrainerState", "Trainer", "check_run_memory", "run_memory", "seed_keys", "returns_to_go"]
+__all__ = ["TrainerState", "Trainer", "check_run_memory", "run_memory", "seed_keys", "returns_to_go", "value_bias"]
 
 
 @struct.dataclass
@@ -151,6 +151,34 @@ def _discount_horizon(discount: float, tolerance: float = 1e-2) -> int:
     if discount >= 1.0:
         return 2**30
     return math.ceil(math.log(tolerance) / math.log(discount))
+
+
+def value_bias(q: jax.Array, reward: jax.Array, terminal: jax.Array, alive: jax.Array, bonus: jax.Array,
+               gamma: float) -> dict[str, jax.Array]:
+    """The value bias of rollouts (docs/algorithm.md#value-bias): per seed, the mean and spread of
+    Q(s_t, a_t) − G_t, and the mean of Q(s_t, a_t) − G^soft_t (``returns_to_go``), over the steps whose
+    discounted return-to-go G_t is exact up to γ^h < 1e-2: the episode terminated, or at least h steps
+    remained before the time limit (the rollouts' length T). NaN where no step qualifies.
+
+    Arrays are [T, S, N] (time, seeds, episodes): ``q`` the critic's value of the action taken,
+    ``reward`` zero once the episode is over, ``terminal`` and ``alive`` booleans, ``bonus`` the
+    entropy term of each state (zeros: the soft bias is the hard one). Returns ``value_bias``,
+    ``value_bias_std`` and ``value_bias_soft``, each [S].
+    """
+    length = reward.shape[0]
+    g, g_soft = returns_to_go(reward, terminal.astype(jnp.float32), alive.astype(jnp.float32), bonus, gamma)
+    terminated = jnp.any(terminal, axis=0)  # [S, N]
+    steps_left = length - jnp.arange(length)[:, None, None]
+    valid = alive & (terminated[None] | (steps_left >= _discount_horizon(gamma)))
+    count = jnp.sum(valid, axis=(0, 2))
+    err = jnp.where(valid, q - g, 0.0)
+    bias = jnp.sum(err, axis=(0, 2)) / count
+    spread = jnp.sqrt(jnp.maximum(jnp.sum(jnp.where(valid, (q - g - bias[None, :, None]) ** 2, 0.0),
+                                          axis=(0, 2)) / count, 0.0))
+    soft_bias = jnp.sum(jnp.where(valid, q - g_soft, 0.0), axis=(0, 2)) / count
+    nan = jnp.full_like(bias, jnp.nan)
+    return dict(value_bias=jnp.where(count > 0, bias, nan), value_bias_std=jnp.where(count > 0, spread, nan),
+                value_bias_soft=jnp.where(count > 0, soft_bias, nan))
 
 
 class Trainer:
@@ -331,13 +359,10 @@ class Trainer:
     def _evaluate(self, agent: AgentState, key: jax.Array) -> dict[str, jax.Array]:
         """``eval_episodes`` rollouts per seed with the policy mean, all in parallel.
 
-        Returns per-seed mean undiscounted returns [S], every episode's return [S, N], and the
-        value bias (docs/algorithm.md#value-bias): mean and spread of Q(s_t, a_t) − G_t over the steps whose
-        discounted return-to-go G_t is exact up to γ^h < 1e-2 (the episode terminated, or at
-        least h steps remained before the time limit); NaN where no step qualifies. The soft value
-        bias is the mean of Q(s_t, a_t) − G^soft_t over the same steps, G^soft_t adding from step t + 1
-        on the algorithm's entropy term (``entropy_bonus``, one sample per state, keys apart from the
-        rollout's); it equals the hard one for an algorithm without an entropy term.
+        Returns per-seed mean undiscounted returns [S], every episode's return [S, N], and the hard
+        and soft value bias of the rollouts (``value_bias``), the soft return adding the algorithm's
+        entropy term (``entropy_bonus``, one sample per state, keys apart from the rollout's; zero for
+        an algorithm without one).
         """
         self.trace_counts["evaluate"] += 1
         cfg, env = self.cfg, self.env
@@ -365,27 +390,9 @@ class Trainer:
         _, rec = jax.lax.scan(step, (env_state, alive0), jnp.arange(length))
         returns = jnp.sum(rec["reward"], axis=0)  # [S, N]
 
-        gamma = cfg.agent.discount
-
-        g, g_soft = returns_to_go(rec["reward"], rec["terminal"].astype(jnp.float32),
-                                  rec["alive"].astype(jnp.float32), rec["bonus"], gamma)
-        terminated = jnp.any(rec["terminal"], axis=0)  # [S, N]
-        steps_left = length - jnp.arange(length)[:, None, None]
-        valid = rec["alive"] & (terminated[None] | (steps_left >= _discount_horizon(gamma)))
-        count = jnp.sum(valid, axis=(0, 2))
-        err = jnp.where(valid, rec["q"] - g, 0.0)
-        bias = jnp.sum(err, axis=(0, 2)) / count
-        spread = jnp.sqrt(jnp.maximum(jnp.sum(jnp.where(valid, (rec["q"] - g - bias[None, :, None]) ** 2, 0.0),
-                                              axis=(0, 2)) / count, 0.0))
-        soft_bias = jnp.sum(jnp.where(valid, rec["q"] - g_soft, 0.0), axis=(0, 2)) / count
-        nan = jnp.full_like(bias, jnp.nan)
-        return dict(
-            eval_return=jnp.mean(returns, axis=1),
-            episode_returns=returns,
-            value_bias=jnp.where(count > 0, bias, nan),
-            value_bias_std=jnp.where(count > 0, spread, nan),
-            value_bias_soft=jnp.where(count > 0, soft_bias, nan),
-        )
+        return dict(eval_return=jnp.mean(returns, axis=1), episode_returns=returns,
+                    **value_bias(rec["q"], rec["reward"], rec["terminal"], rec["alive"], rec["bonus"],
+                                 cfg.agent.discount))
 
     def eval_keys(self, epoch: int) -> jax.Array:
         """Evaluation keys per seed for the evaluation after ``epoch``: independent of the loop's keys."""

@@ -20,7 +20,7 @@ from apaa_jax.agents.common import observe
 from apaa_jax.config import ConfigError, build_config, config_from_dict
 from apaa_jax.envs import Pendulum, VectorEnv
 from apaa_jax.loop import NonFiniteError, train
-from apaa_jax.trainer import Trainer, check_run_memory, returns_to_go, run_memory
+from apaa_jax.trainer import Trainer, check_run_memory, returns_to_go, run_memory, value_bias
 
 
 @pytest.fixture(scope="module")
@@ -116,6 +116,24 @@ def test_returns_to_go_worked_by_hand():
     g0, soft0 = returns_to_go(reward, terminal, alive, jnp.zeros_like(bonus), 0.5)
     np.testing.assert_array_equal(soft0, g0)
     np.testing.assert_array_equal(g0, g)
+
+
+def test_value_bias_worked_by_hand():
+    # [T=3, S=2, N=1], γ = 0.5 (horizon 7 steps > T): only a terminated episode's steps qualify.
+    # Seed 0 is the episode of test_returns_to_go_worked_by_hand: G = 1.75, 1.5, 1 and G^soft = 19.25, 16.5, 1;
+    # Q = 2.75, 1.5, 0 gives errors 1, 0, −1 (mean 0, spread √(2/3)) and soft errors −16.5, −15, −1.
+    # Seed 1 runs into the time limit: no step qualifies, NaN.
+    q = jnp.array([[2.75, 9.0], [1.5, 9.0], [0.0, 9.0]])[..., None]
+    reward = jnp.ones((3, 2, 1))
+    terminal = jnp.array([[False, False], [False, False], [True, False]])[..., None]
+    alive = jnp.ones((3, 2, 1), bool)
+    bonus = jnp.array([[10.0, 1.0], [20.0, 1.0], [30.0, 1.0]])[..., None]
+    got = jax.jit(value_bias, static_argnums=5)(q, reward, terminal, alive, bonus, 0.5)
+    np.testing.assert_allclose(got["value_bias"], [0.0, np.nan], atol=1e-6)
+    np.testing.assert_allclose(got["value_bias_std"], [np.sqrt(2 / 3), np.nan], rtol=1e-6)
+    np.testing.assert_allclose(got["value_bias_soft"], [-32.5 / 3, np.nan], rtol=1e-6)
+    hard = value_bias(q, reward, terminal, alive, jnp.zeros_like(bonus), 0.5)
+    np.testing.assert_array_equal(hard["value_bias_soft"], hard["value_bias"])
 
 
 @pytest.mark.parametrize("algo", ["sac", "apaa", "ddpg"])
