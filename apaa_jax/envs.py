@@ -26,7 +26,7 @@ from flax import struct
 from apaa_jax.types import Transition
 
 __all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "EnvState", "PooledEnvState", "StepInfo", "VectorEnv", "make_env", "set_ls_iterations",
-           "ls_iterations_error", "select_envs", "Pendulum"]
+           "ls_iterations_error", "select_envs", "strongly_typed", "Pendulum"]
 
 
 # --------------------------------------------------------------------------- a cheap env
@@ -158,8 +158,9 @@ class StepInfo:
     episode_return: jax.Array
 
 
-def _strong(tree):
-    """The same tree with every leaf strongly typed (weak types retrace jitted scans)."""
+def strongly_typed(tree):
+    """The same tree with every leaf strongly typed: a weakly typed leaf (one made from a Python
+    scalar) in a scan's carry or a jitted program's state makes its next call retrace."""
     return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), tree)
 
 
@@ -220,7 +221,7 @@ class VectorEnv:
 
     def _reset_one(self, key: jax.Array) -> EnvState:
         k_reset, k_carry = jax.random.split(key)
-        sim = _strong(self.env.reset(k_reset))
+        sim = strongly_typed(self.env.reset(k_reset))
         return EnvState(sim, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32), k_carry)
 
     def reset(self, keys: jax.Array, pool: bool = True) -> EnvState:

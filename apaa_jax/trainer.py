@@ -26,7 +26,7 @@ from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.agents import AgentState, get_agent
 from apaa_jax.agents.common import observe, record_observations
 from apaa_jax.config import TrainConfig
-from apaa_jax.envs import EnvState, VectorEnv, make_env, _strong
+from apaa_jax.envs import EnvState, VectorEnv, make_env, strongly_typed
 from apaa_jax.errors import ConfigError
 
 __all__ = ["TrainerState", "Trainer", "check_run_memory", "run_memory", "seed_keys", "returns_to_go", "value_bias"]
@@ -238,7 +238,7 @@ class Trainer:
         buffer = jax.vmap(lambda _: replay.init_buffer(cfg.buffer_size, env.obs_size, env.action_size))(k_agent)
         state = TrainerState(agent=agent, buffer=buffer, env=episodes, key=k_loop,
                              env_steps=jnp.zeros((), jnp.int32))
-        return _strong(state)
+        return strongly_typed(state)
 
     # ------------------------------------------------------------------ one epoch
 
