@@ -17,6 +17,7 @@ MJX's humanoid; BENCHMARKS.md). 0, the default, resets afresh.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Callable
 
 import jax
@@ -193,19 +194,16 @@ class VectorEnv:
         self.episode_length = int(episode_length)
         self.start_pool = int(start_pool)
         self.action_size = int(env.action_size)
-        self._obs_size: int | None = None  # see ``obs_size``
         self._batched = {}  # (function, batch rank) -> that function vmapped and jitted
 
-    @property
+    @functools.cached_property
     def obs_size(self) -> int:
-        """The observation's length: read off the first reset traced or run (``Trainer`` resets
-        before it builds the agent, so that its init's reset is a launch's one trace of it before
-        the evaluation's), else from the shape of one env's reset, traced for it alone (~3 s of host
-        time for MJX's humanoid on a CPU). Brax's own ``observation_size`` runs a reset eagerly, op
-        by op (about a minute for an MJX task on a CPU)."""
-        if self._obs_size is None:
-            self._obs_size = int(jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
-        return self._obs_size
+        """The observation's length, from the shape of one env's reset (``jax.eval_shape``: traced
+        once, for it alone, on first use; ~3 s of host time for MJX's humanoid on a CPU). A
+        ``Trainer`` reads its own off its state's shapes (``Trainer.obs_size``) and so adds no such
+        trace. Brax's own ``observation_size`` runs a reset eagerly, op by op (about a minute for an
+        MJX task on a CPU)."""
+        return int(jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
 
     def _batched_fn(self, fn: Callable, batch_ndim: int) -> Callable:
         """``fn`` (one env's reset or step) vmapped over ``batch_ndim`` leading axes, jitted.
@@ -244,7 +242,6 @@ class VectorEnv:
             first = jax.tree.map(lambda x: x[(slice(None),) * batch_ndim + (0,)], starts)
             state = PooledEnvState(first, jnp.zeros(keys.shape[:-1], jnp.int32),
                                    jnp.zeros(keys.shape[:-1], jnp.float32), k_carry, starts)
-        self._obs_size = int(state.sim.obs.shape[-1])  # static, also inside a trace
         return state
 
     def step(self, state: EnvState, action: jax.Array, auto_reset: bool = True

@@ -76,7 +76,7 @@ def load_policy(path: Path | str, seed: int = 0) -> Callable[[jax.Array], jax.Ar
         action = trainer.policy_mean(agent, batch)
         return action if obs.ndim > 1 else action[0]
 
-    obs_size = trainer.env.obs_size
+    obs_size = trainer.obs_size
 
     def checked(obs) -> jax.Array:
         shape = np.shape(obs)

@@ -91,7 +91,7 @@ def check_same_config(run_dir: Path | str, cfg: TrainConfig, name: str) -> None:
 
 
 def _describe(cfg: TrainConfig, trainer: Trainer) -> str:
-    return (f"env={cfg.env} algo={cfg.algo} (obs {trainer.env.obs_size}, action {trainer.env.action_size}), "
+    return (f"env={cfg.env} algo={cfg.algo} (obs {trainer.obs_size}, action {trainer.env.action_size}), "
             f"hidden_sizes={','.join(map(str, cfg.agent.hidden_sizes))}, num_seeds={cfg.num_seeds}, "
             f"num_envs={cfg.num_envs}, buffer_size={cfg.buffer_size}")
 

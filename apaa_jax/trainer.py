@@ -107,7 +107,7 @@ def check_run_memory(trainer: "Trainer", fraction: float = 0.8) -> int:
     cfg = trainer.cfg
     if key == "buffer_size":  # the usual case: its own knobs, seeds and transitions, named
         seeds = -(-cfg.num_seeds // trainer.num_devices)
-        size = replay.transition_bytes(trainer.env.obs_size, trainer.env.action_size)
+        size = replay.transition_bytes(trainer.obs_size, trainer.env.action_size)
         raise ConfigError(
             f"buffer_size: replay buffers need {parts[key] / 2**30:.1f} GiB per device ({seeds} seeds x "
             f"{cfg.buffer_size:,} transitions x {size} B; the run {need / 2**30:.1f} GiB in all) but a device has "
@@ -199,6 +199,7 @@ class Trainer:
         shapes = jax.eval_shape(self._init)  # traced once; checkpoints restore into it
         self.state_sharding = sharding.state_shardings(self.mesh, shapes)
         self.abstract_state = sharding.with_sharding(shapes, self.state_sharding)
+        self.obs_size = int(shapes.env.sim.obs.shape[-1])  # the env's observation length, off init's trace
         seeds, copy = sharding.seed_sharding(self.mesh), sharding.replicated(self.mesh)
         self.trace_counts = {"run_epoch": 0, "evaluate": 0}
         self.init = jax.jit(self._init, out_shardings=self.state_sharding)
@@ -233,9 +234,10 @@ class Trainer:
         env_keys = jax.vmap(lambda k: jax.random.split(k, cfg.num_envs))(k_env)
         # the keys typed as the epoch sees them (seed-sharded), so its auto-reset reuses this reset's trace
         env_keys = jax.lax.with_sharding_constraint(env_keys, sharding.seed_sharding(self.mesh))
-        episodes = env.reset(env_keys)  # first: it tells ``env.obs_size`` without a trace of its own
-        agent = jax.vmap(lambda k: self.agent.init(k, env.obs_size, env.action_size, cfg.agent))(k_agent)
-        buffer = jax.vmap(lambda _: replay.init_buffer(cfg.buffer_size, env.obs_size, env.action_size))(k_agent)
+        episodes = env.reset(env_keys)
+        obs_size = episodes.sim.obs.shape[-1]  # static: read off this reset, no trace of its own
+        agent = jax.vmap(lambda k: self.agent.init(k, obs_size, env.action_size, cfg.agent))(k_agent)
+        buffer = jax.vmap(lambda _: replay.init_buffer(cfg.buffer_size, obs_size, env.action_size))(k_agent)
         state = TrainerState(agent=agent, buffer=buffer, env=episodes, key=k_loop,
                              env_steps=jnp.zeros((), jnp.int32))
         return strongly_typed(state)

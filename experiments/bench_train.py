@@ -130,8 +130,8 @@ def paper_config(env: str, iterations: int, buffer_size: int = 1_000_000):
 def part_paper(env: str, iterations: int) -> dict:
     cfg = paper_config(env, iterations)
     train = time_epochs(cfg)
-    env_ = Trainer(cfg).env
-    bare = bench_update(10, iterations, obs_size=env_.obs_size, action_size=env_.action_size)
+    trainer = Trainer(cfg)
+    bare = bench_update(10, iterations, obs_size=trainer.obs_size, action_size=trainer.env.action_size)
     return dict(part="paper", env=env, xla_flags=os.environ.get("XLA_FLAGS", ""), **train,
                 bare_updates_per_s=bare["updates_per_s"],
                 ratio_to_bare=train["env_steps_per_s"] / bare["updates_per_s"])

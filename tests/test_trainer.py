@@ -305,7 +305,7 @@ def test_init_and_the_epoch_share_one_trace_of_the_tasks_reset():
     task = CountingPendulum()
     trainer = Trainer(build_config(dict(TINY, eval_every=10)), VectorEnv(task, episode_length=200))
     assert task.traced == {"reset": 1, "step": 0}  # init's (batched) reset, for the state's shapes
-    assert trainer.env.obs_size == 3  # read off that trace, not traced again
+    assert trainer.obs_size == 3  # read off that trace, not traced again
     trainer.init.lower()
     trainer.run_epoch.lower(trainer.abstract_state)  # the epoch's auto-reset reuses init's trace
     trainer.run_epoch.lower(trainer.abstract_state)
