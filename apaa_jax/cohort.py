@@ -63,11 +63,15 @@ class Cohort:
         self.env = make_env(cfgs[0].env, cfgs[0].episode_length, cfgs[0].ls_iterations, cfgs[0].start_pool)
         self.members = [Trainer(cfg, env=self.env) for cfg in cfgs]
         self.iterations = cfgs[0].iterations_per_epoch
-        self.trace_counts = {"run_epoch": 0}
         shardings = tuple(m.state_sharding for m in self.members)  # as each member's own programs place them
         self.init = jax.jit(self._init_all, out_shardings=shardings)
         self.run_epoch = jax.jit(self._run_epoch, donate_argnums=0, in_shardings=(shardings,),
                                  out_shardings=(shardings, sharding.replicated(self.members[0].mesh)))
+
+    @property
+    def trace_counts(self) -> dict[str, int]:
+        """The programs jax holds for ``run_epoch`` (as ``Trainer.trace_counts``)."""
+        return {"run_epoch": self.run_epoch._cache_size()}
 
     def compile_ahead(self, ahead: CompileAhead, *programs: str, prefix: str = "") -> None:
         """Start compiling ``programs`` (of ``init`` and ``run_epoch``; each member's evaluation
@@ -97,6 +101,5 @@ class Cohort:
         return tuple(new_states), tuple(outs)
 
     def _run_epoch(self, states: tuple[TrainerState, ...]):
-        self.trace_counts["run_epoch"] += 1
         states, outs = jax.lax.scan(self._iteration, tuple(states), None, length=self.iterations)
         return states, tuple(m.summarise(s, o) for m, s, o in zip(self.members, states, outs))

@@ -188,7 +188,7 @@ class Trainer:
     the functions are single SPMD programs whatever the device count, taking and returning
     seed-sharded states and returning their summaries replicated. ``abstract_state`` is the
     state's shapes, dtypes and shardings without allocating it (what checkpoints restore into).
-    ``trace_counts`` records how often each was traced (a test checks it stays 1).
+    ``trace_counts`` says how many programs jax holds for each (a test checks it stays 1).
     """
 
     def __init__(self, cfg: TrainConfig, env: VectorEnv | None = None):
@@ -201,7 +201,6 @@ class Trainer:
         self.abstract_state = sharding.with_sharding(shapes, self.state_sharding)
         self.obs_size = int(shapes.env.sim.obs.shape[-1])  # the env's observation length, off init's trace
         seeds, copy = sharding.seed_sharding(self.mesh), sharding.replicated(self.mesh)
-        self.trace_counts = {"run_epoch": 0, "evaluate": 0}
         self.init = jax.jit(self._init, out_shardings=self.state_sharding)
         self.run_epoch = jax.jit(self._run_epoch, donate_argnums=0, in_shardings=(self.state_sharding,),
                                  out_shardings=(self.state_sharding, copy))
@@ -218,6 +217,12 @@ class Trainer:
                 "evaluate": (self.abstract_state.agent, self.abstract_eval_keys)}
         for name in programs:
             ahead.submit(prefix + name, getattr(self, name), *args[name])
+
+    @property
+    def trace_counts(self) -> dict[str, int]:
+        """The programs jax holds for ``run_epoch`` and ``evaluate``, each its jitted function's
+        cache entries: one per distinct argument signature, so a retrace adds one."""
+        return {"run_epoch": self.run_epoch._cache_size(), "evaluate": self.evaluate._cache_size()}
 
     @property
     def num_devices(self) -> int:
@@ -347,7 +352,6 @@ class Trainer:
 
     def _run_epoch(self, state: TrainerState) -> tuple[TrainerState, dict[str, jax.Array]]:
         """``iterations_per_epoch`` iterations; returns the state and per-seed epoch summaries."""
-        self.trace_counts["run_epoch"] += 1
         state, out = jax.lax.scan(self._iteration, state, None, length=self.cfg.iterations_per_epoch)
         return state, self.summarise(state, out)
 
@@ -366,7 +370,6 @@ class Trainer:
         entropy term (``entropy_bonus``, one sample per state, keys apart from the rollout's; zero for
         an algorithm without one).
         """
-        self.trace_counts["evaluate"] += 1
         cfg, env = self.cfg, self.env
         n = cfg.eval_episodes
         env_keys = jax.vmap(lambda k: jax.random.split(k, n))(key)
