@@ -269,7 +269,7 @@ class Trainer:
         batch = jax.vmap(self.sample)(buffer, k_sample)
         return jax.vmap(lambda a, b: b.replace(obs=observe(a, b.obs), next_obs=observe(a, b.next_obs)))(agent, batch)
 
-    def _learn(self, agent: AgentState, buffer: replay.ReplayBuffer, key: jax.Array):
+    def learn(self, agent: AgentState, buffer: replay.ReplayBuffer, key: jax.Array):
         """``updates_per_step`` gradient iterations for every seed; returns (agent, mean metrics).
 
         Each iteration draws its own batch inside the scan. Drawing all of them before the scan
@@ -285,17 +285,10 @@ class Trainer:
         agent, metrics = jax.lax.scan(one_update, agent, keys)
         return agent, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
 
-    def learn_once_warm(self, learning: jax.Array, agent: AgentState, buffer: replay.ReplayBuffer, key: jax.Array,
-                        skipped: dict[str, jax.Array]):
-        """``_learn`` if ``learning`` (warm-up is over), else the agent as it is and the ``skipped``
-        metrics: a ``cond``, so warm-up steps run no update (on a GPU the host reads the predicate:
-        ``experiments/bench_train.py --parts conds`` times this against a select)."""
-        return jax.lax.cond(learning, lambda: self._learn(agent, buffer, key), lambda: (agent, skipped))
-
     def act(self, state: TrainerState):
         """The first half of an iteration: every seed's actions for its envs' current observations
         (uniform random during warm-up). Returns (agent with the observations recorded, actions
-        [S, E, A], keys for ``absorb``)."""
+        [S, E, A], keys for ``absorb`` or ``advance``)."""
         cfg, env = self.cfg, self.env
         keys = jax.vmap(lambda k: jax.random.split(k, 4))(state.key)
         k_next, k_act, k_random, k_update = (keys[:, i] for i in range(4))
@@ -308,19 +301,30 @@ class Trainer:
         warm = state.env_steps < cfg.warmup_steps
         return agent, jnp.where(warm, random_action, policy_action), (k_next, k_update)
 
-    def absorb(self, state: TrainerState, agent: AgentState, env_state: EnvState, transition, info, keys,
-               store: bool = True):
-        """The second half of an iteration, after the env step: store the transitions, then (once
-        warm-up is over) ``updates_per_step`` gradient iterations. Returns (state, per-iteration outputs).
-        With ``store=False`` the transitions are left to the caller, and the updates draw from the
-        buffer as it was (``experiments/bench_train.py --parts overlap`` stores them a step later)."""
+    def store(self, state: TrainerState, transition) -> TrainerState:
+        """``state`` with every seed's transitions [S, E] added to its buffer."""
+        return state.replace(buffer=jax.vmap(replay.add)(state.buffer, transition))
+
+    def absorb(self, state: TrainerState, agent: AgentState, env_state: EnvState, transition, info, keys):
+        """The second half of an iteration, after the env step: store the transitions, then
+        ``advance``. Returns (state, per-iteration outputs)."""
+        return self.advance(self.store(state, transition), agent, env_state, info, keys)
+
+    def advance(self, state: TrainerState, agent: AgentState, env_state: EnvState, info, keys,
+                gate=jax.lax.cond):
+        """An iteration's learning, once its transitions are in ``state.buffer`` (or left out of it:
+        then it learns from the buffer as it is): once warm-up is over, ``updates_per_step``
+        gradient iterations (``learn``), else the agent as it is; then the new env states, keys
+        and counters. ``gate(learning, learn, skip)`` picks the branch: ``lax.cond`` runs no update
+        during warm-up (on a GPU the host reads the predicate: ``experiments/bench_train.py --parts
+        conds`` times it against computing both and selecting). Returns (state, per-iteration outputs)."""
         cfg = self.cfg
         k_next, k_update = keys
-        buffer = jax.vmap(replay.add)(state.buffer, transition) if store else state.buffer
         env_steps = state.env_steps + cfg.num_envs
 
         learning = env_steps >= cfg.warmup_steps
-        agent, metrics = self.learn_once_warm(learning, agent, buffer, k_update, self._metrics_template(state))
+        skipped = self._metrics_template(state)
+        agent, metrics = gate(learning, lambda: self.learn(agent, state.buffer, k_update), lambda: (agent, skipped))
         finished = jnp.logical_or(info.terminal, info.truncated)
         out = dict(
             metrics=metrics,
@@ -328,7 +332,7 @@ class Trainer:
             episodes=jnp.sum(finished, axis=1),
             episode_return_sum=jnp.sum(jnp.where(finished, info.episode_return, 0.0), axis=1),
         )
-        new_state = TrainerState(agent=agent, buffer=buffer, env=env_state, key=k_next, env_steps=env_steps)
+        new_state = TrainerState(agent=agent, buffer=state.buffer, env=env_state, key=k_next, env_steps=env_steps)
         return new_state, out
 
     def _iteration(self, state: TrainerState, _):
@@ -337,7 +341,7 @@ class Trainer:
         return self.absorb(state, agent, env_state, transition, info, keys)
 
     def summarise(self, state: TrainerState, out: dict[str, jax.Array]) -> dict[str, jax.Array]:
-        """Per-seed epoch summaries from the stacked per-iteration outputs of ``absorb``."""
+        """Per-seed epoch summaries from the stacked per-iteration outputs of ``absorb`` (``advance``)."""
         weight = out["learning"].astype(jnp.float32)
         n_learn = jnp.maximum(jnp.sum(weight), 1.0)
         summary = {name: jnp.einsum("t,t...->...", weight, m) / n_learn for name, m in out["metrics"].items()}

@@ -28,7 +28,7 @@ Parts (run all by default, in one process, same card):
            GPU, or run one algorithm per call.
   conds    APAA's ``fast`` loop, then the ``paper`` one (200k buffers), each as it is and with
            its two ``cond``s per step (auto-reset when any env is done, ``VectorEnv.auto_reset``;
-           learning once warm-up is over, ``Trainer.learn_once_warm``) replaced by computing both
+           learning once warm-up is over, ``Trainer.advance``) replaced by computing both
            branches and selecting: on a GPU the host reads a cond's predicate, which a select does
            not need, at the price of a reset every step (and updates during warm-up). Run it also under
            ``XLA_FLAGS=--xla_gpu_enable_command_buffer=...,WHILE,CONDITIONAL`` (the flags are in
@@ -78,6 +78,7 @@ import sys
 import tempfile
 import threading
 import time
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -107,12 +108,12 @@ def _timed(run_epoch, state, epochs: int):
     return state, summary, first, best
 
 
-def time_epochs(cfg, epochs: int = 2, require_learning: bool = True, trainer: Trainer | None = None) -> dict:
-    """First epoch (compile + warm-up) then ``epochs`` timed steady epochs of ``trainer`` (default
-    ``Trainer(cfg)``); env steps/s per seed."""
-    trainer = trainer or Trainer(cfg)
-    state, summary, first, best = _timed(trainer.run_epoch, trainer.init(), epochs)
-    assert trainer.trace_counts["run_epoch"] == 1, trainer.trace_counts
+def time_epochs(cfg, epochs: int = 2, require_learning: bool = True, loop: "Trainer | Loop | None" = None) -> dict:
+    """First epoch (compile + warm-up) then ``epochs`` timed steady epochs of ``loop`` (its ``init`` and
+    ``run_epoch``; default ``Trainer(cfg)``'s); env steps/s per seed."""
+    loop = loop or Trainer(cfg)
+    state, summary, first, best = _timed(loop.run_epoch, loop.init(), epochs)
+    assert loop.run_epoch._cache_size() == 1, "the timed epoch was traced more than once"
     if require_learning:
         assert int(summary["learning_iterations"]) == cfg.iterations_per_epoch, "timed epochs must all learn"
     steps = cfg.steps_per_epoch
@@ -184,19 +185,47 @@ def part_fast(env: str, iterations: int, algo: str = "apaa") -> dict:
                 **time_epochs(cfg))
 
 
-def select_instead_of_conds(trainer: Trainer) -> Trainer:
-    """``trainer`` with its loop's two conds computed both ways and selected (the ``conds`` part):
+@dataclasses.dataclass(frozen=True)
+class Loop:
+    """A jitted epoch program and the jitted init it starts from: a ``Trainer``'s own, or one this
+    benchmark composes from the trainer's public pieces (``act``, ``advance``, ``store``, ``summarise``)."""
+
+    init: Callable
+    run_epoch: Callable
+
+
+def select(pred, on_true: Callable, on_false: Callable):
+    """``lax.cond``'s signature, computing both branches and selecting (a ``gate`` of ``Trainer.advance``)."""
+    return tree_select(pred, on_true(), on_false())
+
+
+def step_resetting_by_select(env, env_state, action):
+    """``env.step`` whose auto-reset resets every env on every step and keeps the reset where an env is
+    done (``select_envs``), where ``VectorEnv.auto_reset`` is a cond on whether any is."""
+    stepped, transition, info = env.step(env_state, action, auto_reset=False)
+    return select_envs(info.terminal | info.truncated, env.reset(env_state.key), stepped), transition, info
+
+
+def select_instead_of_conds(trainer: Trainer) -> Loop:
+    """``trainer``'s epoch with its two conds computed both ways and selected (the ``conds`` part):
     every step resets all envs and keeps the reset where an env is done, and learns and keeps the
-    update once warm-up is over. The same results, other costs; set before the first trace."""
-    env = trainer.env
-    env.auto_reset = lambda done, stepped, keys: select_envs(done, env.reset(keys), stepped)
-    trainer.learn_once_warm = lambda learning, agent, buffer, key, skipped: tree_select(
-        learning, trainer._learn(agent, buffer, key), (agent, skipped))
-    return trainer
+    update once warm-up is over. The same results, other costs."""
+    cfg = trainer.cfg
+
+    def iteration(state, _):
+        agent, action, keys = trainer.act(state)
+        env_state, transition, info = step_resetting_by_select(trainer.env, state.env, action)
+        return trainer.advance(trainer.store(state, transition), agent, env_state, info, keys, gate=select)
+
+    def run_epoch(state):
+        state, out = jax.lax.scan(iteration, state, None, length=cfg.iterations_per_epoch)
+        return state, trainer.summarise(state, out)
+
+    return Loop(trainer.init, jax.jit(run_epoch, donate_argnums=0))
 
 
-def overlap_collection(trainer: Trainer, on_stream: bool = True) -> Trainer:
-    """``trainer`` (selects for its conds, ``select_instead_of_conds``) with the env step and the
+def overlap_collection(trainer: Trainer, on_stream: bool = True) -> Loop:
+    """``trainer``'s epoch (selects for its conds, as ``select_instead_of_conds``) with the env step and the
     updates of an iteration independent, so that nothing orders them: each step's transitions are
     stored at the start of the next step (``replay.add``'s ``where`` skips the first step of an
     epoch, and the epoch's last are stored after its scan), so the updates of step t draw from the
@@ -204,13 +233,13 @@ def overlap_collection(trainer: Trainer, on_stream: bool = True) -> Trainer:
     ``on_stream`` the env step is a call on a second GPU stream (``jax.experimental.compute_on``),
     which is what lets XLA run the two at once; a CPU ignores the annotation. Storing a step late
     rather than learning before storing keeps the buffer's writes in place (learning from the
-    buffer that the same step then writes makes XLA copy it). Set before the first trace."""
+    buffer that the same step then writes makes XLA copy it)."""
     from jax.experimental import compute_on as streams
 
     from apaa_jax import replay
 
-    trainer = select_instead_of_conds(trainer)
-    cfg, step = trainer.cfg, jax.jit(trainer.env.step)
+    cfg = trainer.cfg
+    step = jax.jit(lambda env_state, action: step_resetting_by_select(trainer.env, env_state, action))
     if on_stream:
         on = getattr(streams, "compute_on2", streams.compute_on)  # jax >= 0.11: the function form took the name
         step = on(step, compute_type="gpu_stream:1", out_memory_spaces=jax.memory.Space.Device)
@@ -221,11 +250,10 @@ def overlap_collection(trainer: Trainer, on_stream: bool = True) -> Trainer:
         state = state.replace(buffer=store(state.buffer, pending, stored_before))
         agent, action, keys = trainer.act(state)
         env_state, transition, info = step(state.env, action)
-        state, out = trainer.absorb(state, agent, env_state, transition, info, keys, store=False)
+        state, out = trainer.advance(state, agent, env_state, info, keys, gate=select)
         return (state, transition, jnp.ones((), bool)), out
 
     def run_epoch(state):
-        trainer.trace_counts["run_epoch"] += 1
         actions = jnp.zeros((cfg.num_seeds, cfg.num_envs, trainer.env.action_size))
         nothing = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(step, state.env, actions)[1])
         (state, last, _), out = jax.lax.scan(iteration, (state, nothing, jnp.zeros((), bool)), None,
@@ -233,8 +261,7 @@ def overlap_collection(trainer: Trainer, on_stream: bool = True) -> Trainer:
         state = state.replace(buffer=store(state.buffer, last, True))
         return state, trainer.summarise(state, out)
 
-    trainer.run_epoch = jax.jit(run_epoch, donate_argnums=0)
-    return trainer
+    return Loop(trainer.init, jax.jit(run_epoch, donate_argnums=0))
 
 
 def part_overlap(env: str, fast_iterations: int, paper_iterations: int, names=("fast", "paper"),
@@ -252,7 +279,7 @@ def part_overlap(env: str, fast_iterations: int, paper_iterations: int, names=("
     for setting, cfg in settings.items():
         for loop, make in loops.items():
             yield dict(part="overlap", env=env, algo=cfg.algo, setting=setting, loop=loop, xla_flags=flags,
-                       **time_epochs(cfg, trainer=make(Trainer(cfg))))
+                       **time_epochs(cfg, loop=make(Trainer(cfg))))
 
 
 def _loop_settings(env: str, fast_iterations: int, paper_iterations: int, names, fast_warmup: int) -> dict:
@@ -272,9 +299,9 @@ def part_conds(env: str, fast_iterations: int, paper_iterations: int, names=("fa
     settings = _loop_settings(env, fast_iterations, paper_iterations, names, fast_warmup=128)
     for setting, cfg in settings.items():
         for loop in ("conds", "selects"):
-            trainer = Trainer(cfg) if loop == "conds" else select_instead_of_conds(Trainer(cfg))
+            program = Trainer(cfg) if loop == "conds" else select_instead_of_conds(Trainer(cfg))
             yield dict(part="conds", env=env, algo=cfg.algo, setting=setting, loop=loop, xla_flags=flags,
-                       **time_epochs(cfg, trainer=trainer))
+                       **time_epochs(cfg, loop=program))
 
 
 _NON_KERNEL_OPS = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast", "copy-start", "copy-done",
@@ -314,7 +341,7 @@ def part_profile(env: str, iterations: int, algo: str = "apaa", hlo_dir: str = "
     @jax.jit
     def learn(agent, buffer, key):
         def body(agent, k):
-            agent, metrics = trainer._learn(agent, buffer, k)
+            agent, metrics = trainer.learn(agent, buffer, k)
             return agent, metrics["critic_loss"]
         return jax.lax.scan(body, agent, jax.vmap(lambda k: jax.random.split(k, iterations), out_axes=1)(key))
 

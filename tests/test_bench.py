@@ -76,22 +76,21 @@ def test_the_loop_with_selects_for_its_conds_gives_the_conds_results(bench):
 def test_the_overlapped_loop_learns_from_the_steps_before_and_stores_every_transition(bench):
     # what the ``overlap`` part times: each step's updates draw from the buffer as it was before
     # that step's transitions, which end up stored all the same; the reference does exactly that
-    # one step at a time (learn without storing, then store), in the selects loop
-    from apaa_jax import replay
+    # one step at a time (learn without storing, then store), with the selects loop's selects
     from apaa_jax.config import build_config
     from apaa_jax.trainer import Trainer
 
     cfg = build_config(dict(preset="none", env="pendulum", algo="apaa", num_seeds=2, num_envs=3, episode_length=8,
                             warmup_steps=12, eval_every=36, updates_per_step=2, batch_size=8, buffer_size=64,
                             total_steps=36))
-    reference = bench.select_instead_of_conds(Trainer(cfg))
+    reference = Trainer(cfg)
 
     @jax.jit
     def learn_then_store(state):
         agent, action, keys = reference.act(state)
-        env_state, transition, info = reference.env.step(state.env, action)
-        state, out = reference.absorb(state, agent, env_state, transition, info, keys, store=False)
-        return state.replace(buffer=jax.vmap(replay.add)(state.buffer, transition)), out["metrics"]["critic_loss"]
+        env_state, transition, info = bench.step_resetting_by_select(reference.env, state.env, action)
+        state, out = reference.advance(state, agent, env_state, info, keys, gate=bench.select)
+        return reference.store(state, transition), out["metrics"]["critic_loss"]
 
     expected, losses = reference.init(), []
     for _ in range(2 * cfg.iterations_per_epoch):  # two epochs: the flush at an epoch's end and the skip at its start
