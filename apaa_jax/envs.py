@@ -17,6 +17,7 @@ MJX's humanoid; BENCHMARKS.md). 0, the default, resets afresh.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Callable
 
 import jax
@@ -26,7 +27,7 @@ from flax import struct
 from apaa_jax.types import Transition
 
 __all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "EnvState", "PooledEnvState", "StepInfo", "VectorEnv", "make_env", "set_ls_iterations",
-           "ls_iterations_error", "select_envs", "Pendulum"]
+           "ls_iterations_error", "select_envs", "strongly_typed", "Pendulum"]
 
 
 # --------------------------------------------------------------------------- a cheap env
@@ -158,8 +159,9 @@ class StepInfo:
     episode_return: jax.Array
 
 
-def _strong(tree):
-    """The same tree with every leaf strongly typed (weak types retrace jitted scans)."""
+def strongly_typed(tree):
+    """The same tree with every leaf strongly typed: a weakly typed leaf (one made from a Python
+    scalar) in a scan's carry or a jitted program's state makes its next call retrace."""
     return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), tree)
 
 
@@ -192,19 +194,16 @@ class VectorEnv:
         self.episode_length = int(episode_length)
         self.start_pool = int(start_pool)
         self.action_size = int(env.action_size)
-        self._obs_size: int | None = None  # see ``obs_size``
         self._batched = {}  # (function, batch rank) -> that function vmapped and jitted
 
-    @property
+    @functools.cached_property
     def obs_size(self) -> int:
-        """The observation's length: read off the first reset traced or run (``Trainer`` resets
-        before it builds the agent, so that its init's reset is a launch's one trace of it before
-        the evaluation's), else from the shape of one env's reset, traced for it alone (~3 s of host
-        time for MJX's humanoid on a CPU). Brax's own ``observation_size`` runs a reset eagerly, op
-        by op (about a minute for an MJX task on a CPU)."""
-        if self._obs_size is None:
-            self._obs_size = int(jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
-        return self._obs_size
+        """The observation's length, from the shape of one env's reset (``jax.eval_shape``: traced
+        once, for it alone, on first use; ~3 s of host time for MJX's humanoid on a CPU). A
+        ``Trainer`` reads its own off its state's shapes (``Trainer.obs_size``) and so adds no such
+        trace. Brax's own ``observation_size`` runs a reset eagerly, op by op (about a minute for an
+        MJX task on a CPU)."""
+        return int(jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
 
     def _batched_fn(self, fn: Callable, batch_ndim: int) -> Callable:
         """``fn`` (one env's reset or step) vmapped over ``batch_ndim`` leading axes, jitted.
@@ -220,7 +219,7 @@ class VectorEnv:
 
     def _reset_one(self, key: jax.Array) -> EnvState:
         k_reset, k_carry = jax.random.split(key)
-        sim = _strong(self.env.reset(k_reset))
+        sim = strongly_typed(self.env.reset(k_reset))
         return EnvState(sim, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32), k_carry)
 
     def reset(self, keys: jax.Array, pool: bool = True) -> EnvState:
@@ -243,7 +242,6 @@ class VectorEnv:
             first = jax.tree.map(lambda x: x[(slice(None),) * batch_ndim + (0,)], starts)
             state = PooledEnvState(first, jnp.zeros(keys.shape[:-1], jnp.int32),
                                    jnp.zeros(keys.shape[:-1], jnp.float32), k_carry, starts)
-        self._obs_size = int(state.sim.obs.shape[-1])  # static, also inside a trace
         return state
 
     def step(self, state: EnvState, action: jax.Array, auto_reset: bool = True

@@ -26,10 +26,10 @@ from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.agents import AgentState, get_agent
 from apaa_jax.agents.common import observe, record_observations
 from apaa_jax.config import TrainConfig
-from apaa_jax.envs import EnvState, VectorEnv, make_env, _strong
+from apaa_jax.envs import EnvState, VectorEnv, make_env, strongly_typed
 from apaa_jax.errors import ConfigError
 
-__all__ = ["TrainerState", "Trainer", "check_run_memory", "run_memory", "seed_keys", "returns_to_go"]
+__all__ = ["TrainerState", "Trainer", "check_run_memory", "run_memory", "seed_keys", "returns_to_go", "value_bias"]
 
 
 @struct.dataclass
@@ -107,7 +107,7 @@ def check_run_memory(trainer: "Trainer", fraction: float = 0.8) -> int:
     cfg = trainer.cfg
     if key == "buffer_size":  # the usual case: its own knobs, seeds and transitions, named
         seeds = -(-cfg.num_seeds // trainer.num_devices)
-        size = replay.transition_bytes(trainer.env.obs_size, trainer.env.action_size)
+        size = replay.transition_bytes(trainer.obs_size, trainer.env.action_size)
         raise ConfigError(
             f"buffer_size: replay buffers need {parts[key] / 2**30:.1f} GiB per device ({seeds} seeds x "
             f"{cfg.buffer_size:,} transitions x {size} B; the run {need / 2**30:.1f} GiB in all) but a device has "
@@ -153,6 +153,34 @@ def _discount_horizon(discount: float, tolerance: float = 1e-2) -> int:
     return math.ceil(math.log(tolerance) / math.log(discount))
 
 
+def value_bias(q: jax.Array, reward: jax.Array, terminal: jax.Array, alive: jax.Array, bonus: jax.Array,
+               gamma: float) -> dict[str, jax.Array]:
+    """The value bias of rollouts (docs/algorithm.md#value-bias): per seed, the mean and spread of
+    Q(s_t, a_t) − G_t, and the mean of Q(s_t, a_t) − G^soft_t (``returns_to_go``), over the steps whose
+    discounted return-to-go G_t is exact up to γ^h < 1e-2: the episode terminated, or at least h steps
+    remained before the time limit (the rollouts' length T). NaN where no step qualifies.
+
+    Arrays are [T, S, N] (time, seeds, episodes): ``q`` the critic's value of the action taken,
+    ``reward`` zero once the episode is over, ``terminal`` and ``alive`` booleans, ``bonus`` the
+    entropy term of each state (zeros: the soft bias is the hard one). Returns ``value_bias``,
+    ``value_bias_std`` and ``value_bias_soft``, each [S].
+    """
+    length = reward.shape[0]
+    g, g_soft = returns_to_go(reward, terminal.astype(jnp.float32), alive.astype(jnp.float32), bonus, gamma)
+    terminated = jnp.any(terminal, axis=0)  # [S, N]
+    steps_left = length - jnp.arange(length)[:, None, None]
+    valid = alive & (terminated[None] | (steps_left >= _discount_horizon(gamma)))
+    count = jnp.sum(valid, axis=(0, 2))
+    err = jnp.where(valid, q - g, 0.0)
+    bias = jnp.sum(err, axis=(0, 2)) / count
+    spread = jnp.sqrt(jnp.maximum(jnp.sum(jnp.where(valid, (q - g - bias[None, :, None]) ** 2, 0.0),
+                                          axis=(0, 2)) / count, 0.0))
+    soft_bias = jnp.sum(jnp.where(valid, q - g_soft, 0.0), axis=(0, 2)) / count
+    nan = jnp.full_like(bias, jnp.nan)
+    return dict(value_bias=jnp.where(count > 0, bias, nan), value_bias_std=jnp.where(count > 0, spread, nan),
+                value_bias_soft=jnp.where(count > 0, soft_bias, nan))
+
+
 class Trainer:
     """The jitted pieces of one run: ``init``, ``run_epoch`` and ``evaluate``.
 
@@ -160,7 +188,7 @@ class Trainer:
     the functions are single SPMD programs whatever the device count, taking and returning
     seed-sharded states and returning their summaries replicated. ``abstract_state`` is the
     state's shapes, dtypes and shardings without allocating it (what checkpoints restore into).
-    ``trace_counts`` records how often each was traced (a test checks it stays 1).
+    ``trace_counts`` says how many programs jax holds for each (a test checks it stays 1).
     """
 
     def __init__(self, cfg: TrainConfig, env: VectorEnv | None = None):
@@ -171,8 +199,8 @@ class Trainer:
         shapes = jax.eval_shape(self._init)  # traced once; checkpoints restore into it
         self.state_sharding = sharding.state_shardings(self.mesh, shapes)
         self.abstract_state = sharding.with_sharding(shapes, self.state_sharding)
+        self.obs_size = int(shapes.env.sim.obs.shape[-1])  # the env's observation length, off init's trace
         seeds, copy = sharding.seed_sharding(self.mesh), sharding.replicated(self.mesh)
-        self.trace_counts = {"run_epoch": 0, "evaluate": 0}
         self.init = jax.jit(self._init, out_shardings=self.state_sharding)
         self.run_epoch = jax.jit(self._run_epoch, donate_argnums=0, in_shardings=(self.state_sharding,),
                                  out_shardings=(self.state_sharding, copy))
@@ -191,6 +219,12 @@ class Trainer:
             ahead.submit(prefix + name, getattr(self, name), *args[name])
 
     @property
+    def trace_counts(self) -> dict[str, int]:
+        """The programs jax holds for ``run_epoch`` and ``evaluate``, each its jitted function's
+        cache entries: one per distinct argument signature, so a retrace adds one."""
+        return {"run_epoch": self.run_epoch._cache_size(), "evaluate": self.evaluate._cache_size()}
+
+    @property
     def num_devices(self) -> int:
         return self.mesh.size
 
@@ -205,12 +239,13 @@ class Trainer:
         env_keys = jax.vmap(lambda k: jax.random.split(k, cfg.num_envs))(k_env)
         # the keys typed as the epoch sees them (seed-sharded), so its auto-reset reuses this reset's trace
         env_keys = jax.lax.with_sharding_constraint(env_keys, sharding.seed_sharding(self.mesh))
-        episodes = env.reset(env_keys)  # first: it tells ``env.obs_size`` without a trace of its own
-        agent = jax.vmap(lambda k: self.agent.init(k, env.obs_size, env.action_size, cfg.agent))(k_agent)
-        buffer = jax.vmap(lambda _: replay.init_buffer(cfg.buffer_size, env.obs_size, env.action_size))(k_agent)
+        episodes = env.reset(env_keys)
+        obs_size = episodes.sim.obs.shape[-1]  # static: read off this reset, no trace of its own
+        agent = jax.vmap(lambda k: self.agent.init(k, obs_size, env.action_size, cfg.agent))(k_agent)
+        buffer = jax.vmap(lambda _: replay.init_buffer(cfg.buffer_size, obs_size, env.action_size))(k_agent)
         state = TrainerState(agent=agent, buffer=buffer, env=episodes, key=k_loop,
                              env_steps=jnp.zeros((), jnp.int32))
-        return _strong(state)
+        return strongly_typed(state)
 
     # ------------------------------------------------------------------ one epoch
 
@@ -234,7 +269,7 @@ class Trainer:
         batch = jax.vmap(self.sample)(buffer, k_sample)
         return jax.vmap(lambda a, b: b.replace(obs=observe(a, b.obs), next_obs=observe(a, b.next_obs)))(agent, batch)
 
-    def _learn(self, agent: AgentState, buffer: replay.ReplayBuffer, key: jax.Array):
+    def learn(self, agent: AgentState, buffer: replay.ReplayBuffer, key: jax.Array):
         """``updates_per_step`` gradient iterations for every seed; returns (agent, mean metrics).
 
         Each iteration draws its own batch inside the scan. Drawing all of them before the scan
@@ -250,17 +285,10 @@ class Trainer:
         agent, metrics = jax.lax.scan(one_update, agent, keys)
         return agent, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
 
-    def learn_once_warm(self, learning: jax.Array, agent: AgentState, buffer: replay.ReplayBuffer, key: jax.Array,
-                        skipped: dict[str, jax.Array]):
-        """``_learn`` if ``learning`` (warm-up is over), else the agent as it is and the ``skipped``
-        metrics: a ``cond``, so warm-up steps run no update (on a GPU the host reads the predicate:
-        ``experiments/bench_train.py --parts conds`` times this against a select)."""
-        return jax.lax.cond(learning, lambda: self._learn(agent, buffer, key), lambda: (agent, skipped))
-
     def act(self, state: TrainerState):
         """The first half of an iteration: every seed's actions for its envs' current observations
         (uniform random during warm-up). Returns (agent with the observations recorded, actions
-        [S, E, A], keys for ``absorb``)."""
+        [S, E, A], keys for ``absorb`` or ``advance``)."""
         cfg, env = self.cfg, self.env
         keys = jax.vmap(lambda k: jax.random.split(k, 4))(state.key)
         k_next, k_act, k_random, k_update = (keys[:, i] for i in range(4))
@@ -273,19 +301,30 @@ class Trainer:
         warm = state.env_steps < cfg.warmup_steps
         return agent, jnp.where(warm, random_action, policy_action), (k_next, k_update)
 
-    def absorb(self, state: TrainerState, agent: AgentState, env_state: EnvState, transition, info, keys,
-               store: bool = True):
-        """The second half of an iteration, after the env step: store the transitions, then (once
-        warm-up is over) ``updates_per_step`` gradient iterations. Returns (state, per-iteration outputs).
-        With ``store=False`` the transitions are left to the caller, and the updates draw from the
-        buffer as it was (``experiments/bench_train.py --parts overlap`` stores them a step later)."""
+    def store(self, state: TrainerState, transition) -> TrainerState:
+        """``state`` with every seed's transitions [S, E] added to its buffer."""
+        return state.replace(buffer=jax.vmap(replay.add)(state.buffer, transition))
+
+    def absorb(self, state: TrainerState, agent: AgentState, env_state: EnvState, transition, info, keys):
+        """The second half of an iteration, after the env step: store the transitions, then
+        ``advance``. Returns (state, per-iteration outputs)."""
+        return self.advance(self.store(state, transition), agent, env_state, info, keys)
+
+    def advance(self, state: TrainerState, agent: AgentState, env_state: EnvState, info, keys,
+                gate=jax.lax.cond):
+        """An iteration's learning, once its transitions are in ``state.buffer`` (or left out of it:
+        then it learns from the buffer as it is): once warm-up is over, ``updates_per_step``
+        gradient iterations (``learn``), else the agent as it is; then the new env states, keys
+        and counters. ``gate(learning, learn, skip)`` picks the branch: ``lax.cond`` runs no update
+        during warm-up (on a GPU the host reads the predicate: ``experiments/bench_train.py --parts
+        conds`` times it against computing both and selecting). Returns (state, per-iteration outputs)."""
         cfg = self.cfg
         k_next, k_update = keys
-        buffer = jax.vmap(replay.add)(state.buffer, transition) if store else state.buffer
         env_steps = state.env_steps + cfg.num_envs
 
         learning = env_steps >= cfg.warmup_steps
-        agent, metrics = self.learn_once_warm(learning, agent, buffer, k_update, self._metrics_template(state))
+        skipped = self._metrics_template(state)
+        agent, metrics = gate(learning, lambda: self.learn(agent, state.buffer, k_update), lambda: (agent, skipped))
         finished = jnp.logical_or(info.terminal, info.truncated)
         out = dict(
             metrics=metrics,
@@ -293,7 +332,7 @@ class Trainer:
             episodes=jnp.sum(finished, axis=1),
             episode_return_sum=jnp.sum(jnp.where(finished, info.episode_return, 0.0), axis=1),
         )
-        new_state = TrainerState(agent=agent, buffer=buffer, env=env_state, key=k_next, env_steps=env_steps)
+        new_state = TrainerState(agent=agent, buffer=state.buffer, env=env_state, key=k_next, env_steps=env_steps)
         return new_state, out
 
     def _iteration(self, state: TrainerState, _):
@@ -302,7 +341,7 @@ class Trainer:
         return self.absorb(state, agent, env_state, transition, info, keys)
 
     def summarise(self, state: TrainerState, out: dict[str, jax.Array]) -> dict[str, jax.Array]:
-        """Per-seed epoch summaries from the stacked per-iteration outputs of ``absorb``."""
+        """Per-seed epoch summaries from the stacked per-iteration outputs of ``absorb`` (``advance``)."""
         weight = out["learning"].astype(jnp.float32)
         n_learn = jnp.maximum(jnp.sum(weight), 1.0)
         summary = {name: jnp.einsum("t,t...->...", weight, m) / n_learn for name, m in out["metrics"].items()}
@@ -317,7 +356,6 @@ class Trainer:
 
     def _run_epoch(self, state: TrainerState) -> tuple[TrainerState, dict[str, jax.Array]]:
         """``iterations_per_epoch`` iterations; returns the state and per-seed epoch summaries."""
-        self.trace_counts["run_epoch"] += 1
         state, out = jax.lax.scan(self._iteration, state, None, length=self.cfg.iterations_per_epoch)
         return state, self.summarise(state, out)
 
@@ -331,15 +369,11 @@ class Trainer:
     def _evaluate(self, agent: AgentState, key: jax.Array) -> dict[str, jax.Array]:
         """``eval_episodes`` rollouts per seed with the policy mean, all in parallel.
 
-        Returns per-seed mean undiscounted returns [S], every episode's return [S, N], and the
-        value bias (docs/algorithm.md#value-bias): mean and spread of Q(s_t, a_t) − G_t over the steps whose
-        discounted return-to-go G_t is exact up to γ^h < 1e-2 (the episode terminated, or at
-        least h steps remained before the time limit); NaN where no step qualifies. The soft value
-        bias is the mean of Q(s_t, a_t) − G^soft_t over the same steps, G^soft_t adding from step t + 1
-        on the algorithm's entropy term (``entropy_bonus``, one sample per state, keys apart from the
-        rollout's); it equals the hard one for an algorithm without an entropy term.
+        Returns per-seed mean undiscounted returns [S], every episode's return [S, N], and the hard
+        and soft value bias of the rollouts (``value_bias``), the soft return adding the algorithm's
+        entropy term (``entropy_bonus``, one sample per state, keys apart from the rollout's; zero for
+        an algorithm without one).
         """
-        self.trace_counts["evaluate"] += 1
         cfg, env = self.cfg, self.env
         n = cfg.eval_episodes
         env_keys = jax.vmap(lambda k: jax.random.split(k, n))(key)
@@ -365,27 +399,9 @@ class Trainer:
         _, rec = jax.lax.scan(step, (env_state, alive0), jnp.arange(length))
         returns = jnp.sum(rec["reward"], axis=0)  # [S, N]
 
-        gamma = cfg.agent.discount
-
-        g, g_soft = returns_to_go(rec["reward"], rec["terminal"].astype(jnp.float32),
-                                  rec["alive"].astype(jnp.float32), rec["bonus"], gamma)
-        terminated = jnp.any(rec["terminal"], axis=0)  # [S, N]
-        steps_left = length - jnp.arange(length)[:, None, None]
-        valid = rec["alive"] & (terminated[None] | (steps_left >= _discount_horizon(gamma)))
-        count = jnp.sum(valid, axis=(0, 2))
-        err = jnp.where(valid, rec["q"] - g, 0.0)
-        bias = jnp.sum(err, axis=(0, 2)) / count
-        spread = jnp.sqrt(jnp.maximum(jnp.sum(jnp.where(valid, (rec["q"] - g - bias[None, :, None]) ** 2, 0.0),
-                                              axis=(0, 2)) / count, 0.0))
-        soft_bias = jnp.sum(jnp.where(valid, rec["q"] - g_soft, 0.0), axis=(0, 2)) / count
-        nan = jnp.full_like(bias, jnp.nan)
-        return dict(
-            eval_return=jnp.mean(returns, axis=1),
-            episode_returns=returns,
-            value_bias=jnp.where(count > 0, bias, nan),
-            value_bias_std=jnp.where(count > 0, spread, nan),
-            value_bias_soft=jnp.where(count > 0, soft_bias, nan),
-        )
+        return dict(eval_return=jnp.mean(returns, axis=1), episode_returns=returns,
+                    **value_bias(rec["q"], rec["reward"], rec["terminal"], rec["alive"], rec["bonus"],
+                                 cfg.agent.discount))
 
     def eval_keys(self, epoch: int) -> jax.Array:
         """Evaluation keys per seed for the evaluation after ``epoch``: independent of the loop's keys."""
