@@ -345,7 +345,7 @@ def test_a_runaway_policy_scale_is_named_with_the_seeds_and_the_fix():
 
 
 def test_learning_is_the_updates_one_after_the_other_each_on_its_own_normalised_batch():
-    """``_learn`` for every seed: ``updates_per_step`` updates, update u on a batch drawn with the
+    """``learn`` for every seed: ``updates_per_step`` updates, update u on a batch drawn with the
     u-th key split from the step's key (folded with 1) and normalised by the seed's statistics."""
     cfg = build_config(dict(TINY, algo="apaa", num_seeds=2, num_envs=4, updates_per_step=3, warmup_steps=10**6,
                             **{"agent.normalize_observations": True}))
@@ -354,7 +354,7 @@ def test_learning_is_the_updates_one_after_the_other_each_on_its_own_normalised_
     for _ in range(4):  # 64 warm-up transitions per seed in the buffers, statistics recorded
         state, _ = jax.jit(trainer._iteration)(state, None)
     key = jax.vmap(lambda k: jax.random.fold_in(k, 7))(state.key)
-    agent, metrics = jax.jit(trainer._learn)(state.agent, state.buffer, key)
+    agent, metrics = jax.jit(trainer.learn)(state.agent, state.buffer, key)
 
     update = jax.jit(jax.vmap(get_agent("apaa").update))
     expected, losses = state.agent, []
