@@ -34,7 +34,7 @@ from apaa_jax.trainer import Trainer, TrainerState
 __all__ = ["Cohort", "SHARED_KEYS"]
 
 # What the one env step and the one scanned epoch of all members are made of.
-SHARED_KEYS = ("env", "episode_length", "ls_iterations", "start_pool", "num_envs", "eval_every", "total_steps")
+SHARED_KEYS = ("env", "episode_length", "ls_iterations", "start_pool", "physics", "num_envs", "eval_every", "total_steps")
 
 
 def _check_shared(cfgs: Sequence[TrainConfig]) -> None:
@@ -60,7 +60,7 @@ class Cohort:
     def __init__(self, cfgs: Sequence[TrainConfig]):
         cfgs = list(cfgs)
         _check_shared(cfgs)
-        self.env = make_env(cfgs[0].env, cfgs[0].episode_length, cfgs[0].ls_iterations, cfgs[0].start_pool)
+        self.env = make_env(cfgs[0].env, cfgs[0].episode_length, cfgs[0].ls_iterations, cfgs[0].start_pool, cfgs[0].physics)
         self.members = [Trainer(cfg, env=self.env) for cfg in cfgs]
         self.iterations = cfgs[0].iterations_per_epoch
         self.trace_counts = {"run_epoch": 0}

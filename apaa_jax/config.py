@@ -26,6 +26,7 @@ import yaml
 from apaa_jax import agents, envs  # their registries are read at each call: a test may extend them
 from apaa_jax.agent_config import AgentConfig, field
 from apaa_jax.errors import ConfigError
+from apaa_jax.physics import PHYSICS
 
 __all__ = [
     "AgentConfig",
@@ -78,6 +79,10 @@ class TrainConfig:
                                "training loop's program (a smaller compile, no batched reset when episodes end); "
                                "0 = a fresh reset per episode. Evaluation always resets afresh "
                                "(apaa_jax.envs.VectorEnv.auto_reset)", low=0)
+    physics: str = field("jax", "implementation of MJX that steps the MJX tasks: jax (any device) or warp (MuJoCo "
+                                "Warp: NVIDIA GPUs, or slowly on a CPU without one; the warp extra); no preset sets "
+                                "warp until it is measured (docs/presets.md; apaa_jax.physics)",
+                         choices=PHYSICS)
     eval_every: int = field(2_500, "environment steps per seed between evaluations (paper: 500)", low=1)
     eval_episodes: int = field(10, "evaluation episodes per seed, run in parallel with the policy mean", low=1)
     run_dir: str = field("", "where the run writes; '' = runs/<env>-<algo>-<time>")
@@ -354,7 +359,7 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(f"env: unknown env {cfg.env!r}; allowed: {', '.join(envs.ENV_NAMES)}")
     if cfg.algo not in agents.ALGORITHMS:
         raise ConfigError(f"algo: unknown algorithm {cfg.algo!r}; allowed: {', '.join(agents.ALGORITHMS)}")
-    if error := envs.ls_iterations_error(cfg.env, cfg.ls_iterations):
+    if error := envs.ls_iterations_error(cfg.env, cfg.ls_iterations) or envs.physics_error(cfg.env, cfg.physics):
         raise ConfigError(error)
     _check_path("run_dir", cfg.run_dir)
     _check_path("resume", cfg.resume)

@@ -23,10 +23,11 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from apaa_jax.physics import PHYSICS, use_physics, warp_missing
 from apaa_jax.types import Transition
 
 __all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "EnvState", "PooledEnvState", "StepInfo", "VectorEnv", "make_env", "set_ls_iterations",
-           "ls_iterations_error", "select_envs", "Pendulum"]
+           "ls_iterations_error", "physics_error", "select_envs", "Pendulum"]
 
 
 # --------------------------------------------------------------------------- a cheap env
@@ -327,16 +328,31 @@ def ls_iterations_error(name: str, ls_iterations: int) -> str | None:
     return None
 
 
-def make_env(name: str, episode_length: int = 0, ls_iterations: int = 0, start_pool: int = 0) -> VectorEnv:
+def physics_error(name: str, physics: str) -> str | None:
+    """Why the task ``name`` cannot run on ``physics`` (a one-line message), or None."""
+    if physics not in PHYSICS:
+        return f"physics: must be one of {', '.join(PHYSICS)}; got {physics!r}"
+    if physics == "warp" and name in _SPECS and not _SPECS[name].mjx:
+        return f"physics: warp is MJX's Warp implementation; {name} has no MJX physics; allowed for {', '.join(MJX_ENV_NAMES)}"
+    if physics == "warp":
+        return warp_missing()
+    return None
+
+
+def make_env(name: str, episode_length: int = 0, ls_iterations: int = 0, start_pool: int = 0,
+             physics: str = "jax") -> VectorEnv:
     """The task ``name`` as a ``VectorEnv``; ``episode_length`` 0 keeps the task's own limit,
-    ``ls_iterations`` 0 its solver's line search (``set_ls_iterations``; MJX tasks only) and
-    ``start_pool`` 0 a fresh reset per episode (``VectorEnv.auto_reset``)."""
+    ``ls_iterations`` 0 its solver's line search (``set_ls_iterations``; MJX tasks only),
+    ``start_pool`` 0 a fresh reset per episode (``VectorEnv.auto_reset``) and ``physics`` the
+    implementation of MJX that steps it (``apaa_jax.physics``; MJX tasks only)."""
     if name not in _SPECS:
         raise ValueError(f"env: unknown env {name!r}; allowed: {', '.join(ENV_NAMES)}")
     spec = _SPECS[name]
-    if error := ls_iterations_error(name, ls_iterations):
+    if error := ls_iterations_error(name, ls_iterations) or physics_error(name, physics):
         raise ValueError(error)
     env = spec.factory()
     if ls_iterations:
         set_ls_iterations(env, ls_iterations)
+    if spec.mjx:
+        use_physics(env, physics)
     return VectorEnv(env, episode_length or spec.episode_length, name, start_pool)

@@ -1,7 +1,10 @@
 """Helpers for tests and benchmarks: random data of the shapes the learners take, Adam's first
-moment as the learners keep it, and a check that two settings of one task's physics step alike."""
+moment as the learners keep it, a check that two settings of one task's physics step alike, and a
+rollout of random actions that two envs of one task can each run from the same resets."""
 
 from __future__ import annotations
+
+import math
 
 import jax
 import jax.flatten_util
@@ -9,7 +12,7 @@ import jax.numpy as jnp
 
 from apaa_jax.types import Transition
 
-__all__ = ["random_transitions", "first_adam_moment", "step_deviations"]
+__all__ = ["random_transitions", "first_adam_moment", "step_deviations", "random_rollout"]
 
 
 def random_transitions(key: jax.Array, batch: int, obs_size: int, action_size: int,
@@ -51,5 +54,27 @@ def step_deviations(reference, others, num_envs: int, steps: int, key: jax.Array
                 reward=jnp.stack([jnp.max(jnp.abs(s.reward - transition.reward)) for s in stepped]),
                 obs_scale=jnp.max(jnp.abs(transition.next_obs)))
         return jax.lax.scan(body, reference.reset(jax.random.split(key, num_envs)), jax.random.split(key, steps))[1]
+
+    return rollout(key)
+
+
+def random_rollout(env, batch: tuple[int, ...], steps: int, key: jax.Array):
+    """``steps`` steps of the ``VectorEnv`` ``env`` with uniform random actions in [−1, 1], from fresh
+    resets of a batch of shape ``batch`` (auto-reset): (the reset observations, the transitions
+    stacked [steps, *batch], the final state). Jitted; one ``key`` gives every env of a task the
+    same resets and actions, so two settings (e.g. two physics) can be compared step by step."""
+
+    @jax.jit
+    def rollout(key):
+        k_reset, k_act = jax.random.split(key)
+        state = env.reset(jax.random.split(k_reset, math.prod(batch)).reshape(*batch, 2))
+
+        def body(state, k):
+            action = jax.random.uniform(k, (*batch, env.action_size), minval=-1.0, maxval=1.0)
+            state, transition, _ = env.step(state, action)
+            return state, transition
+
+        final, transitions = jax.lax.scan(body, state, jax.random.split(k_act, steps))
+        return state.sim.obs, transitions, final
 
     return rollout(key)

@@ -144,7 +144,7 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, env: VectorEnv | None = None):
         self.cfg = cfg
-        self.env = env or make_env(cfg.env, cfg.episode_length, cfg.ls_iterations, cfg.start_pool)
+        self.env = env or make_env(cfg.env, cfg.episode_length, cfg.ls_iterations, cfg.start_pool, cfg.physics)
         self.agent = get_agent(cfg.algo)
         self.mesh = sharding.seed_mesh(cfg.num_seeds, cfg.devices)
         shapes = jax.eval_shape(self._init)  # traced once; checkpoints restore into it

@@ -30,6 +30,8 @@ BAD = [
     (["preset=nope"], "preset: unknown preset 'nope'"),
     (["env=pendulum", "ls_iterations=4"], "ls_iterations: pendulum has no MuJoCo solver; allowed only for ant,"),
     (["ls_iterations=-1"], "ls_iterations: must be in [0, inf)"),
+    (["env=pendulum", "physics=warp"], "physics: warp is MJX's Warp implementation; pendulum has no MJX physics"),
+    (["env=hopper", "physics=cuda"], "physics: must be one of jax, warp; got 'cuda'"),
     (["total_steps"], "'total_steps': overrides are key=value"),
     (["total_steps=" + "9" * 5000], "total_steps: expected int of at most 2,147,483,647; got '99999"),
     (["total_steps=3000000000"], "total_steps: must be in [1, 2147483647]"),
@@ -48,6 +50,17 @@ def test_bad_input_exits_2_with_one_line_naming_the_key(args, message, tmp_path,
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "\n" not in err
     assert message in err, err
+    assert not run_dir.exists()
+
+
+def test_warp_physics_without_warp_installed_exits_2_saying_what_to_install(tmp_path, capsys):
+    from apaa_jax.physics import warp_missing
+    if warp_missing() is None:
+        pytest.skip("warp-lang is installed here")
+    run_dir = tmp_path / "run"
+    assert main(["env=hopper", "physics=warp", f"run_dir={run_dir}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == 'error: physics: warp needs NVIDIA\'s warp-lang, which is not installed: pip install -e ".[warp]"'
     assert not run_dir.exists()
 
 
