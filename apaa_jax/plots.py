@@ -457,6 +457,33 @@ def iqm_markdown(tables: dict[str, Sequence[dict[str, Any]]], *, level: float = 
     return "\n".join(out) + "\n"
 
 
+def protocol_markdown(table: dict[str, Any]) -> str:
+    """``stats.protocol_table`` as Markdown: one row per protocol, then how far each protocol's difference
+    is from the first's; a difference whose p (or whose gap's interval) excludes 0 at the level is bold."""
+    ref, base, level = label(table["reference"]), label(table["baseline"]), table["level"]
+    out = [f"| protocol | env steps per seed | evals | seeds | {ref}, IQM | {base}, IQM | {ref} − {base} |",
+           "|" + "---|" * 7]
+    for r in table["rows"]:
+        d = r["diff"]
+        text = f"{_interval(d['diff'], d['low'], d['high'], signed=True)} {_p_text(d['p'])}"
+        text = f"**{text}**" if d["p"] < 1 - level else text
+        out.append(f"| {r['protocol']} | {r['last_evaluation']:,.0f} | {r['evaluations']} | {r['seeds']} | "
+                   + " | ".join(_interval(r[a]["iqm"], r[a]["low"], r[a]["high"])
+                                for a in (table["reference"], table["baseline"])) + f" | {text} |")
+    out.append("")
+    for g in table["gaps"]:
+        text = _interval(g["diff"], g["low"], g["high"], signed=True)
+        text = f"**{text}**" if g["low"] > 0 or g["high"] < 0 else text
+        out.append(f"{ref} − {base} under {g['protocol']} minus the same under {g['against']}: {text}.")
+    out += ["", f"{table['env']}, each cell cut at {table['budget']:,.0f} env steps per seed. Final return (the mean of "
+            f"the last {table['k']} evaluations within the cut, or of the last tenth of them if fewer, at least the last "
+            f"one) as the IQM over seeds with its {level:.0%} stratified bootstrap interval; {ref} − {base}: the IQM "
+            f"difference, its bootstrap interval and its two-sided permutation p (one test per protocol); the gap "
+            f"between protocols: the difference of the two IQM differences, its interval from resampling each of the "
+            f"four groups on its own. Bold: p (or the interval) excludes 0 at {1 - level:.2g}."]
+    return "\n".join(out) + "\n"
+
+
 # --------------------------------------------------------------------------- everything at once
 
 

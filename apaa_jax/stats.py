@@ -37,8 +37,8 @@ import numpy as np
 
 __all__ = ["Estimate", "Comparison", "IqmComparison", "final_window", "final_return", "normalised_auc", "moving_average",
            "bootstrap_ci", "compare_means", "welch_p_value", "student_t_sf", "make_rng", "summary_table", "iqm",
-           "stratified_bootstrap", "iqm_ci", "compare_iqm", "permutation_p_value", "holm", "minmax_normalise",
-           "performance_profile", "CLOCKS", "matched_budget", "matched_scores", "iqm_table", "profile_scores"]
+           "stratified_bootstrap", "iqm_ci", "compare_iqm", "compare_iqm_gaps", "permutation_p_value", "holm", "minmax_normalise",
+           "performance_profile", "CLOCKS", "matched_budget", "matched_scores", "iqm_table", "profile_scores", "common_env_step", "protocol_table"]
 
 # Elements of the [resamples, columns] matrix of bootstrap means built at once (32 MB of float64).
 _CHUNK_ELEMENTS = 1 << 22
@@ -405,6 +405,22 @@ def compare_iqm(a: Any, b: Any, *, level: float = 0.95, n_boot: int = 10_000,
                          p=permutation_p_value(a, b, rng=rng, **permutation))
 
 
+def compare_iqm_gaps(a1: Any, b1: Any, a2: Any, b2: Any, *, level: float = 0.95, n_boot: int = 10_000,
+                     rng: np.random.Generator | None = None) -> Estimate:
+    """How far two settings disagree on one comparison: ``(iqm(a1) − iqm(b1)) − (iqm(a2) − iqm(b2))``
+    (e.g. APAA − SAC-t under one protocol against the same under another), with its percentile-bootstrap
+    interval, each of the four independent groups of per-seed scores resampled on its own.
+    ``Estimate.mean`` holds the difference of the two gaps; ``n`` the seeds behind it."""
+    _check_level(level, n_boot)
+    groups = _strata([a1, b1, a2, b2])
+    rng = make_rng(0) if rng is None else rng
+    boot = [stratified_bootstrap([g], _pooled_iqm, n_boot=n_boot, rng=rng) for g in groups]
+    gaps = (boot[0] - boot[1]) - (boot[2] - boot[3])
+    low, high = (float(x[0]) for x in _quantiles(gaps[:, None], level))
+    mean = float((iqm(groups[0]) - iqm(groups[1])) - (iqm(groups[2]) - iqm(groups[3])))
+    return Estimate(mean, low, high, int(sum(g.size for g in groups)))
+
+
 def holm(p_values: Any) -> np.ndarray:
     """Holm–Bonferroni adjusted p-values of one family of tests (Holm 1979): the i-th smallest of m
     p-values becomes max over j ≤ i of min(1, (m − j + 1)·p₍ⱼ₎), so that rejecting where the adjusted
@@ -538,13 +554,14 @@ def matched_budget(cells: Iterable[Any], clock: str = "env_steps") -> dict[str, 
     return budgets
 
 
-def matched_scores(cells: Iterable[Any], clock: str = "env_steps", *, k: int = 10) -> dict[tuple[str, str], dict]:
+def matched_scores(cells: Iterable[Any], clock: str = "env_steps", *, k: int = 10,
+                   budgets: dict[str, float] | None = None) -> dict[tuple[str, str], dict]:
     """Per (env, algo), the per-seed final return (``final_return``) and normalised AUC of the cell's
-    evaluations up to its env's ``matched_budget``, with the AUC taken over ``clock`` (the step-weighted
-    or the time-weighted mean return); ``budget`` and ``evaluations`` say what was used. A cell with no
-    evaluation within the budget, or without the clock, is left out."""
+    evaluations up to its env's ``matched_budget`` (or the given ``budgets``, per env), with the AUC taken
+    over ``clock`` (the step-weighted or the time-weighted mean return); ``budget`` and ``evaluations`` say
+    what was used. A cell with no evaluation within the budget, or without the clock, is left out."""
     cells = list(cells)
-    budgets = matched_budget(cells, clock)
+    budgets = matched_budget(cells, clock) if budgets is None else budgets
     out = {}
     for c in cells:
         if c.env not in budgets or not _clocked(c, clock):
@@ -610,3 +627,59 @@ def profile_scores(cells: Iterable[Any], clock: str = "env_steps", metric: str =
         for algo, values in normalised.items():
             out.setdefault(algo, []).append(values)
     return out
+
+
+def common_env_step(cells: Iterable[Any]) -> float:
+    """The largest env step at which every one of ``cells`` has an evaluation: where runs evaluated on
+    different schedules (e.g. two protocols) are compared at the same env steps, each at its own evaluation."""
+    steps = None
+    for c in cells:
+        these = set(np.asarray(c.env_steps, dtype=float).tolist())
+        steps = these if steps is None else steps & these
+    if not steps:
+        raise ValueError("the cells share no evaluation's env step")
+    return max(steps)
+
+
+def protocol_table(protocols: dict[str, Sequence[Any]], env: str, *, reference: str = "apaa", baseline: str = "sac_t",
+                   at: float | None = None, k: int = 10, level: float = 0.95, n_boot: int = 10_000,
+                   seed: int = 0) -> dict[str, Any]:
+    """``reference`` − ``baseline`` on ``env`` under each of several protocols (``{label: cells}``, e.g. the
+    paper protocol's and the throughput regime's runs), every cell cut at the same env steps per seed
+    (``at``; default ``common_env_step`` of them all): per protocol the two final returns' IQMs with their
+    intervals (``iqm_ci``) and the IQM difference with its interval and permutation p (``compare_iqm``);
+    then, for each protocol after the first, how far its difference is from the first's
+    (``compare_iqm_gaps``). One test per protocol, so no adjustment."""
+    chosen = {name: {c.algo: c for c in cells if c.env == env and c.algo in (reference, baseline)}
+              for name, cells in protocols.items()}
+    for name, by_algo in chosen.items():
+        missing = [a for a in (reference, baseline) if a not in by_algo]
+        if missing:
+            raise ValueError(f"protocol {name!r}: no {env} cell of {', '.join(missing)}")
+    at = common_env_step([c for by_algo in chosen.values() for c in by_algo.values()]) if at is None else float(at)
+    rows, finals = [], {}
+    for name, by_algo in chosen.items():
+        scores = matched_scores(by_algo.values(), k=k, budgets={env: at})
+        if len(scores) < 2:
+            raise ValueError(f"protocol {name!r}: a cell has no evaluation within {at:,.0f} env steps")
+        ref, base = (scores[(env, a)] for a in (reference, baseline))
+        last = {a: float(np.asarray(by_algo[a].env_steps, dtype=float)[np.asarray(by_algo[a].env_steps) <= at][-1])
+                for a in (reference, baseline)}
+        finals[name] = (ref["final"], base["final"])
+        row: dict[str, Any] = dict(protocol=name, env=env, budget=at, last_evaluation=min(last.values()),
+                                   evaluations=min(ref["evaluations"], base["evaluations"]),
+                                   seeds=int(min(np.size(ref["final"]), np.size(base["final"]))))
+        for algo, s in ((reference, ref), (baseline, base)):
+            est = iqm_ci(s["final"], level=level, n_boot=n_boot, rng=make_rng(seed, name, env, algo))
+            row[algo] = dict(iqm=est.mean, low=est.low, high=est.high)
+        cmp = compare_iqm(ref["final"], base["final"], level=level, n_boot=n_boot,
+                          rng=make_rng(seed, name, env, reference, baseline))
+        row["diff"] = dict(diff=cmp.diff, low=cmp.low, high=cmp.high, p=cmp.p)
+        rows.append(row)
+    names = list(chosen)
+    gaps = []
+    for name in names[1:]:
+        est = compare_iqm_gaps(*finals[name], *finals[names[0]], level=level, n_boot=n_boot,
+                               rng=make_rng(seed, name, names[0], env))
+        gaps.append(dict(protocol=name, against=names[0], diff=est.mean, low=est.low, high=est.high))
+    return dict(env=env, reference=reference, baseline=baseline, budget=at, level=level, k=k, rows=rows, gaps=gaps)

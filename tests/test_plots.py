@@ -302,6 +302,26 @@ def test_committed_tables_regenerate_from_the_committed_results(grid, tmp_path):
         assert (tmp_path / name).read_text() == (REPO / "results" / grid / name).read_text(), name
 
 
+def test_committed_protocol_comparison_regenerates_and_bad_input_exits_2_writing_nothing(tmp_path):
+    """docs/results.md quotes results/paper-hopper-2026-12-22/protocols_hopper.md: the command in its header rebuilds it."""
+    script = REPO / "experiments" / "compare_protocols.py"
+    paper, fast = REPO / "results" / "paper-hopper-2026-12-22", REPO / "results" / "throughput-hopper-2026-12-22"
+
+    def run(*args):
+        return subprocess.run([sys.executable, str(script), *args], env=subprocess_env(), capture_output=True,
+                              text=True, timeout=180)
+
+    proc = run("--env", "hopper", "--protocol", f"paper={paper}", "--protocol", f"throughput={fast}", "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "protocols_hopper.md").read_text() == (paper / "protocols_hopper.md").read_text()
+    bad = run("--env", "walker2d", "--protocol", f"paper={paper}", "--protocol", f"throughput={fast}",
+              "--out", str(tmp_path / "bad"))
+    assert bad.returncode == 2 and bad.stderr.strip() == "error: protocol 'paper': no walker2d cell of apaa, sac_t"
+    assert not (tmp_path / "bad").exists()
+    one = run("--env", "hopper", "--protocol", f"paper={paper}")
+    assert one.returncode == 2 and "--protocol: give at least two" in one.stderr
+
+
 # --------------------------------------------------------------------------- experiments/time_to_return.py
 
 

@@ -376,6 +376,21 @@ def test_matched_budgets_cut_every_cell_of_an_env_at_its_shortest_run_by_steps_o
     assert ("hopper", "td3") not in stats.matched_scores([apaa, sac, no_wall], "wall_s")
     with pytest.raises(ValueError, match="clock: must be one of env_steps, wall_s"):
         stats.matched_budget([apaa], "epochs")
+    # a budget given per env cuts there instead: APAA at 100 steps, its first evaluation alone
+    at_100 = stats.matched_scores([apaa, sac], k=1, budgets={"hopper": 100.0})
+    np.testing.assert_allclose(at_100[("hopper", "apaa")]["final"], [1.0, 1.0])
+    assert at_100[("hopper", "sac")]["evaluations"] == 1
+
+
+def test_compare_iqm_gaps_is_the_difference_of_two_iqm_differences_with_an_interval_around_it():
+    # IQMs (the middle 2 of 4 values): a1 3.5, b1 1.5 (gap +2); a2 10.5, b2 4.5 (gap +6): the gaps differ by −4
+    a1, b1, a2, b2 = [1, 3, 4, 9], [0, 1, 2, 5], [2, 10, 11, 40], [0, 4, 5, 7]
+    est = stats.compare_iqm_gaps(a1, b1, a2, b2, n_boot=2_000, rng=stats.make_rng(0))
+    assert est.mean == pytest.approx(-4.0) and est.n == 16
+    assert est.low < -4.0 < est.high
+    # equal gaps in the two settings differ by 0, and a constant shift of one setting does not move it
+    same = stats.compare_iqm_gaps(a1, b1, np.add(a1, 100), np.add(b1, 100), n_boot=500)
+    assert same.mean == pytest.approx(0.0)
 
 
 def test_iqm_table_holm_adjusts_over_the_baselines_of_each_env():
@@ -407,3 +422,27 @@ def test_profile_scores_normalise_each_env_over_every_algorithm():
     assert list(scores) == ["apaa", "sac"] and len(scores["apaa"]) == 1  # ant: all runs alike, left out
     np.testing.assert_allclose(scores["apaa"][0], [1 / 3, 2 / 3])
     np.testing.assert_allclose(scores["sac"][0], [1.0, 0.0])
+
+
+def test_protocol_table_cuts_every_protocol_at_the_last_env_step_they_share_and_compares_the_gaps():
+    # paper: evaluations at 100 and 200 steps; throughput: at 200 and 400. Shared: 200.
+    paper = [timed_cell("hopper", "apaa", [[1, 2], [1, 4], [1, 6], [1, 8]], [100, 200], [1, 2]),
+             timed_cell("hopper", "sac_t", [[0, 10], [0, 12], [0, 14], [0, 16]], [100, 200], [1, 2])]
+    fast = [timed_cell("hopper", "apaa", [[3, 9]] * 4, [200, 400], [1, 2]),
+            timed_cell("hopper", "sac_t", [[1, 0]] * 4, [200, 400], [1, 2]),
+            timed_cell("walker2d", "apaa", [[0]], [50], [1])]
+    assert stats.common_env_step(paper + fast[:2]) == 200.0
+    table = stats.protocol_table({"paper": paper, "throughput": fast}, "hopper", n_boot=500)
+    assert table["budget"] == 200.0
+    by_name = {r["protocol"]: r for r in table["rows"]}
+    # IQM of 4 values: the middle 2. paper APAA at 200: 2, 4, 6, 8 → 5; SAC-t 10..16 → 13; throughput 3 and 1
+    assert by_name["paper"]["apaa"]["iqm"] == pytest.approx(5.0) and by_name["paper"]["sac_t"]["iqm"] == pytest.approx(13.0)
+    assert by_name["paper"]["diff"]["diff"] == pytest.approx(-8.0)
+    assert by_name["throughput"]["diff"]["diff"] == pytest.approx(2.0)
+    assert by_name["throughput"]["evaluations"] == 1 and by_name["paper"]["evaluations"] == 2
+    (gap,) = table["gaps"]
+    assert (gap["protocol"], gap["against"]) == ("throughput", "paper") and gap["diff"] == pytest.approx(10.0)
+    with pytest.raises(ValueError, match="protocol 'throughput': no walker2d cell of sac_t"):
+        stats.protocol_table({"throughput": fast, "paper": paper}, "walker2d", n_boot=10)
+    with pytest.raises(ValueError, match="share no evaluation"):
+        stats.common_env_step([paper[0], timed_cell("hopper", "td3", [[0]], [300], [1])])
