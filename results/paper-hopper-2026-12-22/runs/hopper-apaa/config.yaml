@@ -1,0 +1,44 @@
+env: hopper
+algo: apaa
+preset: paper
+seed: 0
+num_seeds: 10
+devices: []
+num_envs: 1
+total_steps: 1000000
+warmup_steps: 10000
+updates_per_step: 1
+batch_size: 256
+buffer_size: 1000000
+n_step: 1
+episode_length: 0
+ls_iterations: 4
+start_pool: 0
+physics: jax
+eval_every: 32768
+eval_episodes: 10
+run_dir: runs/grid/paper-hopper/hopper-apaa
+overwrite: false
+tensorboard: true
+checkpoint_every: 100000
+keep_checkpoints: 2
+checkpoint_buffer: true
+resume: ''
+agent:
+  hidden_sizes:
+  - 256
+  - 256
+  actor_lr: 0.0003
+  critic_lr: 0.0003
+  discount: 0.99
+  tau_critic: 0.005
+  tau_actor: 1.0
+  alpha: 0.1
+  beta: 0.9995
+  exploration_noise_std: 0.2
+  min_scale: 0.0001
+  squash: true
+  critic_loss: joint
+  critic_layer_norm: false
+  normalize_observations: false
+  compute_dtype: float32
