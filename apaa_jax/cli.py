@@ -8,7 +8,7 @@ import argparse
 import sys
 from typing import Sequence
 
-__all__ = ["arguments", "asks_for_help", "fail", "OneLineParser"]
+__all__ = ["arguments", "asks_for_help", "fail", "OneLineParser", "add_statistics_options", "check_statistics_options"]
 
 HELP_WORDS = ("-h", "--help", "help")
 
@@ -34,3 +34,22 @@ class OneLineParser(argparse.ArgumentParser):
     def error(self, message: str):
         print(f"error: {message} (see --help)", file=sys.stderr)
         raise SystemExit(2)
+
+
+def add_statistics_options(p: argparse.ArgumentParser) -> None:
+    """The options of the scripts that turn results into statistics (``experiments/plot.py``,
+    ``experiments/compare_protocols.py``): the final window, the level, the bootstrap and its seed."""
+    p.add_argument("--final-k", type=int, default=10, help="evaluations averaged into the final return (at most the last tenth of them)")
+    p.add_argument("--level", type=float, default=0.95, help="confidence level of the intervals")
+    p.add_argument("--boot", type=int, default=10_000, help="bootstrap resamples of the table's intervals")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap's generator")
+
+
+def check_statistics_options(p: argparse.ArgumentParser, args: argparse.Namespace, *counts: str) -> None:
+    """``p.error`` where ``add_statistics_options``' values (and the named ``counts``, e.g. ``band_boot``) are out of range."""
+    names = ("final_k", "boot", *counts)
+    if any(getattr(args, n) is not None and getattr(args, n) < 1 for n in names):  # None: the option's automatic value
+        flags = [f"--{n.replace('_', '-')}" for n in names]
+        p.error(f"{', '.join(flags[:-1])} and {flags[-1]} must be at least 1")
+    if not 0 < args.level < 1:
+        p.error(f"--level: must be in (0, 1); got {args.level}")

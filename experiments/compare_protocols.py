@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Sequence
 
 from apaa_jax import plots, results, stats
-from apaa_jax.cli import OneLineParser
+from apaa_jax.cli import OneLineParser, add_statistics_options, check_statistics_options
 
 
 def _protocol(text: str) -> tuple[str, Path]:
@@ -42,18 +42,12 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--at", type=float, default=None, metavar="ENV_STEPS",
                    help="env steps per seed to cut every cell at (default: the largest evaluation they all share)")
     p.add_argument("--out", type=Path, default=None, help="where to write (default: the first protocol's folder)")
-    p.add_argument("--final-k", type=int, default=10, help="evaluations averaged into the final return (at most the last tenth of them)")
-    p.add_argument("--level", type=float, default=0.95, help="confidence level of the intervals")
-    p.add_argument("--boot", type=int, default=10_000, help="bootstrap resamples of the intervals")
-    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap's generator")
+    add_statistics_options(p)
     args = p.parse_args(argv)
     labels = [name for name, _ in args.protocol]
     if len(labels) < 2 or len(set(labels)) < len(labels):
         p.error(f"--protocol: give at least two, each with its own label; got {', '.join(labels)}")
-    if min(args.final_k, args.boot) < 1:
-        p.error("--final-k and --boot must be at least 1")
-    if not 0 < args.level < 1:
-        p.error(f"--level: must be in (0, 1); got {args.level}")
+    check_statistics_options(p, args)
     return args
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Sequence
 
 from apaa_jax import plots, results
-from apaa_jax.cli import OneLineParser
+from apaa_jax.cli import OneLineParser, add_statistics_options, check_statistics_options
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
@@ -31,19 +31,13 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("results_dir", type=Path, help="a results folder written by experiments/run_grid.py")
     p.add_argument("--out", type=Path, default=None, help="where to write (default: the results folder)")
-    p.add_argument("--final-k", type=int, default=10, help="evaluations averaged into the final return (at most the last tenth of them)")
-    p.add_argument("--level", type=float, default=0.95, help="confidence level of the intervals")
-    p.add_argument("--boot", type=int, default=10_000, help="bootstrap resamples of the table's intervals")
+    add_statistics_options(p)
     p.add_argument("--band-boot", type=int, default=2_000, help="bootstrap resamples of the curves' bands")
     p.add_argument("--smooth", type=int, default=None, metavar="EVALS",
                    help="trailing moving average of each seed's curve over EVALS evaluations in the figures "
                         "(default: about 100 points per curve; 1 = raw); the table uses the raw evaluations")
-    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap's generator")
     args = p.parse_args(argv)
-    if min(args.final_k, args.boot, args.band_boot, args.smooth or 1) < 1:
-        p.error("--final-k, --boot, --band-boot and --smooth must be at least 1")
-    if not 0 < args.level < 1:
-        p.error(f"--level: must be in (0, 1); got {args.level}")
+    check_statistics_options(p, args, "band_boot", "smooth")
     return args
 
 
