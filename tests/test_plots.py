@@ -266,6 +266,7 @@ def test_plot_cli_writes_every_figure_and_table(synthetic, tmp_path):
     (["{missing}"], "is not a directory"),
     (["{empty}"], "holds no results cells"),
     (["{empty}", "--level", "1.5"], "--level: must be in (0, 1)"),
+    (["{empty}", "--boot", "0"], "--final-k, --boot, --band-boot and --smooth must be at least 1"),
 ])
 def test_plot_cli_bad_input_exits_2_with_one_line(tmp_path, args, message):
     (tmp_path / "empty").mkdir()
