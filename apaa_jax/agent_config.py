@@ -51,6 +51,13 @@ class AgentConfig:
                                "mean, σ unbounded), whose σ runs away on the MJX tasks")
     critic_loss: str = field("joint", "APAA critic loss: 'joint' regresses the pairwise Q (Eq. 9-10), "
                                       "'independent' regresses Q1 and Q2 each", choices=("joint", "independent"))
+    critic: str = field("mse", "the critics' head: 'mse' regresses a scalar Q on the target (squared error); 'c51' "
+                               "learns a categorical distribution on num_atoms atoms over [v_min, v_max], Q its mean "
+                               "(cross entropy against the projected target; "
+                               "docs/algorithm.md#the-distributional-critic)", choices=("mse", "c51"))
+    num_atoms: int = field(101, "c51: atoms of the critics' fixed support", low=2)
+    v_min: float = field(-1000.0, "c51: the support's lowest atom (below v_max); a target below it counts as it")
+    v_max: float = field(1000.0, "c51: the support's highest atom; a target above it counts as it")
     critic_layer_norm: bool = field(False, "LayerNorm after each hidden layer of the critics (off in the paper)")
     normalize_observations: bool = field(False, "standardise observations by the running mean and variance of all "
                                                 "collected ones, per seed (off in the paper; Brax SAC's option)")

@@ -418,6 +418,9 @@ def validate(cfg: TrainConfig) -> None:
     if not isinstance(cfg.agent, agent_class := agents.algorithm(cfg.algo).config):
         raise ConfigError(f"agent: algo={cfg.algo} takes an {agent_class.__name__}; got an {type(cfg.agent).__name__} "
                           f"(build the config with build_config)")
+    if not (math.isfinite(cfg.agent.v_min) and math.isfinite(cfg.agent.v_max) and cfg.agent.v_min < cfg.agent.v_max):
+        raise ConfigError(f"agent.v_min, agent.v_max: finite, with v_min < v_max (the c51 support); "
+                          f"got {cfg.agent.v_min:g} and {cfg.agent.v_max:g}")
     if error := envs.ls_iterations_error(cfg.env, cfg.ls_iterations) or envs.physics_error(cfg.env, cfg.physics):
         raise ConfigError(error)
     _check_path("run_dir", cfg.run_dir)

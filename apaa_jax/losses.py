@@ -37,6 +37,15 @@ __all__ = [
     "sac_alpha_loss",
     "gaussian_kl",
     "gaussian_log_prob",
+    "categorical_projection",
+    "categorical_mean",
+    "categorical_target",
+    "categorical_twin_target",
+    "categorical_cross_entropy",
+    "pairwise_probs",
+    "pairwise_log_probs",
+    "apaa_categorical_target",
+    "apaa_categorical_critic_loss",
 ]
 
 CRITIC_LOSS_MODES = ("joint", "independent")
@@ -214,3 +223,119 @@ def gaussian_kl(mean_p: Array, scale_p: Array, mean_q: Array, scale_q: Array) ->
     var_ratio = jnp.square(scale_p / scale_q)
     mean_term = jnp.square((mean_p - mean_q) / scale_q)
     return jnp.sum(0.5 * (var_ratio + mean_term - 1.0) - jnp.log(scale_p / scale_q), axis=-1)
+
+
+# --------------------------------------------------------------------------- the distributional critic (c51)
+# docs/algorithm.md#the-distributional-critic. A categorical critic's distribution is ``probs`` [B, K] on the
+# fixed support z [K] (evenly spaced from z_0 = v_min to z_{K−1} = v_max); its value is the mean Σ_j p_j·z_j.
+
+
+def categorical_projection(atoms: Array, probs: Array, support: Array) -> Array:
+    """C51's projection Φ (Bellemare et al. 2017, Eq. 7 and Algorithm 1) of the distribution with
+    probabilities ``probs`` [B, N] at ``atoms`` [B, N] onto the fixed, evenly spaced ``support`` z [K]:
+
+        (Φp)_j = Σ_n clip(1 − |clip(x_n, z_0, z_{K−1}) − z_j| / Δz, 0, 1)·p_n,   Δz = (z_{K−1} − z_0)/(K − 1)
+
+    An atom between z_j and z_{j+1} splits its mass between them in proportion to its nearness; one
+    on z_j gives it all to z_j; one outside the support counts as the end atom it lies beyond. The
+    total mass is kept. Each atom adds to its two neighbours (a scatter-add of 2·B·N terms, as
+    Algorithm 1 and FastTD3 compute it), not to all K. Returns [B, K].
+    """
+    chex.assert_rank([atoms, probs], 2)
+    chex.assert_equal_shape([atoms, probs])
+    chex.assert_rank(support, 1)
+    num_atoms = support.shape[0]
+    v_min, v_max = support[0], support[-1]
+    b = (jnp.clip(atoms, v_min, v_max) - v_min) / ((v_max - v_min) / (num_atoms - 1))  # in [0, K − 1]
+    lower = jnp.clip(jnp.floor(b), 0, num_atoms - 2)  # the neighbours z_l, z_{l+1}; b = K − 1 is z_{K−2}'s far end
+    upper_share = b - lower  # in [0, 1]
+    rows = jnp.arange(atoms.shape[0])[:, None]
+    lower = lower.astype(jnp.int32)
+    projected = jnp.zeros((atoms.shape[0], num_atoms), probs.dtype)
+    projected = projected.at[rows, lower].add(probs * (1.0 - upper_share))
+    return projected.at[rows, lower + 1].add(probs * upper_share)
+
+
+def categorical_mean(probs: Array, support: Array) -> Array:
+    """The value of a categorical critic, its distribution's mean Σ_j p_j·z_j: [..., K] -> [...]."""
+    chex.assert_rank(support, 1)
+    return jnp.sum(probs * support, axis=-1)
+
+
+def categorical_target(reward: Array, discount: Array, probs_next: Array, support: Array, bonus_next: Array) -> Array:
+    """The distributional target Φ(r + discount·(z + b')) of C51 (Bellemare et al. 2017, Algorithm 1):
+    the next distribution ``probs_next`` [B, K] on ``support``, its atoms moved by the Bellman operator and
+    projected (``categorical_projection``); ``bonus_next`` [B] is the soft value's entropy term added to
+    every atom (SAC's −α·log π(a'|s'); 0 without one). Its mean is the scalar target's, where no atom is
+    clipped. Returns [B, K]."""
+    chex.assert_rank([reward, discount, bonus_next], 1)
+    chex.assert_equal_shape([reward, discount, bonus_next])
+    atoms = reward[:, None] + discount[:, None] * (support[None, :] + bonus_next[:, None])
+    return categorical_projection(atoms, probs_next, support)
+
+
+def categorical_twin_target(reward: Array, discount: Array, probs1_next: Array, probs2_next: Array, support: Array,
+                            bonus_next: Array) -> Array:
+    """The clipped double-Q rule for two categorical target critics: of the two projected targets
+    (``categorical_target``), per sample the one whose mean is smaller (the first on a tie), as FastTD3
+    does (Seo et al. 2025). Returns [B, K]."""
+    chex.assert_equal_shape([probs1_next, probs2_next])
+    target1 = categorical_target(reward, discount, probs1_next, support, bonus_next)
+    target2 = categorical_target(reward, discount, probs2_next, support, bonus_next)
+    first = categorical_mean(target1, support) <= categorical_mean(target2, support)
+    return jnp.where(first[:, None], target1, target2)
+
+
+def categorical_cross_entropy(log_probs: Array, target: Array) -> Array:
+    """The distributional critic loss mean_B[−Σ_j sg(target_j)·log p_j] (C51's KL to the projected target
+    up to the target's own entropy); ``log_probs`` and ``target`` [B, K]. ``target`` receives no gradient."""
+    chex.assert_rank(log_probs, 2)
+    chex.assert_equal_shape([log_probs, target])
+    return -jnp.mean(jnp.sum(jax.lax.stop_gradient(target) * log_probs, axis=-1))
+
+
+def pairwise_probs(probs1: Array, probs2: Array, gate: Array) -> Array:
+    """The pairwise categorical critic: Γ mixes the two critics' probabilities, (1 − Γ(s))·p1 + Γ(s)·p2, so
+    its mean is Eq. 9's Q_Γ = (1 − Γ)·Q1 + Γ·Q2 (the mean is linear); ``probs`` [B, K], ``gate`` [B]."""
+    chex.assert_equal_shape([probs1, probs2])
+    chex.assert_rank(gate, 1)
+    return (1.0 - gate)[:, None] * probs1 + gate[:, None] * probs2
+
+
+def pairwise_log_probs(log_probs1: Array, log_probs2: Array, gate: Array) -> Array:
+    """log of ``pairwise_probs`` from the critics' log-probabilities, computed stably:
+    log((1 − Γ)·p1 + Γ·p2) = logaddexp(log(1 − Γ) + log p1, log Γ + log p2)."""
+    chex.assert_equal_shape([log_probs1, log_probs2])
+    chex.assert_rank(gate, 1)
+    return jnp.logaddexp(jnp.log1p(-gate)[:, None] + log_probs1, jnp.log(gate)[:, None] + log_probs2)
+
+
+def apaa_categorical_target(reward: Array, discount: Array, probs1_next: Array, probs2_next: Array, gate_next: Array,
+                            lam_next: Array, logp_next: Array, k: Array, alpha: Array, support: Array) -> Array:
+    """Eq. 8 for the pairwise categorical critic: the target critics' mixture at (s', a') by Γ'(s')
+    (``pairwise_probs``), its atoms r + discount·(z − α(Λ'(s') + k_t)·log π'(a'|s')) projected onto the
+    support (``categorical_target``). Its mean is ``apaa_target``'s y where no atom is clipped.
+    ``k`` and ``alpha`` are scalars; returns [B, K]."""
+    chex.assert_rank([k, alpha], 0)
+    chex.assert_equal_shape([gate_next, lam_next, logp_next])
+    bonus_next = -alpha * (lam_next + k) * logp_next
+    mixture_next = pairwise_probs(probs1_next, probs2_next, gate_next)
+    return categorical_target(reward, discount, mixture_next, support, bonus_next)
+
+
+def apaa_categorical_critic_loss(logits1: Array, logits2: Array, gate: Array, target: Array,
+                                 mode: str = "joint") -> Array:
+    """The critic loss of Eq. 7 / Eq. 10 for the pairwise categorical critic, from the critics' logits [B, K].
+
+    ``"joint"``: the cross entropy of the mixture (1 − Γ)·p1 + Γ·p2 (``pairwise_probs``) against the
+    target, so both critics learn through the mixture as Eq. 10 writes; Γ(s) held constant.
+    ``"independent"``: each critic's own distribution against the target, the two cross entropies summed.
+    Neither ``gate`` nor ``target`` receives a gradient.
+    """
+    log_probs1, log_probs2 = jax.nn.log_softmax(logits1), jax.nn.log_softmax(logits2)
+    if mode == "joint":
+        mixture = pairwise_log_probs(log_probs1, log_probs2, jax.lax.stop_gradient(gate))
+        return categorical_cross_entropy(mixture, target)
+    if mode == "independent":
+        return categorical_cross_entropy(log_probs1, target) + categorical_cross_entropy(log_probs2, target)
+    raise ValueError(f"critic_loss mode must be one of {CRITIC_LOSS_MODES}, got {mode!r}")

@@ -108,33 +108,39 @@ class EnsembleTrunk(nn.Module):
 
 
 class Critic(nn.Module):
-    """Q(s, a): an MLP on concat(s, a) with a linear scalar head; returns [...]."""
+    """Q(s, a): an MLP on concat(s, a) with a linear head: a scalar [...], or with ``atoms`` = K > 0 the
+    logits [..., K] of a categorical distribution (the c51 critic; docs/algorithm.md#the-distributional-critic)."""
 
     hidden_sizes: Sequence[int]
     layer_norm: bool = False
     dtype: Any = jnp.float32
+    atoms: int = 0
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
         x = jnp.concatenate([obs, action], axis=-1)
-        return MLP(self.hidden_sizes, 1, self.layer_norm, self.dtype)(x)[..., 0]
+        out = MLP(self.hidden_sizes, max(self.atoms, 1), self.layer_norm, self.dtype)(x)
+        return out if self.atoms else out[..., 0]
 
 
 class TwinCritic(nn.Module):
     """Two independent critics Q1 (ω¹) and Q2 (ω²) on concat(s, a), computed as one ensemble.
 
-    Returns (q1, q2), each [...]. Member m's parameters are slice m of every leaf.
+    Returns (q1, q2), each [...], or with ``atoms`` = K > 0 each critic's logits [..., K] (``Critic``).
+    Member m's parameters are slice m of every leaf.
     """
 
     hidden_sizes: Sequence[int]
     layer_norm: bool = False
     dtype: Any = jnp.float32
+    atoms: int = 0
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
         x = jnp.concatenate([obs, action], axis=-1)
         h = EnsembleTrunk(self.hidden_sizes, 2, self.layer_norm, self.dtype)(x)
-        q1, q2 = EnsembleHead(2, 1, self.dtype, name="heads")(h)[..., 0]
+        out = EnsembleHead(2, max(self.atoms, 1), self.dtype, name="heads")(h)
+        q1, q2 = out if self.atoms else out[..., 0]
         return q1, q2
 
 

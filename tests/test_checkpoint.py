@@ -429,9 +429,15 @@ def test_the_throughput_regimes_options_resume_to_the_uninterrupted_epoch(tmp_pa
                         "batch_size=64", "updates_per_step=2", "buffer_size=4000", "warmup_steps=64",
                         "eval_every=160", "eval_episodes=2", "episode_length=40", "n_step=3", "tensorboard=false"])
     assert (cfg.n_step, cfg.agent.critic_layer_norm, cfg.agent.normalize_observations) == (3, True, True)
+    assert_resumed_epoch_is_the_uninterrupted_one(cfg, tmp_path)
+
+
+def assert_resumed_epoch_is_the_uninterrupted_one(cfg, directory: Path) -> None:
+    """A run of ``cfg``'s state after one epoch, saved in ``directory`` and restored, runs the next epoch bit for
+    bit as the uninterrupted state does."""
     trainer = Trainer(cfg)
     state, _ = trainer.run_epoch(trainer.init())
-    restored = saved_and_restored(trainer, state, tmp_path)
+    restored = saved_and_restored(trainer, state, directory)
     want, _ = trainer.run_epoch(state)
     got, _ = trainer.run_epoch(restored)
     assert_same_arrays(got, want)

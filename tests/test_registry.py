@@ -65,8 +65,9 @@ def test_a_registered_algorithm_trains_logs_its_own_metric_and_resumes_exactly(t
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-def _keys_read(spec: Algorithm) -> set[str]:
-    """The agent config fields ``spec``'s learner reads while its four functions and ``observe`` are traced."""
+def _keys_read(spec: Algorithm, **settings) -> set[str]:
+    """The agent config fields ``spec``'s learner reads while its four functions and ``observe`` are traced,
+    its config given ``settings``."""
     fields = {f.name for f in dataclasses.fields(spec.config)}
     read: set[str] = set()
 
@@ -76,7 +77,7 @@ def _keys_read(spec: Algorithm) -> set[str]:
                 read.add(name)
             return object.__getattribute__(self, name)
 
-    config = Recording(hidden_sizes=(8,))
+    config = Recording(hidden_sizes=(8,), **settings)
     agent = spec.agent
 
     def everything(key):
@@ -93,7 +94,9 @@ def _keys_read(spec: Algorithm) -> set[str]:
 @pytest.mark.parametrize("name", [*agents.ALGORITHMS, TOY])
 def test_each_registration_names_exactly_the_agent_keys_its_learner_reads(toy, name):
     spec = agents.algorithm(name)
-    assert _keys_read(spec) == set(spec.keys)
+    # the c51 critic's keys are read only with it on
+    distributional = _keys_read(spec, critic="c51", num_atoms=3) if "critic" in spec.keys else set()
+    assert _keys_read(spec) | distributional == set(spec.keys)
 
 
 def test_a_key_the_algorithm_does_not_read_is_refused_as_an_override_and_passed_over_from_shared_settings(toy):

@@ -5,6 +5,13 @@ head Γ_μ, one ``APAAActor`` — under one Adam optimiser; the two critics (ω�
 another. One ``update`` is one iteration of Algorithm 1: critic step, actor step, target
 update. The actor's outputs on s are computed once per update (``jax.vjp``) and serve both
 the critic step (Γ_μ(s), held constant) and the actor step.
+
+With ``agent.critic=c51`` the pairwise critic is a mixture of two categorical critics: Γ mixes their
+probabilities, (1 − Γ)·p1 + Γ·p2, whose mean is Eq. 9's Q. The target is the target critics' mixture at
+(s', a') with its atoms moved by Eq. 8 and projected (``losses.apaa_categorical_target``), the critic loss
+the mixture's cross entropy against it, or each critic's own (``critic_loss=independent``); the actor step
+uses the critics' means, so Eq. 14 (∂J/∂Γ = Q2 − Q1) holds unchanged
+(docs/algorithm.md#the-distributional-critic).
 """
 
 from __future__ import annotations
@@ -15,20 +22,21 @@ import optax
 
 from apaa_jax import losses
 from apaa_jax.agent_config import AgentConfig
-from apaa_jax.agents.common import (GAUSSIAN_KEYS, LEARNER_KEYS, AgentState, advance, gaussian_act, adam, apply_adam,
-                                    critic_network, init_state, sample_gaussian, target_actor)
+from apaa_jax.agents.common import (CRITIC_KEYS, GAUSSIAN_KEYS, LEARNER_KEYS, AgentState, advance, gaussian_act, adam,
+                                    apply_adam, critic_atoms, critic_metrics, critic_network, critic_support,
+                                    critic_values, distributional, init_state, sample_gaussian, target_actor)
 from apaa_jax.networks import APAAActor, TwinCritic, compute_dtype
 from apaa_jax.types import Transition
 
 __all__ = ["init", "act", "update", "q_value", "entropy_bonus", "KEYS"]
 
 # The agent keys APAA reads (apaa_jax.agents.base.Algorithm.keys): α fixed, β of k_t, the critic loss.
-KEYS = LEARNER_KEYS | GAUSSIAN_KEYS | {"alpha", "beta", "critic_loss"}
+KEYS = LEARNER_KEYS | GAUSSIAN_KEYS | CRITIC_KEYS | {"alpha", "beta", "critic_loss"}
 
 
 def _nets(config: AgentConfig, action_size: int) -> tuple[APAAActor, TwinCritic]:
     return (APAAActor(config.hidden_sizes, action_size, config.min_scale, config.squash,
-                      compute_dtype(config.compute_dtype)), critic_network(config))
+                      compute_dtype(config.compute_dtype)), critic_network(config, atoms=critic_atoms(config)))
 
 
 def init(key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> AgentState:
@@ -46,9 +54,9 @@ def act(state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool =
 
 
 def q_value(state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
-    """The pairwise value estimate Q(s,a) = (1 − Γ(s))·Q1 + Γ(s)·Q2 (Eq. 9)."""
+    """The pairwise value estimate Q(s,a) = (1 − Γ(s))·Q1 + Γ(s)·Q2 (Eq. 9); with c51 the mixture's mean."""
     actor, critic = _nets(state.config, state.action_size)
-    q1, q2 = critic.apply(state.critic_params, obs, action)
+    q1, q2 = critic_values(state.config, critic.apply(state.critic_params, obs, action))
     return losses.pairwise_q(q1, q2, actor.apply(state.actor_params, obs)[3])
 
 
@@ -73,26 +81,33 @@ def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentS
     # Target of Eq. 8 from the target actor (θ', λ', μ') and the target critics ω'.
     mean_n, scale_n, lam_n, gate_n = actor.apply(target_actor(state), batch.next_obs)
     action_n, logp_n = sample_gaussian(mean_n, scale_n, key_next, cfg.squash)
-    q1_n, q2_n = critic.apply(state.target_critic_params, batch.next_obs, action_n)
+    outputs_n = critic.apply(state.target_critic_params, batch.next_obs, action_n)
     discount = batch.bootstrap_discount(cfg.discount)
-    target = losses.apaa_target(batch.reward, discount, q1_n, q2_n, gate_n, lam_n, logp_n, k, alpha)
+    if distributional(cfg):  # the target critics' mixture by Γ'(s'), its atoms moved by Eq. 8 and projected
+        probs1_n, probs2_n = (jax.nn.softmax(logits) for logits in outputs_n)
+        target = losses.apaa_categorical_target(batch.reward, discount, probs1_n, probs2_n, gate_n, lam_n, logp_n, k,
+                                                alpha, critic_support(cfg))
+    else:
+        target = losses.apaa_target(batch.reward, discount, *outputs_n, gate_n, lam_n, logp_n, k, alpha)
+    pairwise_loss = losses.apaa_categorical_critic_loss if distributional(cfg) else losses.apaa_critic_loss
 
     # The actor's outputs on s, once: Γ_μ(s) for the critic step, all four for the actor step.
     outputs, actor_vjp = jax.vjp(lambda p: actor.apply(p, batch.obs), state.actor_params)
     gate = outputs[3]
 
     def critic_loss_fn(critic_params):
-        q1, q2 = critic.apply(critic_params, batch.obs, batch.action)
-        return losses.apaa_critic_loss(q1, q2, gate, target, cfg.critic_loss), (losses.pairwise_q(q1, q2, gate),
-                                                                                 q2 - q1)
+        critic_outputs = critic.apply(critic_params, batch.obs, batch.action)
+        q1, q2 = critic_values(cfg, critic_outputs)
+        return pairwise_loss(*critic_outputs, gate, target, cfg.critic_loss), (
+            losses.pairwise_q(q1, q2, gate), q2 - q1, critic_metrics(cfg, critic_outputs))
 
-    critic_params, critic_opt_state, critic_loss, (q, critic_gap) = apply_adam(
+    critic_params, critic_opt_state, critic_loss, (q, critic_gap, head_metrics) = apply_adam(
         cfg.critic_lr, critic_loss_fn, state.critic_params, state.critic_opt_state)
 
     def actor_loss_fn(outputs):
         mean, scale, lam, gate = outputs
         action, logp = sample_gaussian(mean, scale, key_actor, cfg.squash)
-        q1, q2 = critic.apply(critic_params, batch.obs, action)  # the critics just updated
+        q1, q2 = critic_values(cfg, critic.apply(critic_params, batch.obs, action))  # the critics just updated
         return losses.apaa_actor_loss(q1, q2, gate, lam, logp, k, alpha), logp
 
     # Eq. 12-14 by the chain rule: d(loss)/d(outputs), then back through the actor networks.
@@ -118,5 +133,6 @@ def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentS
         k=k,
         logp=jnp.mean(logp),
         policy_scale=jnp.mean(scale),
+        **head_metrics,
     )
     return new_state, metrics

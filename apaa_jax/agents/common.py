@@ -1,4 +1,4 @@
-"""What every learner shares: the state object, optimisers, Polyak averaging, Gaussian sampling."""
+"""What every learner shares: the state object, optimisers, Polyak averaging, Gaussian sampling, the critics' head."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from apaa_jax.agent_config import AgentConfig
 from apaa_jax.networks import Critic, GaussianPolicy, TwinCritic, compute_dtype
 
 __all__ = ["LEARNER_KEYS", "GAUSSIAN_KEYS", "AgentState", "observe", "record_observations", "gaussian_act", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "critic_network", "apply_adam",
-           "tree_select", "advance", "target_actor"]
+           "tree_select", "advance", "target_actor", "CRITIC_KEYS", "distributional", "critic_atoms", "critic_support",
+           "critic_values", "critic_target", "critic_regression", "critic_metrics"]
 
 Params = Any
 
@@ -25,6 +26,8 @@ LEARNER_KEYS = frozenset({"hidden_sizes", "actor_lr", "critic_lr", "discount", "
                           "exploration_noise_std", "critic_layer_norm", "normalize_observations", "compute_dtype"})
 # What the Gaussian policy head reads besides (``gaussian_policy``, ``gaussian_act``).
 GAUSSIAN_KEYS = frozenset({"min_scale", "squash"})
+# What the critics' head reads (``critic_network``, ``critic_values`` and the rest of this module's critic functions).
+CRITIC_KEYS = frozenset({"critic", "num_atoms", "v_min", "v_max"})
 
 
 @struct.dataclass
@@ -149,10 +152,73 @@ def gaussian_policy(config: AgentConfig, action_size: int) -> GaussianPolicy:
                           compute_dtype(config.compute_dtype))
 
 
-def critic_network(config: AgentConfig, twin: bool = True) -> Critic | TwinCritic:
-    """The critics of ``config``: twins (Q1, Q2) or, unless ``twin``, one Q."""
+def critic_network(config: AgentConfig, twin: bool = True, atoms: int = 0) -> Critic | TwinCritic:
+    """The critics of ``config``: twins (Q1, Q2) or, unless ``twin``, one Q; each a scalar, or with
+    ``atoms`` = K > 0 the logits of a distribution on K atoms (``critic_atoms``)."""
     return (TwinCritic if twin else Critic)(config.hidden_sizes, config.critic_layer_norm,
-                                            compute_dtype(config.compute_dtype))
+                                            compute_dtype(config.compute_dtype), atoms)
+
+
+# --------------------------------------------------------------------------- the critics' head (agent.critic)
+# A critic's outputs are its Q (``critic=mse``) or the logits of its distribution on ``critic_support``
+# (``critic=c51``; docs/algorithm.md#the-distributional-critic). The functions below take a tuple of the
+# outputs of one or two critics, so the twin-critic family and DDPG share them; APAA's pairwise critic
+# composes the same pieces with Γ (``losses.apaa_categorical_target``, ``losses.apaa_categorical_critic_loss``).
+
+
+def distributional(config: AgentConfig) -> bool:
+    """Whether the critics are categorical (``critic=c51``)."""
+    return config.critic == "c51"
+
+
+def critic_atoms(config: AgentConfig) -> int:
+    """The ``atoms`` of ``critic_network`` for ``config``'s critics: ``num_atoms`` with c51, 0 (a scalar Q) with mse."""
+    return config.num_atoms if distributional(config) else 0
+
+
+def critic_support(config: AgentConfig) -> jax.Array:
+    """The c51 support z: ``num_atoms`` atoms evenly spaced from ``v_min`` to ``v_max`` [K]."""
+    return jnp.linspace(config.v_min, config.v_max, config.num_atoms, dtype=jnp.float32)
+
+
+def critic_values(config: AgentConfig, outputs: tuple[jax.Array, ...]) -> tuple[jax.Array, ...]:
+    """Each critic's Q(s, a) [...]: its output itself (mse), or its distribution's mean (c51)."""
+    if not distributional(config):
+        return tuple(outputs)
+    support = critic_support(config)
+    return tuple(losses.categorical_mean(jax.nn.softmax(logits), support) for logits in outputs)
+
+
+def critic_target(config: AgentConfig, reward: jax.Array, discount: jax.Array, next_outputs: tuple[jax.Array, ...],
+                  bonus_next: jax.Array) -> jax.Array:
+    """The c51 target [B, K] from the target critics' logits at (s', a'): one critic's projected target
+    (``losses.categorical_target``) or, for twins, the one of smaller mean (``losses.categorical_twin_target``);
+    ``bonus_next`` [B] the entropy term added to every atom (zeros without one)."""
+    support = critic_support(config)
+    probs = tuple(jax.nn.softmax(logits) for logits in next_outputs)
+    if len(probs) == 2:
+        return losses.categorical_twin_target(reward, discount, *probs, support, bonus_next)
+    return losses.categorical_target(reward, discount, *probs, support, bonus_next)
+
+
+def critic_regression(config: AgentConfig, outputs: tuple[jax.Array, ...], target: jax.Array) -> jax.Array:
+    """The critic loss of one or two critics on a shared target: squared error (mse: ``losses.td_critic_loss``,
+    ``losses.twin_critic_loss``) or each critic's cross entropy against the projected target, summed (c51:
+    ``losses.categorical_cross_entropy``)."""
+    if not distributional(config):
+        return (losses.twin_critic_loss(*outputs, target) if len(outputs) == 2
+                else losses.td_critic_loss(*outputs, target))
+    ces = [losses.categorical_cross_entropy(jax.nn.log_softmax(logits), target) for logits in outputs]
+    return ces[0] + ces[1] if len(ces) == 2 else ces[0]
+
+
+def critic_metrics(config: AgentConfig, outputs: tuple[jax.Array, ...]) -> dict[str, jax.Array]:
+    """What the critics' head adds to an update's metrics: nothing (mse), or ``critic_entropy``, the mean
+    entropy −Σ_j p_j·log p_j of the critics' distributions on the batch, in nats (c51; log K at most)."""
+    if not distributional(config):
+        return {}
+    log_probs = jnp.stack([jax.nn.log_softmax(logits) for logits in outputs])
+    return dict(critic_entropy=-jnp.mean(jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1)))
 
 
 def sample_gaussian(mean: jax.Array, scale: jax.Array, key: jax.Array, squash: bool):

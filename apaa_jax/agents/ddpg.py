@@ -23,6 +23,10 @@ registered as ``td3`` (``apaa_jax.agents``):
 Collection acts with clip(μ(s) + N(0, ``exploration_noise_std``²), −1, 1) (docs/algorithm.md#the-policy-head);
 evaluation with μ(s). ``q`` and ``q_value`` are Q for one critic, min(Q1, Q2) for twins (the
 value the algorithm bootstraps from).
+
+With ``agent.critic=c51`` each critic is a categorical distribution and Q its mean; the target is the
+projected distribution r + γ(1 − terminal)·z of the target critic (for twins, the one of smaller mean),
+the loss the cross entropy against it (docs/algorithm.md#the-distributional-critic).
 """
 
 from __future__ import annotations
@@ -35,8 +39,9 @@ import jax.numpy as jnp
 
 from apaa_jax import losses
 from apaa_jax.agent_config import AgentConfig
-from apaa_jax.agents.common import (LEARNER_KEYS, AgentState, advance, apply_adam, critic_network, explore,
-                                    init_state, target_actor, tree_select)
+from apaa_jax.agents.common import (CRITIC_KEYS, LEARNER_KEYS, AgentState, advance, apply_adam, critic_atoms,
+                                    critic_metrics, critic_network, critic_regression, critic_target, critic_values,
+                                    distributional, explore, init_state, target_actor, tree_select)
 from apaa_jax.networks import DeterministicPolicy, compute_dtype
 from apaa_jax.types import Transition
 
@@ -74,7 +79,7 @@ DDPG = DeterministicVariant()
 TD3 = DeterministicVariant(twin=True, smooth_target=True, delay=True)
 
 # The agent keys each reads (apaa_jax.agents.base.Algorithm.keys).
-KEYS = LEARNER_KEYS
+KEYS = LEARNER_KEYS | CRITIC_KEYS
 TD3_KEYS = KEYS | {"target_noise", "target_noise_clip", "policy_delay"}
 
 
@@ -83,11 +88,11 @@ def _policy(config: AgentConfig, action_size: int) -> DeterministicPolicy:
 
 
 def _nets(variant: DeterministicVariant, config: AgentConfig, action_size: int) -> tuple[nn.Module, nn.Module]:
-    return _policy(config, action_size), critic_network(config, variant.twin)
+    return _policy(config, action_size), critic_network(config, variant.twin, critic_atoms(config))
 
 
-def _critic_qs(variant: DeterministicVariant, critic: nn.Module, params, obs, action) -> tuple[jax.Array, ...]:
-    """Every critic's Q(s, a) as a tuple: (Q,) or (Q1, Q2)."""
+def _critic_outputs(variant: DeterministicVariant, critic: nn.Module, params, obs, action) -> tuple[jax.Array, ...]:
+    """Every critic's output at (s, a) as a tuple, (Q,) or (Q1, Q2); logits with ``critic=c51``."""
     q = critic.apply(params, obs, action)
     return tuple(q) if variant.twin else (q,)
 
@@ -115,7 +120,7 @@ def act(state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool =
 def family_q_value(variant: DeterministicVariant, state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
     """The value estimate Q(s, a) (min(Q1, Q2) for twins) of the online critic(s)."""
     _, critic = _nets(variant, state.config, state.action_size)
-    return _value(_critic_qs(variant, critic, state.critic_params, obs, action))
+    return _value(critic_values(state.config, _critic_outputs(variant, critic, state.critic_params, obs, action)))
 
 
 def family_update(variant: DeterministicVariant, state: AgentState, batch: Transition,
@@ -129,22 +134,25 @@ def family_update(variant: DeterministicVariant, state: AgentState, batch: Trans
     if variant.smooth_target:
         noise = cfg.target_noise * jax.random.normal(key, action_n.shape, action_n.dtype)
         action_n = losses.td3_target_action(action_n, noise, jnp.float32(cfg.target_noise_clip))
-    q_n = _critic_qs(variant, critic, state.target_critic_params, batch.next_obs, action_n)
+    outputs_n = _critic_outputs(variant, critic, state.target_critic_params, batch.next_obs, action_n)
     discount = batch.bootstrap_discount(cfg.discount)
-    target = losses.td3_target(batch.reward, discount, *q_n) if variant.twin else losses.ddpg_target(
-        batch.reward, discount, *q_n)
+    if distributional(cfg):  # the projected distribution (of smaller mean, for twins)
+        target = critic_target(cfg, batch.reward, discount, outputs_n, jnp.zeros_like(batch.reward))
+    else:
+        target = losses.td3_target(batch.reward, discount, *outputs_n) if variant.twin else losses.ddpg_target(
+            batch.reward, discount, *outputs_n)
 
     def critic_loss_fn(critic_params):
-        qs = _critic_qs(variant, critic, critic_params, batch.obs, batch.action)
-        loss = losses.twin_critic_loss(*qs, target) if variant.twin else losses.td_critic_loss(*qs, target)
-        return loss, _value(qs)
+        outputs = _critic_outputs(variant, critic, critic_params, batch.obs, batch.action)
+        return critic_regression(cfg, outputs, target), (_value(critic_values(cfg, outputs)),
+                                                         critic_metrics(cfg, outputs))
 
-    critic_params, critic_opt_state, critic_loss, q = apply_adam(
+    critic_params, critic_opt_state, critic_loss, (q, head_metrics) = apply_adam(
         cfg.critic_lr, critic_loss_fn, state.critic_params, state.critic_opt_state)
 
     def actor_loss_fn(actor_params):
-        qs = _critic_qs(variant, critic, critic_params, batch.obs, actor.apply(actor_params, batch.obs))
-        return losses.deterministic_actor_loss(qs[0]), ()  # Q, or Q1 for twins (TD3)
+        outputs = _critic_outputs(variant, critic, critic_params, batch.obs, actor.apply(actor_params, batch.obs))
+        return losses.deterministic_actor_loss(critic_values(cfg, outputs)[0]), ()  # Q, or Q1 for twins (TD3)
 
     actor_params, actor_opt_state, actor_loss, _ = apply_adam(
         cfg.actor_lr, actor_loss_fn, state.actor_params, state.actor_opt_state)
@@ -155,7 +163,7 @@ def family_update(variant: DeterministicVariant, state: AgentState, batch: Trans
         new_state = new_state.replace(**{
             name: tree_select(on, getattr(new_state, name), getattr(state, name))
             for name in ("actor_params", "actor_opt_state", "target_actor_params", "target_critic_params")})
-    return new_state, dict(critic_loss=critic_loss, actor_loss=actor_loss, q=jnp.mean(q))
+    return new_state, dict(critic_loss=critic_loss, actor_loss=actor_loss, q=jnp.mean(q), **head_metrics)
 
 
 def init(key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> AgentState:

@@ -32,6 +32,10 @@ registered as ``sac_t`` and ``brac`` (``apaa_jax.agents``):
 
 Collection samples a ~ π_θ(·|s) and adds exploration noise (``explore``), as APAA does;
 evaluation acts with the mean. ``q`` and ``q_value`` are min(Q1, Q2).
+
+With ``agent.critic=c51`` each critic is a categorical distribution and Q its mean; the target is the
+projected distribution r + γ(1 − terminal)·(z − α·log π_θ'(a'|s')) of the target critic of smaller mean,
+the loss each critic's cross entropy against it (docs/algorithm.md#the-distributional-critic).
 """
 
 from __future__ import annotations
@@ -46,9 +50,10 @@ import optax
 
 from apaa_jax import losses
 from apaa_jax.agent_config import AgentConfig
-from apaa_jax.agents.common import (GAUSSIAN_KEYS, LEARNER_KEYS, AgentState, adam, advance, apply_adam,
-                                    critic_network, gaussian_act, gaussian_policy, init_state, sample_gaussian,
-                                    target_actor)
+from apaa_jax.agents.common import (CRITIC_KEYS, GAUSSIAN_KEYS, LEARNER_KEYS, AgentState, adam, advance, apply_adam,
+                                    critic_atoms, critic_metrics, critic_network, critic_regression, critic_target,
+                                    critic_values, distributional, gaussian_act, gaussian_policy, init_state,
+                                    sample_gaussian, target_actor)
 from apaa_jax.types import Transition
 
 __all__ = ["init", "act", "update", "q_value", "entropy_bonus", "SacVariant", "SAC", "SAC_T", "BRAC", "KEYS",
@@ -118,7 +123,7 @@ SAC = SacVariant()
 
 
 def _nets(config: AgentConfig, action_size: int):
-    return gaussian_policy(config, action_size), critic_network(config)
+    return gaussian_policy(config, action_size), critic_network(config, atoms=critic_atoms(config))
 
 
 def family_init(variant: SacVariant, key: jax.Array, obs_size: int, action_size: int,
@@ -139,7 +144,7 @@ def act(state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool =
 def q_value(state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
     """min(Q1, Q2)(s, a) of the online critics, the value the SAC family bootstraps from."""
     _, critic = _nets(state.config, state.action_size)
-    return jnp.minimum(*critic.apply(state.critic_params, obs, action))
+    return jnp.minimum(*critic_values(state.config, critic.apply(state.critic_params, obs, action)))
 
 
 def family_entropy_bonus(variant: SacVariant, state: AgentState, obs: jax.Array, key: jax.Array) -> jax.Array:
@@ -162,15 +167,19 @@ def family_update(variant: SacVariant, state: AgentState, batch: Transition,
     # Soft clipped double-Q target from the target actor θ' and the target critics ω'.
     mean_n, scale_n = actor.apply(target_actor(state), batch.next_obs)
     action_n, logp_n = sample_gaussian(mean_n, scale_n, key_next, cfg.squash)
-    q1_n, q2_n = critic.apply(state.target_critic_params, batch.next_obs, action_n)
+    outputs_n = critic.apply(state.target_critic_params, batch.next_obs, action_n)
     discount = batch.bootstrap_discount(cfg.discount)
-    target = losses.sac_target(batch.reward, discount, q1_n, q2_n, logp_n, alpha)
+    if distributional(cfg):  # the projected distribution of the target critic of smaller mean
+        target = critic_target(cfg, batch.reward, discount, outputs_n, -alpha * logp_n)
+    else:
+        target = losses.sac_target(batch.reward, discount, *outputs_n, logp_n, alpha)
 
     def critic_loss_fn(critic_params):
-        q1, q2 = critic.apply(critic_params, batch.obs, batch.action)
-        return losses.twin_critic_loss(q1, q2, target), (jnp.minimum(q1, q2), q2 - q1)
+        outputs = critic.apply(critic_params, batch.obs, batch.action)
+        q1, q2 = critic_values(cfg, outputs)
+        return critic_regression(cfg, outputs, target), (jnp.minimum(q1, q2), q2 - q1, critic_metrics(cfg, outputs))
 
-    critic_params, critic_opt_state, critic_loss, (q, critic_gap) = apply_adam(
+    critic_params, critic_opt_state, critic_loss, (q, critic_gap, head_metrics) = apply_adam(
         cfg.critic_lr, critic_loss_fn, state.critic_params, state.critic_opt_state)
 
     # π_θ_old(·|s), the actor before this update (BRAC's KL); dead code, removed by XLA, for the others.
@@ -179,7 +188,8 @@ def family_update(variant: SacVariant, state: AgentState, batch: Transition,
     def actor_loss_fn(actor_params):
         mean, scale = actor.apply(actor_params, batch.obs)
         action, logp = sample_gaussian(mean, scale, key_actor, cfg.squash)
-        q_pi = jnp.minimum(*critic.apply(critic_params, batch.obs, action))  # the critics just updated
+        # the critics just updated
+        q_pi = jnp.minimum(*critic_values(cfg, critic.apply(critic_params, batch.obs, action)))
         loss, loss_metrics = variant.actor_loss(cfg, q_pi, logp, alpha, (mean, scale), old_policy)
         return loss, (logp, scale, loss_metrics)
 
@@ -198,6 +208,7 @@ def family_update(variant: SacVariant, state: AgentState, batch: Transition,
         logp=jnp.mean(logp),
         policy_scale=jnp.mean(scale),
         alpha=alpha,
+        **head_metrics,
         **loss_metrics,
         **extra_metrics,
     )
@@ -260,6 +271,6 @@ def _regularised_actor_loss(config: AgentConfig, q, logp, alpha, policy, old_pol
 BRAC = SacVariant(actor_loss=_regularised_actor_loss)
 
 # The agent keys each reads (apaa_jax.agents.base.Algorithm.keys).
-KEYS = LEARNER_KEYS | GAUSSIAN_KEYS | {"alpha"}
+KEYS = LEARNER_KEYS | GAUSSIAN_KEYS | CRITIC_KEYS | {"alpha"}
 SAC_T_KEYS = KEYS | {"target_entropy", "alpha_lr"}
 BRAC_KEYS = KEYS | {"kl_weight"}
