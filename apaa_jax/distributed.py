@@ -14,10 +14,11 @@ import os
 from typing import Mapping
 
 import jax
+import numpy as np
 
 from apaa_jax.errors import ConfigError
 
-__all__ = ["initialize_from_env", "is_primary", "barrier"]
+__all__ = ["initialize_from_env", "is_primary", "barrier", "agreed"]
 
 
 def _int_var(env: Mapping[str, str], name: str) -> int:
@@ -58,3 +59,12 @@ def barrier(name: str) -> None:
         from jax.experimental import multihost_utils
 
         multihost_utils.sync_global_devices(name)
+
+
+def agreed(flag: bool) -> bool:
+    """Process 0's ``flag`` on every process (a decision all of them must take together)."""
+    if jax.process_count() == 1:
+        return flag
+    from jax.experimental import multihost_utils
+
+    return bool(multihost_utils.broadcast_one_to_all(np.bool_(flag)))

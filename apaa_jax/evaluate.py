@@ -25,7 +25,7 @@ from apaa_jax.config import config_from_dict, parse_overrides
 from apaa_jax.errors import ConfigError
 from apaa_jax.resume import restore_newest
 from apaa_jax.rundir import read_config
-from apaa_jax.trainer import Trainer
+from apaa_jax.trainer import Trainer, build_trainer
 
 __all__ = ["load_run", "load_policy", "run_dir_errors", "main"]
 
@@ -51,7 +51,7 @@ def load_run(run_dir: Path | str, **changes: Any) -> tuple[Trainer, AgentState, 
     with run_dir_errors():
         saved = read_config(run_dir)
     cfg = config_from_dict({**saved, "resume": "", **one_device}, changes)
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     with run_dir_errors():
         state, meta = restore_newest(run_dir, trainer, buffer=False)
     return trainer, state.agent, meta

@@ -1,4 +1,6 @@
-"""Run-directory output: ``metrics.jsonl``, TensorBoard events and a console progress line.
+"""A run's output: its metrics rows (``metrics_row``) into ``metrics.jsonl`` and TensorBoard events,
+and the console's lines: the compile line, the CPU-budget note, the progress line and the
+end-of-run summary (``run_summary``).
 
 The files' names, and the appends and truncations themselves, are ``apaa_jax.rundir``'s."""
 
@@ -10,9 +12,51 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from apaa_jax import rundir
+import jax
+import numpy as np
 
-__all__ = ["MetricsLogger", "ProcessLog", "ProgressLine"]
+from apaa_jax import rundir
+from apaa_jax.config import TrainConfig
+from apaa_jax.envs import MJX_ENV_NAMES
+
+__all__ = ["MetricsLogger", "ProcessLog", "ProgressLine", "metrics_row", "run_summary", "cpu_budget_note",
+           "CPU_BUDGET_STEPS", "COMPILING", "hms"]
+
+# The entries of the trainer's epoch summary that are counts and checks. Every other entry is a per-seed
+# training scalar (each metric the algorithm's ``update`` returns, and ``train_return``): a metrics row
+# holds its mean over seeds, and its ``per_seed`` holds it seed by seed.
+_NOT_SCALARS = ("learning_iterations", "train_episodes", "params_finite")
+
+
+def metrics_row(cfg: TrainConfig, epoch: int, env_steps: int, wall: float, train_s: float,
+                summary: Mapping[str, np.ndarray], evaluation: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """The metrics row of epoch index ``epoch`` from its epoch summary and its evaluation (on the host):
+    the eval returns and value bias (mean over seeds and per seed), the speeds over ``train_s``, and
+    every training scalar as a mean over seeds and under ``per_seed``."""
+    row: dict[str, Any] = dict(
+        epoch=epoch,
+        env_steps=env_steps,
+        wall_s=round(wall, 3),
+        eval_return_mean=float(np.mean(evaluation["eval_return"])),
+        eval_return=evaluation["eval_return"].tolist(),
+        value_bias_mean=float(np.nanmean(evaluation["value_bias"])) if np.any(np.isfinite(evaluation["value_bias"]))
+        else None,
+        value_bias=evaluation["value_bias"].tolist(),
+        value_bias_std=evaluation["value_bias_std"].tolist(),
+        value_bias_soft=evaluation["value_bias_soft"].tolist(),
+        env_steps_per_s=cfg.steps_per_epoch / train_s,
+        total_env_steps_per_s=cfg.steps_per_epoch * cfg.num_seeds / train_s,
+        learning_iterations=int(summary["learning_iterations"]),
+    )
+    scalars = sorted(key for key in summary if key not in _NOT_SCALARS)
+    if clash := sorted(set(scalars) & {*row, "per_seed"}):  # a metric must not overwrite the row's own fields
+        raise ValueError(f"the algorithm's update returns metric(s) named as a metrics row's fields: {clash}")
+    for key in scalars:
+        row[key] = float(np.mean(summary[key]))
+    # The same scalars seed by seed: a mean over seeds hides switches (Γ, Λ) saturated at different bounds.
+    row["per_seed"] = {key: np.asarray(summary[key], dtype=float).reshape(-1).tolist() for key in scalars}
+    row["train_episodes"] = int(np.sum(summary["train_episodes"]))
+    return row
 
 
 def _json_safe(value: Any) -> Any:
@@ -145,3 +189,92 @@ def hms(seconds: float) -> str:
     """``H:MM:SS`` of a duration, rounded to the second (hours past 24 kept: ``27:03:00``)."""
     seconds = max(0, round(seconds))
     return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
+
+
+# Printed when the compiles start: nothing else is printed while XLA compiles (minutes on a cold CPU cache).
+COMPILING = "compiling the training programs (minutes on a CPU the first time; cached on disk after) ..."
+
+
+# Env steps in all (per seed x seeds, those still to run) above which a run on a CPU gets a note that its
+# budget is GPU-sized: the 20,000-step pendulum demo (one seed) takes minutes on two CPU cores, while
+# e.g. humanoid's 3,145,728 steps per seed take hours there.
+CPU_BUDGET_STEPS = 500_000
+
+
+def cpu_budget_note(cfg: TrainConfig, *, first_epoch: int = 0, backend: str | None = None) -> str | None:
+    """One line saying that ``cfg``'s budget is sized for a GPU when it runs on a CPU (``backend``,
+    ``jax.default_backend()`` unless given) and the env steps it has left, over all seeds,
+    exceed ``CPU_BUDGET_STEPS``; else None. ``first_epoch``: where a resumed run goes on."""
+    backend = jax.default_backend() if backend is None else backend
+    left = max(0, cfg.num_epochs - first_epoch) * cfg.steps_per_epoch
+    if backend != "cpu" or left * cfg.num_seeds <= CPU_BUDGET_STEPS:
+        return None
+    seeds = f" x {cfg.num_seeds} seeds" if cfg.num_seeds > 1 else ""
+    still = f", {left:,} of them still to run" if first_epoch else ""
+    return (f"note: this budget ({cfg.total_steps:,} env steps per seed{seeds}{still}) is sized for a GPU; on this "
+            f"CPU it takes hours (the progress line's ETA follows the first evaluations). For a small job: python -m apaa_jax.train "
+            f"(pendulum, a few minutes) or set total_steps=...")
+
+
+def _finite(value: Any) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and math.isfinite(value) else None
+
+
+def _return_text(value: float | None) -> str:
+    return "nan" if value is None else f"{value:,.1f}"
+
+
+def run_summary(result: Any, cfg: TrainConfig | None = None) -> str:
+    """The few lines that end a run (the CLI prints them): how far it got and in how long, its best and
+    final evaluation return (means over seeds), its training speed, its run directory and how to
+    watch its policy; a run stopped by the time limit says how to go on, one whose policy scale
+    diverged says so. ``result``: a ``loop.TrainResult``; ``cfg``: its config (``result.trainer.cfg``
+    unless given).
+
+    The speed is env steps over the epochs' training time (``env_steps_per_s`` of each row: compile,
+    evaluation and checkpoints left out), over every epoch in ``result.rows`` (a resumed run's
+    earlier launches included); the wall time is the last row's ``wall_s``, which a resumed run
+    carries on from its checkpoint.
+    """
+    cfg = result.trainer.cfg if cfg is None else cfg
+    rows, run_dir = result.rows, result.run_dir
+    if not rows:
+        lines = ["done: no epoch ran"]
+    else:
+        last = rows[-1]
+        steps, planned = int(last["env_steps"]), cfg.num_epochs * cfg.steps_per_epoch
+        seeds = f" ({cfg.num_seeds} seeds)" if cfg.num_seeds > 1 else ""
+        wall = _finite(last.get("wall_s"))
+        took = f" in {hms(wall)}" if wall is not None else ""
+        head = (f"done: {steps:,} env steps per seed{seeds}{took}" if result.finished else
+                f"stopped by the time limit at {steps:,} of {planned:,} env steps per seed{seeds}{took}")
+        lines = [head + (" (counting the launches it resumed)" if cfg.resume else "")]
+        returns = [(_finite(row.get("eval_return_mean")), int(row["env_steps"])) for row in rows]
+        scored = [(value, at) for value, at in returns if value is not None]
+        final = returns[-1][0]
+        over = f" (mean over {cfg.num_seeds} seeds)" if cfg.num_seeds > 1 else ""
+        if scored:
+            best, best_at = max(scored, key=lambda pair: pair[0])  # the first of equal bests
+            lines.append(f"  eval return: best {_return_text(best)} at {best_at:,} env steps, "
+                         f"final {_return_text(final)}{over}")
+        else:
+            lines.append("  eval return: no finite evaluation")
+        rates = [rate for rate in (_finite(row.get("env_steps_per_s")) for row in rows) if rate]
+        if rates:
+            rate = len(rates) / sum(1 / r for r in rates)  # every epoch has steps_per_epoch steps: total / total time
+            in_all = f", {rate * cfg.num_seeds:,.0f} over all {cfg.num_seeds} seeds" if cfg.num_seeds > 1 else ""
+            lines.append(f"  speed: {rate:,.0f} env steps/s per seed{in_all} (training time: compile and "
+                         f"evaluation left out)")
+    if result.diverged:
+        lines.append("  warning: the policy scale σ diverged during this run (see the warning above); its returns "
+                     "are not those of a working policy")
+    if run_dir is not None:
+        lines.append(f"  run directory: {run_dir}")
+        if not result.finished:
+            lines.append(f"  go on from its checkpoint: python -m apaa_jax.train resume={run_dir}")
+        if cfg.env in MJX_ENV_NAMES:
+            lines.append(f"  watch the policy: python -m apaa_jax.render run_dir={run_dir} out=policy.html")
+        else:
+            lines.append(f"  ({cfg.env} has no renderer; an MJX task such as env=hopper can be watched with "
+                         f"python -m apaa_jax.render)")
+    return "\n".join(lines)

@@ -25,6 +25,7 @@ that knows neither configs nor trainers.
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -32,11 +33,12 @@ from typing import Any, Mapping, Sequence
 from apaa_jax import checkpoint, rundir
 from apaa_jax.checkpoint import Checkpoints
 from apaa_jax.config import TrainConfig, _check_path, config_from_dict, config_to_dict
+from apaa_jax.distributed import barrier, is_primary
 from apaa_jax.errors import ConfigError, CorruptCheckpoint
 from apaa_jax.trainer import Trainer, TrainerState
 
 __all__ = ["COSMETIC_FIELDS", "Resumed", "resume", "resume_config", "config_differences", "check_same_config",
-           "layout_mismatch", "save", "restore", "restore_newest", "continue_in", "runs_in_dirs"]
+           "layout_mismatch", "checkpoint_due", "save", "restore", "restore_newest", "continue_in", "runs_in_dirs"]
 
 # Fields a resumed run may change: they do not change what an epoch computes.
 COSMETIC_FIELDS = frozenset({"run_dir", "overwrite", "tensorboard", "resume", "checkpoint_every",
@@ -109,6 +111,13 @@ def layout_mismatch(path: Path, meta: Mapping[str, Any], trainer: Trainer) -> st
     return (f"resume: checkpoint {path} holds {asked} as asked, but in the state layout of another apaa_jax "
             f"version ({name} hash {meta[name][:12]}, this version's {mine[:12]}); "
             f"load it with the version that wrote it, or train anew")
+
+
+def checkpoint_due(cfg: TrainConfig, epoch: int, stopping: bool) -> bool:
+    """Is a checkpoint saved after epoch index ``epoch``? Every ``checkpoint_every`` env steps rounded up
+    to whole epochs (0: none but the last), at the last epoch, and when the run is ``stopping``."""
+    period = math.ceil(cfg.checkpoint_every / cfg.steps_per_epoch) if cfg.checkpoint_every else cfg.num_epochs
+    return (epoch + 1) % period == 0 or epoch + 1 == cfg.num_epochs or stopping
 
 
 def save(saver: Checkpoints, trainer: Trainer, state: TrainerState, *, epoch: int, rows: int) -> int:
@@ -209,10 +218,17 @@ def resume(cfg: TrainConfig, trainer: Trainer) -> Resumed:
 def continue_in(resumed: Resumed, cfg: TrainConfig) -> None:
     """Make ``resumed``'s directory the run ``cfg`` continues: ``metrics.jsonl`` cut back to the rows
     its checkpoint had seen, ``config.yaml`` rewritten (a cosmetic field may have changed) and the
-    damaged checkpoints newer than it set aside. Process 0 only, after ``resume``."""
-    rundir.truncate_metrics(resumed.run_dir, len(resumed.rows))
-    rundir.write_config(resumed.run_dir, cfg)
-    rundir.set_aside_after(resumed.run_dir, resumed.step)
+    damaged checkpoints newer than it set aside. On every process after ``resume``: process 0 says
+    where the run goes on from and writes while the others wait."""
+    if is_primary():
+        print(f"resuming from the checkpoint at {resumed.step:,} env steps per seed: "
+              f"{rundir.checkpoints_dir(resumed.run_dir) / str(resumed.step)}", file=sys.stderr, flush=True)
+    barrier("apaa_jax:resume_checked")
+    if is_primary():
+        rundir.truncate_metrics(resumed.run_dir, len(resumed.rows))
+        rundir.write_config(resumed.run_dir, cfg)
+        rundir.set_aside_after(resumed.run_dir, resumed.step)
+    barrier("apaa_jax:resume_ready")
 
 
 def runs_in_dirs(cfgs: Sequence[TrainConfig], run_dirs: Sequence[Path | str], *, resume: bool

@@ -15,6 +15,7 @@ A run takes a directory in one order: the lock, then (``overwrite``) the old run
 ``config.yaml`` first, then the new ``config.yaml`` written last and atomically. A directory is
 thus a run, the old one or the new one, or holds no ``config.yaml`` and is no run; bad input is
 refused before any of it (``check_run_dir`` only reads). The user's own files in it are kept.
+``prepare`` is that order for a new run on every process of it.
 """
 
 from __future__ import annotations
@@ -31,11 +32,12 @@ from typing import Any
 import yaml
 
 from apaa_jax.config import TrainConfig, config_to_dict
+from apaa_jax.distributed import barrier, is_primary
 from apaa_jax.errors import ConfigError
 
 __all__ = ["CONFIG_NAME", "METRICS_NAME", "LOCK_NAME", "CHECKPOINT_DIR", "SET_ASIDE_DIR", "TENSORBOARD_DIR",
            "PROCESS_LOG_DIR", "RUN_OUTPUTS", "checkpoints_dir", "metrics_path", "tensorboard_dir", "process_log_path",
-           "default_run_dir", "check_run_dir", "create", "clear", "read_config", "write_config", "read_metrics",
+           "default_run_dir", "check_run_dir", "create", "prepare", "clear", "read_config", "write_config", "read_metrics",
            "read_rows", "append_row", "append_json", "truncate_lines", "truncate_metrics", "set_aside_after"]
 
 CONFIG_NAME = "config.yaml"
@@ -109,6 +111,20 @@ def create(run_dir: Path | str, cfg: TrainConfig, *, used: bool) -> Path:
         clear(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     write_config(run_dir, cfg)
+    return run_dir
+
+
+def prepare(cfg: TrainConfig) -> Path:
+    """Create the run directory and write the resolved config; refuse a used one unless ``overwrite``.
+
+    With several processes every one checks (so that all refuse together), then process 0
+    writes while the others wait.
+    """
+    run_dir, used = check_run_dir(cfg)
+    barrier("apaa_jax:run_dir_checked")
+    if is_primary():
+        create(run_dir, cfg, used=used)
+    barrier("apaa_jax:run_dir_ready")
     return run_dir
 
 

@@ -1,4 +1,5 @@
-"""Stopping a run cleanly on SIGTERM (a preemption, a batch system's time limit) or SIGINT (Ctrl-C).
+"""Stopping a run cleanly at an epoch boundary: on SIGTERM (a preemption, a batch system's time
+limit) or SIGINT (Ctrl-C), or before its own time limit (``stop_after_epoch``).
 
 ``graceful_stop()`` (a context manager the command lines enter) catches both: the first asks the
 run to stop at the next epoch boundary, where it saves a checkpoint and exits ``EXIT_INTERRUPTED``
@@ -20,7 +21,9 @@ import sys
 import threading
 from typing import Callable, Iterator
 
-__all__ = ["EXIT_INTERRUPTED", "graceful_stop", "stop_requested", "request_stop", "signal_name"]
+from apaa_jax.distributed import agreed
+
+__all__ = ["EXIT_INTERRUPTED", "graceful_stop", "stop_requested", "request_stop", "signal_name", "stop_after_epoch"]
 
 EXIT_INTERRUPTED = 75
 SIGNALS = (signal.SIGTERM, signal.SIGINT)
@@ -32,6 +35,17 @@ _received: list[int] = []
 def stop_requested() -> bool:
     """Has a first signal asked the run to stop at the next epoch boundary?"""
     return _requested.is_set()
+
+
+def stop_after_epoch(epoch: int, num_epochs: int, *, elapsed_s: float, epoch_s: float,
+                     time_limit_s: float | None) -> bool:
+    """Should the run stop after epoch index ``epoch`` (not its last), saving a checkpoint? Yes if the
+    next epoch, as long as this one (``epoch_s``), would end past ``time_limit_s`` of the run's wall
+    time (``elapsed_s`` so far), or a signal asked (``stop_requested``). All processes decide
+    together, as process 0 does."""
+    if epoch + 1 >= num_epochs:
+        return False
+    return agreed(time_limit_s is not None and elapsed_s + epoch_s > time_limit_s) or agreed(stop_requested())
 
 
 def request_stop() -> None:

@@ -73,7 +73,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from apaa_jax.compile_cache import enable_persistent_cache  # imported after validation: jax is slow
     from apaa_jax.distributed import initialize_from_env
-    from apaa_jax.loop import run_summary, train
+    from apaa_jax.logger import run_summary
+    from apaa_jax.loop import train
     from apaa_jax.signals import EXIT_INTERRUPTED, graceful_stop, signal_name, stop_requested
 
     try:

@@ -1,20 +1,24 @@
-"""The collect-and-learn loop, on the device.
+"""The collect-and-learn loop, on the device, as program builders.
 
-One jitted ``run_epoch`` is a ``lax.scan`` over ``iterations_per_epoch`` vectorised env
-steps. Each iteration, for every seed at once (the seed axis is vmapped): act in all of the
-seed's envs (uniform random during warm-up), step them, store the transitions in the
-seed's ring buffer, then — once warm-up is over — run ``updates_per_step`` gradient
-iterations, each on a fresh uniform batch. ``evaluate`` is a second jitted function that
-rolls out the policy mean. The Python loop in ``apaa_jax.loop`` only evaluates, logs and
-checkpoints between epochs; both functions compile once per run (the carried state is
-type-stable and donated, so the buffers are updated in place).
+Each builder takes the config, the env and the registered agent and returns a pure function
+that ``jax.jit`` traces: ``init_fn`` (agents, empty buffers, fresh episodes), ``act_fn`` and
+``store`` (the collection: act, then add the env step's transitions), ``learn_fn`` and
+``advance_fn`` (the updates once warm-up is over), ``iteration_fn`` (one vectorised env step
+with its updates), ``epoch_fn`` (a ``lax.scan`` of ``iterations_per_epoch`` iterations, then
+``summarise``) and ``evaluate_fn`` (rollouts of the policy mean). The seed axis is vmapped
+inside each. ``build_trainer`` jits them for one run into a frozen ``Trainer``;
+``apaa_jax.cohort`` and ``experiments/bench_train.py`` compose other epochs from the same
+builders. The Python loop in ``apaa_jax.loop`` only evaluates, logs and checkpoints between
+epochs; both programs compile once per run (the carried state is type-stable and donated,
+so the buffers are updated in place).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -23,13 +27,16 @@ from flax import struct
 
 from apaa_jax import replay, sharding
 from apaa_jax.compile_ahead import CompileAhead
-from apaa_jax.agents import AgentState, get_agent
+from apaa_jax.agents import Agent, AgentState, get_agent
 from apaa_jax.agents.common import observe, record_observations
 from apaa_jax.config import TrainConfig
 from apaa_jax.envs import EnvState, VectorEnv, make_env, strongly_typed
 from apaa_jax.errors import ConfigError
 
-__all__ = ["TrainerState", "Trainer", "check_run_memory", "run_memory", "seed_keys", "returns_to_go", "value_bias"]
+__all__ = ["TrainerState", "Trainer", "build_trainer", "init_fn", "sample_fn", "draw_batch_fn", "learn_fn",
+           "act_fn", "store", "advance_fn", "iteration_fn", "summarise", "epoch_fn", "jit_epoch", "evaluate_fn",
+           "eval_keys_fn", "policy_mean", "check_run_memory", "run_memory", "seed_keys", "returns_to_go",
+           "value_bias"]
 
 
 @struct.dataclass
@@ -181,33 +188,288 @@ def value_bias(q: jax.Array, reward: jax.Array, terminal: jax.Array, alive: jax.
                 value_bias_soft=jnp.where(count > 0, soft_bias, nan))
 
 
-class Trainer:
-    """The jitted pieces of one run: ``init``, ``run_epoch`` and ``evaluate``.
 
-    The seed axis of every carried array is sharded over ``mesh`` (``apaa_jax.sharding``):
-    the functions are single SPMD programs whatever the device count, taking and returning
-    seed-sharded states and returning their summaries replicated. ``abstract_state`` is the
-    state's shapes, dtypes and shardings without allocating it (what checkpoints restore into).
-    ``trace_counts`` says how many programs jax holds for each (a test checks it stays 1).
+# --------------------------------------------------------------------------- init
+
+
+def init_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent, mesh: jax.sharding.Mesh) -> Callable[[], TrainerState]:
+    """``init() -> TrainerState``: agents, empty buffers and fresh episodes for every seed."""
+    def init() -> TrainerState:
+        keys = seed_keys(cfg.seed, cfg.num_seeds)
+        split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
+        k_agent, k_env, k_loop = split[:, 0], split[:, 1], split[:, 2]
+        env_keys = jax.vmap(lambda k: jax.random.split(k, cfg.num_envs))(k_env)
+        # the keys typed as the epoch sees them (seed-sharded), so its auto-reset reuses this reset's trace
+        env_keys = jax.lax.with_sharding_constraint(env_keys, sharding.seed_sharding(mesh))
+        episodes = env.reset(env_keys)
+        obs_size = episodes.sim.obs.shape[-1]  # static: read off this reset, no trace of its own
+        agents = jax.vmap(lambda k: agent.init(k, obs_size, env.action_size, cfg.agent))(k_agent)
+        buffer = jax.vmap(lambda _: replay.init_buffer(cfg.buffer_size, obs_size, env.action_size))(k_agent)
+        state = TrainerState(agent=agents, buffer=buffer, env=episodes, key=k_loop,
+                             env_steps=jnp.zeros((), jnp.int32))
+        return strongly_typed(state)
+
+    return init
+
+
+# --------------------------------------------------------------------------- learn
+
+
+def sample_fn(cfg: TrainConfig) -> Callable:
+    """``sample(buffer, key) -> batch``: one seed's batch of ``batch_size`` transitions: one-step, or
+    with ``n_step`` > 1 the n-step returns of ``replay.sample_n_step`` along each env's slots
+    (``num_envs`` apart)."""
+    def sample(buffer: replay.ReplayBuffer, key: jax.Array):
+        if cfg.n_step == 1:
+            return replay.sample(buffer, key, cfg.batch_size)
+        return replay.sample_n_step(buffer, key, cfg.batch_size, cfg.n_step, cfg.num_envs, cfg.agent.discount)
+
+    return sample
+
+
+def draw_batch_fn(cfg: TrainConfig) -> Callable:
+    """``draw_batch(agent, buffer, keys) -> batch``: one gradient iteration's batch [S, B] for every
+    seed (``keys`` [S], that iteration's), observations as the learner sees them (``observe``)."""
+    sample = sample_fn(cfg)
+
+    def draw_batch(agents: AgentState, buffer: replay.ReplayBuffer, keys: jax.Array):
+        k_sample = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
+        batch = jax.vmap(sample)(buffer, k_sample)
+        return jax.vmap(lambda a, b: b.replace(obs=observe(a, b.obs), next_obs=observe(a, b.next_obs)))(agents, batch)
+
+    return draw_batch
+
+
+def learn_fn(cfg: TrainConfig, agent: Agent) -> Callable:
+    """``learn(agents, buffer, key) -> (agents, mean metrics)``: ``updates_per_step`` gradient
+    iterations of ``agent.update`` for every seed.
+
+    Each iteration draws its own batch inside the scan. Drawing all of them before the scan
+    (Brax SAC's way, one gather per leaf) gives the same results but is slower (BENCHMARKS.md):
+    it writes the batches out, where a gather in the iteration feeds the first layer directly.
+    """
+    draw_batch = draw_batch_fn(cfg)
+
+    def learn(agents: AgentState, buffer: replay.ReplayBuffer, key: jax.Array):
+        keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, cfg.updates_per_step))(key), 0, 1)  # [U, S]
+
+        def one_update(agents, keys):
+            return jax.vmap(agent.update)(agents, draw_batch(agents, buffer, keys), keys)
+
+        agents, metrics = jax.lax.scan(one_update, agents, keys)
+        return agents, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
+
+    return learn
+
+
+# --------------------------------------------------------------------------- one iteration
+
+
+def act_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent) -> Callable:
+    """``act(state) -> (agents, actions, keys)``, the first half of an iteration: every seed's
+    actions [S, E, A] for its envs' current observations (uniform random during warm-up), the
+    agents with the observations recorded, and the keys ``advance`` takes."""
+    def act(state: TrainerState):
+        keys = jax.vmap(lambda k: jax.random.split(k, 4))(state.key)
+        k_next, k_act, k_random, k_update = (keys[:, i] for i in range(4))
+
+        obs = state.env.sim.obs
+        agents = jax.vmap(record_observations)(state.agent, obs)  # identity unless normalize_observations
+        policy_action = jax.vmap(lambda a, o, k: agent.act(a, observe(a, o), k, False))(agents, obs, k_act)
+        random_action = jax.vmap(lambda k: jax.random.uniform(k, obs.shape[1:2] + (env.action_size,),
+                                                               minval=-1.0, maxval=1.0))(k_random)
+        warm = state.env_steps < cfg.warmup_steps
+        return agents, jnp.where(warm, random_action, policy_action), (k_next, k_update)
+
+    return act
+
+
+def store(state: TrainerState, transition) -> TrainerState:
+    """``state`` with every seed's transitions [S, E] added to its buffer."""
+    return state.replace(buffer=jax.vmap(replay.add)(state.buffer, transition))
+
+
+def advance_fn(cfg: TrainConfig, agent: Agent, gate: Callable = jax.lax.cond) -> Callable:
+    """``advance(state, agents, env_state, info, keys) -> (state, outputs)``: an iteration's
+    learning, once its transitions are in ``state.buffer`` (or left out of it: then it learns from
+    the buffer as it is): once warm-up is over, ``updates_per_step`` gradient iterations
+    (``learn_fn``), else the agents as they are; then the new env states, keys and counters.
+
+    ``gate(learning, learn, skip)`` picks the branch: ``lax.cond`` runs no update during warm-up (on
+    a GPU the host reads the predicate: ``experiments/bench_train.py --parts conds`` times it
+    against computing both and selecting)."""
+    learn = learn_fn(cfg, agent)
+    sample = sample_fn(cfg)
+
+    def skipped_metrics(state: TrainerState) -> dict[str, Any]:
+        batch = jax.eval_shape(lambda b: jax.vmap(lambda x: sample(x, jax.random.PRNGKey(0)))(b), state.buffer)
+        _, metrics = jax.eval_shape(jax.vmap(agent.update), state.agent, batch, state.key)
+        return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metrics)
+
+    def advance(state: TrainerState, agents: AgentState, env_state: EnvState, info, keys):
+        k_next, k_update = keys
+        env_steps = state.env_steps + cfg.num_envs
+        learning = env_steps >= cfg.warmup_steps
+        skipped = skipped_metrics(state)
+        agents, metrics = gate(learning, lambda: learn(agents, state.buffer, k_update), lambda: (agents, skipped))
+        finished = jnp.logical_or(info.terminal, info.truncated)
+        out = dict(
+            metrics=metrics,
+            learning=learning,
+            episodes=jnp.sum(finished, axis=1),
+            episode_return_sum=jnp.sum(jnp.where(finished, info.episode_return, 0.0), axis=1),
+        )
+        return TrainerState(agent=agents, buffer=state.buffer, env=env_state, key=k_next, env_steps=env_steps), out
+
+    return advance
+
+
+def iteration_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent, *, step: Callable | None = None,
+                 gate: Callable = jax.lax.cond) -> Callable:
+    """``iteration(state, _) -> (state, outputs)``, one scanned step of the epoch: ``act_fn``, the
+    env step (``step(env_state, action)``, ``env.step`` unless given), ``store``, ``advance_fn``."""
+    act, advance, step = act_fn(cfg, env, agent), advance_fn(cfg, agent, gate), step or env.step
+
+    def iteration(state: TrainerState, _):
+        agents, action, keys = act(state)
+        env_state, transition, info = step(state.env, action)
+        return advance(store(state, transition), agents, env_state, info, keys)
+
+    return iteration
+
+
+# --------------------------------------------------------------------------- one epoch
+
+
+def summarise(state: TrainerState, out: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """Per-seed epoch summaries from the stacked per-iteration outputs of ``advance_fn``: each metric
+    the update returns (its mean over the learning iterations), the finished episodes and their mean
+    return, the learning iterations, and whether every parameter is finite."""
+    weight = out["learning"].astype(jnp.float32)
+    n_learn = jnp.maximum(jnp.sum(weight), 1.0)
+    summary = {name: jnp.einsum("t,t...->...", weight, m) / n_learn for name, m in out["metrics"].items()}
+    episodes = jnp.sum(out["episodes"], axis=0)
+    summary["train_episodes"] = episodes
+    summary["train_return"] = jnp.sum(out["episode_return_sum"], axis=0) / jnp.maximum(episodes, 1)
+    summary["learning_iterations"] = jnp.sum(out["learning"].astype(jnp.int32))
+    summary["params_finite"] = jax.vmap(
+        lambda a: jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(
+            (a.actor_params, a.critic_params, a.extra_params))])))(state.agent)
+    return summary
+
+
+def epoch_fn(iteration: Callable, length: int, summarise: Callable = summarise) -> Callable:
+    """``epoch(state) -> (state, summary)``: ``length`` scanned ``iteration``s, then ``summarise(state,
+    stacked outputs)``. The state may be any tree the iteration carries (a cohort's tuple)."""
+    def run_epoch(state):
+        state, out = jax.lax.scan(iteration, state, None, length=length)
+        return state, summarise(state, out)
+
+    return run_epoch
+
+
+def jit_epoch(epoch: Callable, state_sharding: Any, mesh: jax.sharding.Mesh) -> Callable:
+    """``epoch`` jitted as a run's epoch program: the state donated (updated in place) and placed by
+    ``state_sharding``, the summaries replicated."""
+    return jax.jit(epoch, donate_argnums=0, in_shardings=(state_sharding,),
+                   out_shardings=(state_sharding, sharding.replicated(mesh)))
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+def policy_mean(agent: Agent, agents: AgentState, obs: jax.Array) -> jax.Array:
+    """The deterministic action (the policy mean) of one seed's state ``agents`` for ``obs``
+    [N, obs_size]: what evaluation, saved policies and rendering act with."""
+    return agent.act(agents, observe(agents, obs), jax.random.PRNGKey(0), True)
+
+
+def evaluate_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent) -> Callable:
+    """``evaluate(agents, key) -> dict``: ``eval_episodes`` rollouts per seed with the policy mean,
+    all in parallel.
+
+    Returns per-seed mean undiscounted returns [S], every episode's return [S, N], and the hard
+    and soft value bias of the rollouts (``value_bias``), the soft return adding the algorithm's
+    entropy term (``entropy_bonus``, one sample per state, keys apart from the rollout's; zero for
+    an algorithm without one).
+    """
+    n, length = cfg.eval_episodes, env.episode_length
+
+    def evaluate(agents: AgentState, key: jax.Array) -> dict[str, jax.Array]:
+        env_keys = jax.vmap(lambda k: jax.random.split(k, n))(key)
+        env_state = env.reset(env_keys, pool=False)
+        entropy_bonus = getattr(agent, "entropy_bonus", None)
+        bonus_keys = jax.vmap(lambda k: jax.random.fold_in(k, 0xB0))(key)  # [S]; the rollout keeps env_keys
+
+        def step(carry, t):
+            env_state, alive = carry
+            obs = env_state.sim.obs
+            action = jax.vmap(lambda a, o: policy_mean(agent, a, o))(agents, obs)
+            q = jax.vmap(lambda a, o, u: agent.q_value(a, observe(a, o), u))(agents, obs, action)
+            bonus = (jax.vmap(lambda a, o, k: entropy_bonus(a, observe(a, o), jax.random.fold_in(k, t)))(
+                agents, obs, bonus_keys) if entropy_bonus else jnp.zeros_like(q))
+            env_state, transition, info = env.step(env_state, action, auto_reset=False)
+            record = dict(reward=transition.reward * alive, q=q, alive=alive, terminal=info.terminal & alive,
+                          bonus=bonus)
+            alive = alive & ~(info.terminal | info.truncated)
+            return (env_state, alive), record
+
+        alive0 = jnp.ones(env_keys.shape[:2], bool)
+        _, rec = jax.lax.scan(step, (env_state, alive0), jnp.arange(length))
+        returns = jnp.sum(rec["reward"], axis=0)  # [S, N]
+        return dict(eval_return=jnp.mean(returns, axis=1), episode_returns=returns,
+                    **value_bias(rec["q"], rec["reward"], rec["terminal"], rec["alive"], rec["bonus"],
+                                 cfg.agent.discount))
+
+    return evaluate
+
+
+def eval_keys_fn(cfg: TrainConfig) -> Callable:
+    """``eval_keys(epoch) -> keys [S]``: the evaluation keys per seed for the evaluation after
+    ``epoch``, independent of the loop's keys."""
+    def eval_keys(epoch: jax.Array) -> jax.Array:
+        base = seed_keys(cfg.seed, cfg.num_seeds)
+        return jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, 0x5EED), epoch))(base)
+
+    return eval_keys
+
+
+# --------------------------------------------------------------------------- one run's programs
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Trainer:
+    """One run's jitted programs and what they are built from (``build_trainer``); nothing changes after.
+
+    ``init() -> state``, ``run_epoch(state) -> (state, summary)`` (``epoch_fn`` of ``iteration_fn``,
+    the state donated) and ``evaluate(agents, eval_keys(epoch)) -> dict`` (``evaluate_fn``). The
+    seed axis of every carried array is sharded over ``mesh`` (``apaa_jax.sharding``): the programs
+    are single SPMD programs whatever the device count, taking and returning seed-sharded states and
+    returning their summaries replicated. ``abstract_state`` is the state's shapes, dtypes and
+    shardings without allocating it (what checkpoints restore into); ``obs_size`` the env's
+    observation length, read off init's trace.
     """
 
-    def __init__(self, cfg: TrainConfig, env: VectorEnv | None = None):
-        self.cfg = cfg
-        self.env = env or make_env(cfg.env, cfg.episode_length, cfg.ls_iterations, cfg.start_pool, cfg.physics)
-        self.agent = get_agent(cfg.algo)
-        self.mesh = sharding.seed_mesh(cfg.num_seeds, cfg.devices)
-        shapes = jax.eval_shape(self._init)  # traced once; checkpoints restore into it
-        self.state_sharding = sharding.state_shardings(self.mesh, shapes)
-        self.abstract_state = sharding.with_sharding(shapes, self.state_sharding)
-        self.obs_size = int(shapes.env.sim.obs.shape[-1])  # the env's observation length, off init's trace
-        seeds, copy = sharding.seed_sharding(self.mesh), sharding.replicated(self.mesh)
-        self.init = jax.jit(self._init, out_shardings=self.state_sharding)
-        self.run_epoch = jax.jit(self._run_epoch, donate_argnums=0, in_shardings=(self.state_sharding,),
-                                 out_shardings=(self.state_sharding, copy))
-        self.evaluate = jax.jit(self._evaluate, in_shardings=(self.state_sharding.agent, seeds),
-                                out_shardings=copy)
-        self._eval_keys = jax.jit(self._eval_keys_of, out_shardings=seeds)
-        self.abstract_eval_keys = sharding.with_sharding(jax.eval_shape(self._eval_keys_of, np.int32(0)), seeds)
+    cfg: TrainConfig
+    env: VectorEnv
+    agent: Agent
+    mesh: jax.sharding.Mesh
+    state_sharding: Any
+    abstract_state: TrainerState
+    abstract_eval_keys: jax.Array
+    obs_size: int
+    init: Callable
+    run_epoch: Callable
+    evaluate: Callable
+    eval_keys_program: Callable
+
+    def eval_keys(self, epoch: int) -> jax.Array:
+        """Evaluation keys per seed for the evaluation after ``epoch`` (``eval_keys_fn``)."""
+        return self.eval_keys_program(np.int32(epoch))
+
+    def policy_mean(self, agents: AgentState, obs: jax.Array) -> jax.Array:
+        """One seed's policy mean for ``obs`` (``policy_mean`` of this run's agent)."""
+        return policy_mean(self.agent, agents, obs)
 
     def compile_ahead(self, ahead: CompileAhead, *programs: str, prefix: str = "") -> None:
         """Start compiling ``programs`` (of ``init``, ``run_epoch``, ``evaluate``) on ``ahead``'s
@@ -228,185 +490,25 @@ class Trainer:
     def num_devices(self) -> int:
         return self.mesh.size
 
-    # ------------------------------------------------------------------ init
 
-    def _init(self) -> TrainerState:
-        """Agents, empty buffers and fresh episodes for every seed (``init``, jitted)."""
-        cfg, env = self.cfg, self.env
-        keys = seed_keys(cfg.seed, cfg.num_seeds)
-        split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
-        k_agent, k_env, k_loop = split[:, 0], split[:, 1], split[:, 2]
-        env_keys = jax.vmap(lambda k: jax.random.split(k, cfg.num_envs))(k_env)
-        # the keys typed as the epoch sees them (seed-sharded), so its auto-reset reuses this reset's trace
-        env_keys = jax.lax.with_sharding_constraint(env_keys, sharding.seed_sharding(self.mesh))
-        episodes = env.reset(env_keys)
-        obs_size = episodes.sim.obs.shape[-1]  # static: read off this reset, no trace of its own
-        agent = jax.vmap(lambda k: self.agent.init(k, obs_size, env.action_size, cfg.agent))(k_agent)
-        buffer = jax.vmap(lambda _: replay.init_buffer(cfg.buffer_size, obs_size, env.action_size))(k_agent)
-        state = TrainerState(agent=agent, buffer=buffer, env=episodes, key=k_loop,
-                             env_steps=jnp.zeros((), jnp.int32))
-        return strongly_typed(state)
-
-    # ------------------------------------------------------------------ one epoch
-
-    def _metrics_template(self, state: TrainerState) -> dict[str, Any]:
-        batch = jax.eval_shape(lambda b: jax.vmap(lambda x: self.sample(x, jax.random.PRNGKey(0)))(b), state.buffer)
-        _, metrics = jax.eval_shape(jax.vmap(self.agent.update), state.agent, batch, state.key)
-        return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metrics)
-
-    def sample(self, buffer: replay.ReplayBuffer, key: jax.Array):
-        """One seed's batch of ``batch_size`` transitions: one-step, or with ``n_step`` > 1 the
-        n-step returns of ``replay.sample_n_step`` along each env's slots (``num_envs`` apart)."""
-        cfg = self.cfg
-        if cfg.n_step == 1:
-            return replay.sample(buffer, key, cfg.batch_size)
-        return replay.sample_n_step(buffer, key, cfg.batch_size, cfg.n_step, cfg.num_envs, cfg.agent.discount)
-
-    def draw_batch(self, agent: AgentState, buffer: replay.ReplayBuffer, keys: jax.Array):
-        """One gradient iteration's batch [S, B] for every seed (``keys`` [S], that iteration's),
-        observations as the learner sees them (``observe``)."""
-        k_sample = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
-        batch = jax.vmap(self.sample)(buffer, k_sample)
-        return jax.vmap(lambda a, b: b.replace(obs=observe(a, b.obs), next_obs=observe(a, b.next_obs)))(agent, batch)
-
-    def learn(self, agent: AgentState, buffer: replay.ReplayBuffer, key: jax.Array):
-        """``updates_per_step`` gradient iterations for every seed; returns (agent, mean metrics).
-
-        Each iteration draws its own batch inside the scan. Drawing all of them before the scan
-        (Brax SAC's way, one gather per leaf) gives the same results but is slower (BENCHMARKS.md):
-        it writes the batches out, where a gather in the iteration feeds the first layer directly.
-        """
-        cfg = self.cfg
-        keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, cfg.updates_per_step))(key), 0, 1)  # [U, S]
-
-        def one_update(agent, keys):
-            return jax.vmap(self.agent.update)(agent, self.draw_batch(agent, buffer, keys), keys)
-
-        agent, metrics = jax.lax.scan(one_update, agent, keys)
-        return agent, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
-
-    def act(self, state: TrainerState):
-        """The first half of an iteration: every seed's actions for its envs' current observations
-        (uniform random during warm-up). Returns (agent with the observations recorded, actions
-        [S, E, A], keys for ``absorb`` or ``advance``)."""
-        cfg, env = self.cfg, self.env
-        keys = jax.vmap(lambda k: jax.random.split(k, 4))(state.key)
-        k_next, k_act, k_random, k_update = (keys[:, i] for i in range(4))
-
-        obs = state.env.sim.obs
-        agent = jax.vmap(record_observations)(state.agent, obs)  # identity unless normalize_observations
-        policy_action = jax.vmap(lambda a, o, k: self.agent.act(a, observe(a, o), k, False))(agent, obs, k_act)
-        random_action = jax.vmap(lambda k: jax.random.uniform(k, obs.shape[1:2] + (env.action_size,),
-                                                               minval=-1.0, maxval=1.0))(k_random)
-        warm = state.env_steps < cfg.warmup_steps
-        return agent, jnp.where(warm, random_action, policy_action), (k_next, k_update)
-
-    def store(self, state: TrainerState, transition) -> TrainerState:
-        """``state`` with every seed's transitions [S, E] added to its buffer."""
-        return state.replace(buffer=jax.vmap(replay.add)(state.buffer, transition))
-
-    def absorb(self, state: TrainerState, agent: AgentState, env_state: EnvState, transition, info, keys):
-        """The second half of an iteration, after the env step: store the transitions, then
-        ``advance``. Returns (state, per-iteration outputs)."""
-        return self.advance(self.store(state, transition), agent, env_state, info, keys)
-
-    def advance(self, state: TrainerState, agent: AgentState, env_state: EnvState, info, keys,
-                gate=jax.lax.cond):
-        """An iteration's learning, once its transitions are in ``state.buffer`` (or left out of it:
-        then it learns from the buffer as it is): once warm-up is over, ``updates_per_step``
-        gradient iterations (``learn``), else the agent as it is; then the new env states, keys
-        and counters. ``gate(learning, learn, skip)`` picks the branch: ``lax.cond`` runs no update
-        during warm-up (on a GPU the host reads the predicate: ``experiments/bench_train.py --parts
-        conds`` times it against computing both and selecting). Returns (state, per-iteration outputs)."""
-        cfg = self.cfg
-        k_next, k_update = keys
-        env_steps = state.env_steps + cfg.num_envs
-
-        learning = env_steps >= cfg.warmup_steps
-        skipped = self._metrics_template(state)
-        agent, metrics = gate(learning, lambda: self.learn(agent, state.buffer, k_update), lambda: (agent, skipped))
-        finished = jnp.logical_or(info.terminal, info.truncated)
-        out = dict(
-            metrics=metrics,
-            learning=learning,
-            episodes=jnp.sum(finished, axis=1),
-            episode_return_sum=jnp.sum(jnp.where(finished, info.episode_return, 0.0), axis=1),
-        )
-        new_state = TrainerState(agent=agent, buffer=state.buffer, env=env_state, key=k_next, env_steps=env_steps)
-        return new_state, out
-
-    def _iteration(self, state: TrainerState, _):
-        agent, action, keys = self.act(state)
-        env_state, transition, info = self.env.step(state.env, action)
-        return self.absorb(state, agent, env_state, transition, info, keys)
-
-    def summarise(self, state: TrainerState, out: dict[str, jax.Array]) -> dict[str, jax.Array]:
-        """Per-seed epoch summaries from the stacked per-iteration outputs of ``absorb`` (``advance``)."""
-        weight = out["learning"].astype(jnp.float32)
-        n_learn = jnp.maximum(jnp.sum(weight), 1.0)
-        summary = {name: jnp.einsum("t,t...->...", weight, m) / n_learn for name, m in out["metrics"].items()}
-        episodes = jnp.sum(out["episodes"], axis=0)
-        summary["train_episodes"] = episodes
-        summary["train_return"] = jnp.sum(out["episode_return_sum"], axis=0) / jnp.maximum(episodes, 1)
-        summary["learning_iterations"] = jnp.sum(out["learning"].astype(jnp.int32))
-        summary["params_finite"] = jax.vmap(
-            lambda a: jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(
-                (a.actor_params, a.critic_params, a.extra_params))])))(state.agent)
-        return summary
-
-    def _run_epoch(self, state: TrainerState) -> tuple[TrainerState, dict[str, jax.Array]]:
-        """``iterations_per_epoch`` iterations; returns the state and per-seed epoch summaries."""
-        state, out = jax.lax.scan(self._iteration, state, None, length=self.cfg.iterations_per_epoch)
-        return state, self.summarise(state, out)
-
-    # ------------------------------------------------------------------ evaluation
-
-    def policy_mean(self, agent: AgentState, obs: jax.Array) -> jax.Array:
-        """The deterministic action (the policy mean) of one seed's ``agent`` for ``obs`` [N, obs_size]:
-        what evaluation, saved policies and rendering act with."""
-        return self.agent.act(agent, observe(agent, obs), jax.random.PRNGKey(0), True)
-
-    def _evaluate(self, agent: AgentState, key: jax.Array) -> dict[str, jax.Array]:
-        """``eval_episodes`` rollouts per seed with the policy mean, all in parallel.
-
-        Returns per-seed mean undiscounted returns [S], every episode's return [S, N], and the hard
-        and soft value bias of the rollouts (``value_bias``), the soft return adding the algorithm's
-        entropy term (``entropy_bonus``, one sample per state, keys apart from the rollout's; zero for
-        an algorithm without one).
-        """
-        cfg, env = self.cfg, self.env
-        n = cfg.eval_episodes
-        env_keys = jax.vmap(lambda k: jax.random.split(k, n))(key)
-        env_state = env.reset(env_keys, pool=False)
-        length = env.episode_length
-        entropy_bonus = getattr(self.agent, "entropy_bonus", None)
-        bonus_keys = jax.vmap(lambda k: jax.random.fold_in(k, 0xB0))(key)  # [S]; the rollout keeps env_keys
-
-        def step(carry, t):
-            env_state, alive = carry
-            obs = env_state.sim.obs
-            action = jax.vmap(self.policy_mean)(agent, obs)
-            q = jax.vmap(lambda a, o, u: self.agent.q_value(a, observe(a, o), u))(agent, obs, action)
-            bonus = (jax.vmap(lambda a, o, k: entropy_bonus(a, observe(a, o), jax.random.fold_in(k, t)))(
-                agent, obs, bonus_keys) if entropy_bonus else jnp.zeros_like(q))
-            env_state, transition, info = env.step(env_state, action, auto_reset=False)
-            record = dict(reward=transition.reward * alive, q=q, alive=alive, terminal=info.terminal & alive,
-                          bonus=bonus)
-            alive = alive & ~(info.terminal | info.truncated)
-            return (env_state, alive), record
-
-        alive0 = jnp.ones(env_keys.shape[:2], bool)
-        _, rec = jax.lax.scan(step, (env_state, alive0), jnp.arange(length))
-        returns = jnp.sum(rec["reward"], axis=0)  # [S, N]
-
-        return dict(eval_return=jnp.mean(returns, axis=1), episode_returns=returns,
-                    **value_bias(rec["q"], rec["reward"], rec["terminal"], rec["alive"], rec["bonus"],
-                                 cfg.agent.discount))
-
-    def eval_keys(self, epoch: int) -> jax.Array:
-        """Evaluation keys per seed for the evaluation after ``epoch``: independent of the loop's keys."""
-        return self._eval_keys(np.int32(epoch))
-
-    def _eval_keys_of(self, epoch: jax.Array) -> jax.Array:
-        base = seed_keys(self.cfg.seed, self.cfg.num_seeds)
-        return jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, 0x5EED), epoch))(base)
+def build_trainer(cfg: TrainConfig, env: VectorEnv | None = None) -> Trainer:
+    """``cfg``'s programs, jitted with the seed axis sharded over its devices; ``env`` (built from
+    ``cfg`` unless given) is the task they step. Init is traced once here for its shapes, and its
+    jitted program reuses that trace."""
+    env = env or make_env(cfg.env, cfg.episode_length, cfg.ls_iterations, cfg.start_pool, cfg.physics)
+    agent = get_agent(cfg.algo)
+    mesh = sharding.seed_mesh(cfg.num_seeds, cfg.devices)
+    init = init_fn(cfg, env, agent, mesh)
+    shapes = jax.eval_shape(init)  # traced once; checkpoints restore into it
+    state_sharding = sharding.state_shardings(mesh, shapes)
+    seeds, copy = sharding.seed_sharding(mesh), sharding.replicated(mesh)
+    eval_keys = eval_keys_fn(cfg)
+    return Trainer(
+        cfg=cfg, env=env, agent=agent, mesh=mesh, state_sharding=state_sharding,
+        abstract_state=sharding.with_sharding(shapes, state_sharding),
+        abstract_eval_keys=sharding.with_sharding(jax.eval_shape(eval_keys, np.int32(0)), seeds),
+        obs_size=int(shapes.env.sim.obs.shape[-1]),
+        init=jax.jit(init, out_shardings=state_sharding),
+        run_epoch=jit_epoch(epoch_fn(iteration_fn(cfg, env, agent), cfg.iterations_per_epoch), state_sharding, mesh),
+        evaluate=jax.jit(evaluate_fn(cfg, env, agent), in_shardings=(state_sharding.agent, seeds), out_shardings=copy),
+        eval_keys_program=jax.jit(eval_keys, out_shardings=seeds))

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 from apaa_jax import resume, rundir
 from apaa_jax.checkpoint import Checkpoints
 from apaa_jax.config import build_config
-from apaa_jax.trainer import Trainer
+from apaa_jax.trainer import build_trainer
 
 
 def _dir_bytes(path: Path) -> int:
@@ -33,7 +33,7 @@ def _dir_bytes(path: Path) -> int:
 
 def bench(env: str, seeds: int, buffer: int, iterations: int, directory: Path) -> dict:
     cfg = build_config(dict(preset="none", env=env, num_seeds=seeds, buffer_size=buffer, warmup_steps=0, eval_every=iterations))
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     state = trainer.init()
     state, _ = jax.block_until_ready(trainer.run_epoch(state))  # compile
     t0 = time.perf_counter()

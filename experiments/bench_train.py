@@ -15,7 +15,7 @@ Parts (run all by default, in one process, same card):
            buffers (60 seeds x 1M humanoid transitions would not fit 80 GB; the buffer size
            does not change the step time).
   cohort   the paper protocol's cells of one env for ``--cohort-algos`` (default APAA and SAC),
-           each alone and then all in one ``apaa_jax.cohort.Cohort`` (one env batch, one update
+           each alone and then all in one cohort (``apaa_jax.cohort.build_cohort``) (one env batch, one update
            per algorithm): env steps/s per seed of each, and the cohort's speed-up over running
            the cells one after the other.
   profile  where a vectorised step of the ``fast`` loop goes, for each of ``--fast-algos``
@@ -28,7 +28,7 @@ Parts (run all by default, in one process, same card):
            GPU, or run one algorithm per call.
   conds    APAA's ``fast`` loop, then the ``paper`` one (200k buffers), each as it is and with
            its two ``cond``s per step (auto-reset when any env is done, ``VectorEnv.auto_reset``;
-           learning once warm-up is over, ``Trainer.advance``) replaced by computing both
+           learning once warm-up is over, ``trainer.advance_fn``) replaced by computing both
            branches and selecting: on a GPU the host reads a cond's predicate, which a select does
            not need, at the price of a reset every step (and updates during warm-up). Run it also under
            ``XLA_FLAGS=--xla_gpu_enable_command_buffer=...,WHILE,CONDITIONAL`` (the flags are in
@@ -86,7 +86,8 @@ import jax.numpy as jnp
 from apaa_jax.agents.common import tree_select
 from apaa_jax.config import build_config
 from apaa_jax.envs import select_envs
-from apaa_jax.trainer import Trainer
+from apaa_jax.trainer import (Trainer, act_fn, advance_fn, build_trainer, draw_batch_fn, epoch_fn, iteration_fn,
+                              jit_epoch, learn_fn, summarise)
 
 sys.path.insert(0, os.path.dirname(__file__))
 from bench_update import bench_update  # noqa: E402
@@ -110,8 +111,8 @@ def _timed(run_epoch, state, epochs: int):
 
 def time_epochs(cfg, epochs: int = 2, require_learning: bool = True, loop: "Trainer | Loop | None" = None) -> dict:
     """First epoch (compile + warm-up) then ``epochs`` timed steady epochs of ``loop`` (its ``init`` and
-    ``run_epoch``; default ``Trainer(cfg)``'s); env steps/s per seed."""
-    loop = loop or Trainer(cfg)
+    ``run_epoch``; default ``build_trainer(cfg)``'s); env steps/s per seed."""
+    loop = loop or build_trainer(cfg)
     state, summary, first, best = _timed(loop.run_epoch, loop.init(), epochs)
     assert loop.run_epoch._cache_size() == 1, "the timed epoch was traced more than once"
     if require_learning:
@@ -131,7 +132,7 @@ def paper_config(env: str, iterations: int, buffer_size: int = 1_000_000):
 def part_paper(env: str, iterations: int) -> dict:
     cfg = paper_config(env, iterations)
     train = time_epochs(cfg)
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     bare = bench_update(10, iterations, obs_size=trainer.obs_size, action_size=trainer.env.action_size)
     return dict(part="paper", env=env, xla_flags=os.environ.get("XLA_FLAGS", ""), **train,
                 bare_updates_per_s=bare["updates_per_s"],
@@ -145,7 +146,7 @@ def _paper_cell(env: str, algo: str, iterations: int):
 
 def part_cohort(env: str, iterations: int, algos: list[str]):
     """Each cell alone, then all cells as one cohort; the cohort's epoch against the sum of theirs."""
-    from apaa_jax.cohort import Cohort
+    from apaa_jax.cohort import build_cohort
 
     cfgs = [_paper_cell(env, algo, iterations) for algo in algos]
     rows = []
@@ -153,7 +154,7 @@ def part_cohort(env: str, iterations: int, algos: list[str]):
         rows.append(dict(part="cohort", env=env, algo=cfg.algo, alone=True, **time_epochs(cfg)))
         yield rows[-1]
     gc.collect()
-    cohort = Cohort(cfgs)
+    cohort = build_cohort(cfgs)
     _, summaries, first, best = _timed(cohort.run_epoch, cohort.init(), 2)
     assert cohort.trace_counts["run_epoch"] == 1
     assert all(int(s["learning_iterations"]) == iterations for s in summaries), "timed epochs must all learn"
@@ -188,14 +189,15 @@ def part_fast(env: str, iterations: int, algo: str = "apaa") -> dict:
 @dataclasses.dataclass(frozen=True)
 class Loop:
     """A jitted epoch program and the jitted init it starts from: a ``Trainer``'s own, or one this
-    benchmark composes from the trainer's public pieces (``act``, ``advance``, ``store``, ``summarise``)."""
+    benchmark composes from the trainer's builders (``iteration_fn``, ``act_fn``, ``advance_fn``,
+    ``epoch_fn``, ``jit_epoch``)."""
 
     init: Callable
     run_epoch: Callable
 
 
 def select(pred, on_true: Callable, on_false: Callable):
-    """``lax.cond``'s signature, computing both branches and selecting (a ``gate`` of ``Trainer.advance``)."""
+    """``lax.cond``'s signature, computing both branches and selecting (a ``gate`` of ``advance_fn``)."""
     return tree_select(pred, on_true(), on_false())
 
 
@@ -206,22 +208,19 @@ def step_resetting_by_select(env, env_state, action):
     return select_envs(info.terminal | info.truncated, env.reset(env_state.key), stepped), transition, info
 
 
+def _jit_epoch(trainer: Trainer, epoch: Callable) -> Loop:
+    """``epoch`` jitted as ``trainer``'s own epoch is (``jit_epoch``), beside ``trainer``'s init."""
+    return Loop(trainer.init, jit_epoch(epoch, trainer.state_sharding, trainer.mesh))
+
+
 def select_instead_of_conds(trainer: Trainer) -> Loop:
     """``trainer``'s epoch with its two conds computed both ways and selected (the ``conds`` part):
     every step resets all envs and keeps the reset where an env is done, and learns and keeps the
     update once warm-up is over. The same results, other costs."""
-    cfg = trainer.cfg
-
-    def iteration(state, _):
-        agent, action, keys = trainer.act(state)
-        env_state, transition, info = step_resetting_by_select(trainer.env, state.env, action)
-        return trainer.advance(trainer.store(state, transition), agent, env_state, info, keys, gate=select)
-
-    def run_epoch(state):
-        state, out = jax.lax.scan(iteration, state, None, length=cfg.iterations_per_epoch)
-        return state, trainer.summarise(state, out)
-
-    return Loop(trainer.init, jax.jit(run_epoch, donate_argnums=0))
+    cfg, env = trainer.cfg, trainer.env
+    iteration = iteration_fn(cfg, env, trainer.agent, gate=select,
+                                      step=lambda env_state, action: step_resetting_by_select(env, env_state, action))
+    return _jit_epoch(trainer, epoch_fn(iteration, cfg.iterations_per_epoch))
 
 
 def overlap_collection(trainer: Trainer, on_stream: bool = True) -> Loop:
@@ -239,6 +238,7 @@ def overlap_collection(trainer: Trainer, on_stream: bool = True) -> Loop:
     from apaa_jax import replay
 
     cfg = trainer.cfg
+    act, advance = act_fn(cfg, trainer.env, trainer.agent), advance_fn(cfg, trainer.agent, select)
     step = jax.jit(lambda env_state, action: step_resetting_by_select(trainer.env, env_state, action))
     if on_stream:
         on = getattr(streams, "compute_on2", streams.compute_on)  # jax >= 0.11: the function form took the name
@@ -248,9 +248,9 @@ def overlap_collection(trainer: Trainer, on_stream: bool = True) -> Loop:
     def iteration(carry, _):
         state, pending, stored_before = carry
         state = state.replace(buffer=store(state.buffer, pending, stored_before))
-        agent, action, keys = trainer.act(state)
+        agent, action, keys = act(state)
         env_state, transition, info = step(state.env, action)
-        state, out = trainer.advance(state, agent, env_state, info, keys, gate=select)
+        state, out = advance(state, agent, env_state, info, keys)
         return (state, transition, jnp.ones((), bool)), out
 
     def run_epoch(state):
@@ -259,9 +259,9 @@ def overlap_collection(trainer: Trainer, on_stream: bool = True) -> Loop:
         (state, last, _), out = jax.lax.scan(iteration, (state, nothing, jnp.zeros((), bool)), None,
                                              length=cfg.iterations_per_epoch)
         state = state.replace(buffer=store(state.buffer, last, True))
-        return state, trainer.summarise(state, out)
+        return state, summarise(state, out)
 
-    return Loop(trainer.init, jax.jit(run_epoch, donate_argnums=0))
+    return _jit_epoch(trainer, run_epoch)
 
 
 def part_overlap(env: str, fast_iterations: int, paper_iterations: int, names=("fast", "paper"),
@@ -279,7 +279,7 @@ def part_overlap(env: str, fast_iterations: int, paper_iterations: int, names=("
     for setting, cfg in settings.items():
         for loop, make in loops.items():
             yield dict(part="overlap", env=env, algo=cfg.algo, setting=setting, loop=loop, xla_flags=flags,
-                       **time_epochs(cfg, loop=make(Trainer(cfg))))
+                       **time_epochs(cfg, loop=make(build_trainer(cfg))))
 
 
 def _loop_settings(env: str, fast_iterations: int, paper_iterations: int, names, fast_warmup: int) -> dict:
@@ -299,7 +299,7 @@ def part_conds(env: str, fast_iterations: int, paper_iterations: int, names=("fa
     settings = _loop_settings(env, fast_iterations, paper_iterations, names, fast_warmup=128)
     for setting, cfg in settings.items():
         for loop in ("conds", "selects"):
-            program = Trainer(cfg) if loop == "conds" else select_instead_of_conds(Trainer(cfg))
+            program = build_trainer(cfg) if loop == "conds" else select_instead_of_conds(build_trainer(cfg))
             yield dict(part="conds", env=env, algo=cfg.algo, setting=setting, loop=loop, xla_flags=flags,
                        **time_epochs(cfg, loop=program))
 
@@ -333,19 +333,21 @@ def part_profile(env: str, iterations: int, algo: str = "apaa", hlo_dir: str = "
     """Milliseconds per vectorised step of the fast loop, split into collection, sampling and updates;
     with ``hlo_dir`` the compiled update's HLO is written there (``update_<algo>.hlo.txt``)."""
     cfg = dataclasses.replace(fast_config(env, iterations, warmup=128), algo=algo)
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     state, summary, _, step_s = _timed(trainer.run_epoch, trainer.init(), 2)  # leaves a filled buffer
     assert int(summary["learning_iterations"]) == iterations, "timed epochs must all learn"
     collect = time_epochs(dataclasses.replace(cfg, warmup_steps=10**9), require_learning=False)
 
+    learn_step = learn_fn(cfg, trainer.agent)
+
     @jax.jit
     def learn(agent, buffer, key):
         def body(agent, k):
-            agent, metrics = trainer.learn(agent, buffer, k)
+            agent, metrics = learn_step(agent, buffer, k)
             return agent, metrics["critic_loss"]
         return jax.lax.scan(body, agent, jax.vmap(lambda k: jax.random.split(k, iterations), out_axes=1)(key))
 
-    batch = trainer.draw_batch(state.agent, state.buffer, state.key)  # one fixed batch per seed
+    batch = draw_batch_fn(cfg)(state.agent, state.buffer, state.key)  # one fixed batch per seed
     update = jax.vmap(trainer.agent.update)
     n_updates = iterations * cfg.updates_per_step
 
@@ -441,7 +443,7 @@ def startup_child(env: str, launched: float, ahead: bool) -> None:
     phases = dict(imports_s=time.time() - launched)
     t = time.time()
     cfg = fast_config(env, iterations=8192 // 128)  # the 64th iteration reaches 8,192 and learns
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     phases["build_env_s"] = time.time() - t
     with CompileAhead() as programs:
         if ahead:
@@ -492,7 +494,7 @@ def trace_child(env: str, compile_epoch: bool = False) -> None:
     phases, epoch = {}, {}
     t = time.time()
     cfg = fast_config(env, iterations=8192 // 128)
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     phases["build_env_and_trainer_s"] = time.time() - t
     for name, lower in (("init", lambda: trainer.init.lower()),
                         ("epoch", lambda: trainer.run_epoch.lower(trainer.abstract_state)),

@@ -55,13 +55,13 @@ def test_the_loop_with_selects_for_its_conds_gives_the_conds_results(bench):
     # what the ``conds`` part times must be the same computation: reset and learn both ways and
     # select, against the loop's conds; 8-step episodes reset within the epoch, warm-up ends in it
     from apaa_jax.config import build_config
-    from apaa_jax.trainer import Trainer
+    from apaa_jax.trainer import act_fn, advance_fn, build_trainer, store
 
     cfg = build_config(dict(preset="none", env="pendulum", algo="apaa", num_seeds=2, num_envs=3, episode_length=8,
                             warmup_steps=12, eval_every=36, updates_per_step=2, batch_size=8, buffer_size=64,
                             total_steps=36))
     results = []
-    for trainer, conds in ((Trainer(cfg), 2), (bench.select_instead_of_conds(Trainer(cfg)), 0)):
+    for trainer, conds in ((build_trainer(cfg), 2), (bench.select_instead_of_conds(build_trainer(cfg)), 0)):
         state = trainer.init()
         assert trainer.run_epoch.lower(state).compile().as_text().count(" conditional(") == conds
         results.append(trainer.run_epoch(state))
@@ -78,26 +78,27 @@ def test_the_overlapped_loop_learns_from_the_steps_before_and_stores_every_trans
     # that step's transitions, which end up stored all the same; the reference does exactly that
     # one step at a time (learn without storing, then store), with the selects loop's selects
     from apaa_jax.config import build_config
-    from apaa_jax.trainer import Trainer
+    from apaa_jax.trainer import act_fn, advance_fn, build_trainer, store
 
     cfg = build_config(dict(preset="none", env="pendulum", algo="apaa", num_seeds=2, num_envs=3, episode_length=8,
                             warmup_steps=12, eval_every=36, updates_per_step=2, batch_size=8, buffer_size=64,
                             total_steps=36))
-    reference = Trainer(cfg)
+    reference = build_trainer(cfg)
+    act, advance = act_fn(cfg, reference.env, reference.agent), advance_fn(cfg, reference.agent, gate=bench.select)
 
     @jax.jit
     def learn_then_store(state):
-        agent, action, keys = reference.act(state)
+        agent, action, keys = act(state)
         env_state, transition, info = bench.step_resetting_by_select(reference.env, state.env, action)
-        state, out = reference.advance(state, agent, env_state, info, keys, gate=bench.select)
-        return reference.store(state, transition), out["metrics"]["critic_loss"]
+        state, out = advance(state, agent, env_state, info, keys)
+        return store(state, transition), out["metrics"]["critic_loss"]
 
     expected, losses = reference.init(), []
     for _ in range(2 * cfg.iterations_per_epoch):  # two epochs: the flush at an epoch's end and the skip at its start
         expected, loss = learn_then_store(expected)
         losses.append(loss)
 
-    overlapped = bench.overlap_collection(Trainer(cfg))
+    overlapped = bench.overlap_collection(build_trainer(cfg))
     state = overlapped.init()
     compiled = overlapped.run_epoch.lower(state).compile().as_text()
     assert " conditional(" not in compiled and '_xla_stream_annotation="1"' in compiled

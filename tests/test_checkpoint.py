@@ -28,7 +28,7 @@ import yaml
 from apaa_jax import checkpoint, resume
 from apaa_jax.checkpoint import Checkpoints
 from apaa_jax.config import ConfigError, build_config
-from apaa_jax.trainer import Trainer
+from apaa_jax.trainer import Trainer, build_trainer
 from apaa_jax.train import main as train_main
 
 ARGS = ["preset=none", "env=pendulum", "agent.hidden_sizes=32,32", "batch_size=64", "buffer_size=5000", "total_steps=2000",
@@ -76,7 +76,7 @@ def restore(run_dir: Path, step: int = FINAL):
     cfg = build_config(ARGS)
     reader = Checkpoints(run_dir, write=False)
     try:
-        return resume.restore(reader, step, Trainer(cfg))
+        return resume.restore(reader, step, build_trainer(cfg))
     finally:
         reader.close()
 
@@ -218,7 +218,7 @@ def test_truncated_newest_checkpoint_is_skipped_with_a_warning_of_at_most_three_
     run_dir = copy_run(reference, tmp_path / "run")
     truncate_files(run_dir / "checkpoints" / "2000")
     capsys.readouterr()
-    _, meta = resume.restore_newest(run_dir, Trainer(build_config(ARGS)), buffer=False)
+    _, meta = resume.restore_newest(run_dir, build_trainer(build_config(ARGS)), buffer=False)
     assert meta["env_steps"] == 1600
     err = capsys.readouterr().err.strip()  # not TensorStore's spec, which runs to ~1,100 lines
     assert "checkpoints/2000 is damaged" in err and len(err.splitlines()) <= 3, err[:2000]
@@ -332,17 +332,17 @@ def test_resume_checks_total_steps_and_reads_only(reference, tmp_path):
     run_dir = copy_run(reference, tmp_path / "run")
     before = snapshot(run_dir)
     cfg = resume.resume_config({"resume": str(run_dir), "total_steps": "3000"})
-    resumed = resume.resume(cfg, Trainer(cfg))
+    resumed = resume.resume(cfg, build_trainer(cfg))
     assert (resumed.step, len(resumed.rows), resumed.state.buffer is not None) == (FINAL, 10, True)
     low = dataclasses.replace(cfg, total_steps=1000)
     with pytest.raises(ConfigError, match="total_steps"):
-        resume.resume(low, Trainer(low))
+        resume.resume(low, build_trainer(low))
     assert snapshot(run_dir) == before
 
 
 def test_checkpoint_without_buffers_restores_empty_buffers(reference, tmp_path):
     cfg = build_config(ARGS + ["checkpoint_buffer=false"])
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     state, _ = restore(reference)
     saver = Checkpoints(tmp_path, keep=1)
     resume.save(saver, trainer, state, epoch=9, rows=10)
@@ -396,7 +396,7 @@ def saved_and_restored(trainer: Trainer, state, directory: Path):
         saver.close()
     reader = Checkpoints(directory, write=False)
     try:
-        restored, _ = resume.restore(reader, step, Trainer(trainer.cfg))
+        restored, _ = resume.restore(reader, step, build_trainer(trainer.cfg))
     finally:
         reader.close()
     return restored
@@ -405,12 +405,12 @@ def saved_and_restored(trainer: Trainer, state, directory: Path):
 def test_a_start_pool_is_saved_and_a_resumed_epoch_equals_the_uninterrupted_one(tmp_path):
     """The pooled initial states travel in the env state: restored, the next epoch is the same."""
     cfg = build_config(ARGS + ["start_pool=3", "eval_every=100", "episode_length=40"])
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     state, _ = trainer.run_epoch(trainer.init())
     restored = saved_and_restored(trainer, state, tmp_path)
     assert restored.env.starts is not None
     # without a pool the env state is the tree of checkpoints written before the pool existed
-    plain = Trainer(build_config(ARGS)).abstract_state.env
+    plain = build_trainer(build_config(ARGS)).abstract_state.env
     assert not any("starts" in jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_flatten_with_path(plain)[0])
     np.testing.assert_array_equal(np.asarray(restored.env.starts.obs), np.asarray(state.env.starts.obs))
     want, _ = trainer.run_epoch(state)
@@ -429,7 +429,7 @@ def test_the_throughput_regimes_options_resume_to_the_uninterrupted_epoch(tmp_pa
                         "batch_size=64", "updates_per_step=2", "buffer_size=4000", "warmup_steps=64",
                         "eval_every=160", "eval_episodes=2", "episode_length=40", "n_step=3", "tensorboard=false"])
     assert (cfg.n_step, cfg.agent.critic_layer_norm, cfg.agent.normalize_observations) == (3, True, True)
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     state, _ = trainer.run_epoch(trainer.init())
     restored = saved_and_restored(trainer, state, tmp_path)
     want, _ = trainer.run_epoch(state)

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from conftest import TINY
 
-from apaa_jax.cohort import Cohort
+from apaa_jax.cohort import build_cohort
 from apaa_jax.config import ConfigError, build_config
-from apaa_jax.trainer import Trainer
+from apaa_jax.trainer import build_trainer
 
 LOOP = dict(TINY, num_envs=2, total_steps=600, eval_every=300, warmup_steps=200)
 
@@ -20,7 +20,7 @@ def configs(**shared):
 
 
 def alone(cfg, epochs):
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     state, summaries = trainer.init(), []
     for _ in range(epochs):
         state, summary = trainer.run_epoch(state)
@@ -31,7 +31,7 @@ def alone(cfg, epochs):
 @pytest.mark.parametrize("start_pool", [0, 3])
 def test_each_member_of_a_cohort_ends_where_it_would_alone(start_pool):
     cfgs = configs(start_pool=start_pool)
-    cohort = Cohort(cfgs)
+    cohort = build_cohort(cfgs)
     states, together = cohort.init(), []
     for _ in range(2):
         states, summaries = cohort.run_epoch(states)
@@ -56,7 +56,7 @@ def test_a_cohort_refuses_members_that_cannot_share_one_env_step(change, key):
     cfgs = configs()
     other = build_config(dict(LOOP, algo="sac", **change))
     with pytest.raises(ConfigError, match=f"^{key}: the runs of a cohort must share it"):
-        Cohort([cfgs[0], other])
+        build_cohort([cfgs[0], other])
 
 
 # --------------------------------------------------------------------------- loop.train_cohort

@@ -93,8 +93,8 @@ def test_training_compiles_init_the_epoch_and_the_evaluation_once_each(tmp_path)
     with counted_compiles() as counts:
         result = train(build_config(RUN), run_dir=tmp_path / "run", progress=False)
     assert len(result.rows) == 3
-    assert {name: counts[name] for name in ("jit(_init)", "jit(_run_epoch)", "jit(_evaluate)")} == {
-        "jit(_init)": 1, "jit(_run_epoch)": 1, "jit(_evaluate)": 1}
+    assert {name: counts[name] for name in ("jit(init)", "jit(run_epoch)", "jit(evaluate)")} == {
+        "jit(init)": 1, "jit(run_epoch)": 1, "jit(evaluate)": 1}
     assert result.trainer.trace_counts == {"run_epoch": 1, "evaluate": 1}
 
     # A resume takes its state from the checkpoint: no init is compiled (nor run) at all.
@@ -102,13 +102,13 @@ def test_training_compiles_init_the_epoch_and_the_evaluation_once_each(tmp_path)
         resumed = train(resume.resume_config({"resume": str(tmp_path / "run"), "total_steps": 800}),
                         progress=False)
     assert len(resumed.rows) == 4
-    assert counts["jit(_init)"] == 0 and counts["jit(_run_epoch)"] == 1 and counts["jit(_evaluate)"] == 1
+    assert counts["jit(init)"] == 0 and counts["jit(run_epoch)"] == 1 and counts["jit(evaluate)"] == 1
 
 
 def test_a_cohort_compiles_its_init_and_epoch_once_and_each_members_evaluation_once():
     with counted_compiles() as counts:
         results = train_cohort([build_config({**RUN, "algo": algo}) for algo in ("apaa", "sac")], write=False)
     assert [len(r.rows) for r in results] == [3, 3]
-    assert counts["jit(_init_all)"] == 1 and counts["jit(_run_epoch)"] == 1
-    assert counts["jit(_evaluate)"] == 2  # one program per member: APAA's and SAC's
-    assert counts["jit(_init)"] == 0  # the members' own init is never called
+    assert counts["jit(init_all)"] == 1 and counts["jit(run_epoch)"] == 1
+    assert counts["jit(evaluate)"] == 2  # one program per member: APAA's and SAC's
+    assert counts["jit(init)"] == 0  # the members' own init is never called

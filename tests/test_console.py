@@ -110,7 +110,8 @@ def test_a_resumed_runs_eta_counts_only_this_processs_steps():
 from pathlib import Path  # noqa: E402
 
 from apaa_jax.config import build_config  # noqa: E402
-from apaa_jax.loop import CPU_BUDGET_STEPS, TrainResult, cpu_budget_note, run_summary  # noqa: E402
+from apaa_jax.logger import CPU_BUDGET_STEPS, cpu_budget_note, run_summary  # noqa: E402
+from apaa_jax.loop import TrainResult  # noqa: E402
 
 
 def hand_rows(returns, rates, wall_per_epoch=10.0, steps_per_epoch=1000, first_epoch=0, scale=1.0):
@@ -174,11 +175,11 @@ def test_the_summary_says_when_the_policy_scale_diverged():
 
 
 def test_a_resumed_runs_diverged_flag_comes_from_the_rows_read_back():
-    from apaa_jax.loop import DIVERGING_SCALE, _rows_diverged
+    from apaa_jax.health import DIVERGING_SCALE, rows_diverged
 
-    assert not _rows_diverged(hand_rows([1.0, 2.0], [1.0, 1.0]))
-    assert _rows_diverged(hand_rows([1.0], [1.0], scale=DIVERGING_SCALE * 2))
-    assert not _rows_diverged([dict(epoch=0, env_steps=1, per_seed={"policy_scale": [None]}), dict(epoch=1, env_steps=2)])
+    assert not rows_diverged(hand_rows([1.0, 2.0], [1.0, 1.0]))
+    assert rows_diverged(hand_rows([1.0], [1.0], scale=DIVERGING_SCALE * 2))
+    assert not rows_diverged([dict(epoch=0, env_steps=1, per_seed={"policy_scale": [None]}), dict(epoch=1, env_steps=2)])
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -208,12 +209,12 @@ def test_a_gpu_sized_budget_on_a_cpu_gets_a_note():
 def test_a_tiny_run_prints_the_compile_line_progress_and_summary(tmp_path, capsys, monkeypatch):
     import jax
 
-    from apaa_jax import loop
+    from apaa_jax import logger
     from apaa_jax.train import main
     from conftest import TINY
 
     monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
-    monkeypatch.setattr(loop, "CPU_BUDGET_STEPS", 100)  # the 200 steps below count as a big budget
+    monkeypatch.setattr(logger, "CPU_BUDGET_STEPS", 100)  # the 200 steps below count as a big budget
     run_dir = tmp_path / "run"
     args = [f"{k}={v}" for k, v in TINY.items()] + ["total_steps=200", "warmup_steps=100", "eval_every=100",
                                                      f"run_dir={run_dir}"]
@@ -221,7 +222,7 @@ def test_a_tiny_run_prints_the_compile_line_progress_and_summary(tmp_path, capsy
     captured = capsys.readouterr()
     err = captured.err.splitlines()
     notes = [i for i, line in enumerate(err) if line.startswith("note: this budget (200 env steps per seed)")]
-    compiling = [i for i, line in enumerate(err) if line == loop.COMPILING]
+    compiling = [i for i, line in enumerate(err) if line == logger.COMPILING]
     bars = [line for line in err if line.startswith("[")]
     assert len(notes) == 1 and len(compiling) == 1 and notes[0] < compiling[0], err
     assert [line.split()[2] for line in bars] == ["100/200", "200/200"], err  # not a tty: one line per epoch
@@ -232,20 +233,20 @@ def test_a_tiny_run_prints_the_compile_line_progress_and_summary(tmp_path, capsy
 
 
 def test_no_compile_line_without_progress(tmp_path, capsys):
-    from apaa_jax import loop
+    from apaa_jax import logger, loop
     from conftest import TINY
 
     cfg = build_config({**TINY, "total_steps": 100, "warmup_steps": 50, "eval_every": 100})
     result = loop.train(cfg, write=False, progress=False)
     assert result.finished and not result.diverged and len(result.rows) == 1
-    assert loop.COMPILING not in capsys.readouterr().err
+    assert logger.COMPILING not in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------------------------------
 # overwrite=true leaves nothing of the old run.
 
 def test_overwrite_clears_the_old_runs_tensorboard_events(tmp_path):
-    from apaa_jax.loop import prepare_run_dir
+    from apaa_jax.rundir import prepare
 
     run_dir = tmp_path / "run"
     (run_dir / "tensorboard").mkdir(parents=True)
@@ -253,7 +254,7 @@ def test_overwrite_clears_the_old_runs_tensorboard_events(tmp_path):
     (run_dir / "metrics.jsonl").write_text("{}\n")
     (run_dir / "notes.txt").write_text("the user's own file")
     cfg = build_config({"env": "pendulum", "run_dir": str(run_dir), "overwrite": True})
-    assert prepare_run_dir(cfg) == run_dir
+    assert prepare(cfg) == run_dir
     assert sorted(p.name for p in run_dir.iterdir()) == ["config.yaml", "notes.txt"]
 
 

@@ -8,7 +8,7 @@ import numpy as np
 from apaa_jax import normalization
 from apaa_jax.agents.common import observe
 from apaa_jax.config import build_config
-from apaa_jax.trainer import Trainer
+from apaa_jax.trainer import build_trainer
 
 from conftest import TINY
 
@@ -36,7 +36,7 @@ def test_normalize_is_the_identity_before_any_data():
 def test_trainer_records_every_observation_it_acted_on():
     cfg = build_config({**TINY, "num_seeds": 2, "num_envs": 3, "total_steps": 300, "warmup_steps": 150,
                         "eval_every": 300, "agent.normalize_observations": True})
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     state, _ = trainer.run_epoch(trainer.init())
     stats = state.agent.obs_stats
     obs = np.asarray(state.buffer.data.obs[:, : cfg.steps_per_epoch])  # every obs acted on, per seed
@@ -48,7 +48,7 @@ def test_trainer_records_every_observation_it_acted_on():
 
 def test_statistics_stay_untouched_when_off():
     cfg = build_config({**TINY, "total_steps": 200, "warmup_steps": 100, "eval_every": 200})
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     state, _ = trainer.run_epoch(trainer.init())
     assert float(state.agent.obs_stats.count[0]) == 0.0
     obs = state.buffer.data.obs[:, :5]

@@ -19,7 +19,7 @@ import yaml
 from apaa_jax import checkpoint, resume, rundir
 from apaa_jax.config import build_config
 from apaa_jax.errors import ConfigError
-from apaa_jax.trainer import Trainer
+from apaa_jax.trainer import build_trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 # A run directory written by the code of commit 171dbd1 (before the run directory had a module of
@@ -133,7 +133,7 @@ def _restore(run_dir: Path, step: int):
     cfg = resume.resume_config({"resume": str(run_dir)})
     reader = checkpoint.Checkpoints(run_dir, write=False)
     try:
-        return resume.restore(reader, step, Trainer(cfg))
+        return resume.restore(reader, step, build_trainer(cfg))
     finally:
         reader.close()
 
@@ -150,7 +150,7 @@ def test_a_run_directory_of_commit_171dbd1_resumes_bit_identically(tmp_path):
     reader = checkpoint.Checkpoints(run_dir, write=False)
     meta = reader.read_meta(200, resume.META_KEYS)
     reader.close()
-    assert checkpoint.misfit(meta, Trainer(cfg).abstract_state) is None  # the old layout is this version's
+    assert checkpoint.misfit(meta, build_trainer(cfg).abstract_state) is None  # the old layout is this version's
 
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": OLD_RUN_XLA_FLAGS}
     proc = subprocess.run([sys.executable, "-m", "apaa_jax.train", f"resume={run_dir}"], env=env,

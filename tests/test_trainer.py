@@ -20,7 +20,7 @@ from apaa_jax.agents.common import observe
 from apaa_jax.config import ConfigError, build_config, config_from_dict
 from apaa_jax.envs import Pendulum, VectorEnv
 from apaa_jax.loop import NonFiniteError, train
-from apaa_jax.trainer import Trainer, check_run_memory, returns_to_go, run_memory, value_bias
+from apaa_jax.trainer import build_trainer, check_run_memory, iteration_fn, learn_fn, sample_fn, returns_to_go, run_memory, value_bias
 
 
 @pytest.fixture(scope="module")
@@ -141,12 +141,12 @@ def test_the_soft_value_bias_leaves_the_evaluation_as_it_was(algo, monkeypatch):
     """With γ = 0.5 (horizon 7 steps) pendulum's evaluation steps qualify. The entropy term's draws
     change nothing else the evaluation returns; without an entropy term the soft bias is the hard one."""
     cfg = build_config(dict(TINY, algo=algo, num_seeds=2, eval_episodes=3, **{"agent.discount": 0.5}))
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     agents = trainer.init().agent
     got = jax.device_get(trainer.evaluate(agents, trainer.eval_keys(3)))
     assert np.all(np.isfinite(got["value_bias"])) and got["value_bias_soft"].shape == (2,)
     monkeypatch.delattr(trainer.agent, "entropy_bonus", raising=False)
-    plain = Trainer(cfg)
+    plain = build_trainer(cfg)
     hard_only = jax.device_get(plain.evaluate(agents, plain.eval_keys(3)))
     for key in ("eval_return", "episode_returns", "value_bias", "value_bias_std"):
         np.testing.assert_array_equal(got[key], hard_only[key], err_msg=key)
@@ -219,14 +219,14 @@ def test_n_step_batches_follow_each_env_through_the_trainers_buffer():
     (60 steps into 40 slots) and episode ends (a time limit every 5 steps)."""
     cfg = build_config(dict(TINY, num_envs=3, n_step=3, episode_length=5, buffer_size=40, batch_size=32, total_steps=60,
                             warmup_steps=60, eval_every=60))
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     state = trainer.init()
-    iteration = jax.jit(trainer._iteration)
+    iteration = jax.jit(iteration_fn(cfg, trainer.env, trainer.agent))
     for _ in range(20):
         state, _ = iteration(state, None)
     buffer = jax.tree.map(lambda x: x[0], state.buffer)
     data = jax.tree.map(np.asarray, buffer.data)
-    batch = jax.tree.map(np.asarray, jax.jit(trainer.sample)(buffer, jax.random.PRNGKey(0)))
+    batch = jax.tree.map(np.asarray, jax.jit(sample_fn(cfg))(buffer, jax.random.PRNGKey(0)))
     gamma = cfg.agent.discount
 
     def successor(slot):
@@ -280,9 +280,9 @@ def test_non_finite_loss_stops_with_the_step_and_keeps_the_log(nan_env, tmp_path
 def test_buffers_that_cannot_fit_are_refused_naming_the_knobs():
     cfg = build_config(dict(TINY, buffer_size=10**9, num_seeds=64))
     with pytest.raises(ConfigError, match="buffer_size: replay buffers need .* lower buffer_size or num_seeds"):
-        check_run_memory(Trainer(cfg))
+        check_run_memory(build_trainer(cfg))
     # a transition of pendulum: obs and next obs (3 floats each), action (1), reward, terminal, truncation
-    buffers = run_memory(Trainer(build_config(TINY)))["buffer_size"]
+    buffers = run_memory(build_trainer(build_config(TINY)))["buffer_size"]
     assert 5000 * (3 * 2 + 1 + 3) * 4 <= buffers < 5000 * (3 * 2 + 1 + 3) * 4 + 1024  # and a few counters
 
 
@@ -303,7 +303,7 @@ class CountingPendulum(Pendulum):
 
 def test_init_and_the_epoch_share_one_trace_of_the_tasks_reset():
     task = CountingPendulum()
-    trainer = Trainer(build_config(dict(TINY, eval_every=10)), VectorEnv(task, episode_length=200))
+    trainer = build_trainer(build_config(dict(TINY, eval_every=10)), VectorEnv(task, episode_length=200))
     assert task.traced == {"reset": 1, "step": 0}  # init's (batched) reset, for the state's shapes
     assert trainer.obs_size == 3  # read off that trace, not traced again
     trainer.init.lower()
@@ -323,7 +323,7 @@ def test_an_env_not_yet_reset_traces_one_reset_for_its_observation_size():
 
 @pytest.mark.parametrize("start_pool", [0, 3])
 def test_trainer_init_is_type_stable(start_pool):
-    trainer = Trainer(build_config(dict(TINY, eval_every=10, start_pool=start_pool)))
+    trainer = build_trainer(build_config(dict(TINY, eval_every=10, start_pool=start_pool)))
     state = trainer.init()
     shapes = jax.tree.map(lambda x: (x.shape, x.dtype, getattr(x, "weak_type", False)), state)
     state2, _ = trainer.run_epoch(state)
@@ -331,17 +331,17 @@ def test_trainer_init_is_type_stable(start_pool):
 
 
 def test_a_runaway_policy_scale_is_named_with_the_seeds_and_the_fix():
-    from apaa_jax.loop import DIVERGING_SCALE, _diverging_scale_warning
+    from apaa_jax.health import DIVERGING_SCALE, diverging_scale_warning
 
     cfg = build_config(dict(TINY, num_seeds=3, **{"agent.squash": False}))  # the paper's literal head
     calm = dict(policy_scale=np.array([0.5, 2.0, DIVERGING_SCALE]))
-    assert _diverging_scale_warning(cfg, calm, 1000) is None
-    assert _diverging_scale_warning(cfg, dict(critic_loss=np.ones(3)), 1000) is None  # DDPG/TD3: no σ
-    message = _diverging_scale_warning(cfg, dict(policy_scale=np.array([0.5, 3e5, 150.0])), 12000)
+    assert diverging_scale_warning(cfg, calm, 1000) is None
+    assert diverging_scale_warning(cfg, dict(critic_loss=np.ones(3)), 1000) is None  # DDPG/TD3: no σ
+    message = diverging_scale_warning(cfg, dict(policy_scale=np.array([0.5, 3e5, 150.0])), 12000)
     assert message.startswith("warning: policy scale σ reached 3e+05 in seed(s) [1, 2] by env step 12,000")
     assert "agent.squash=true" in message
     squashed = build_config(dict(TINY, num_seeds=3, **{"agent.squash": True}))
-    assert "agent.squash" not in _diverging_scale_warning(squashed, dict(policy_scale=np.array([1e3, 0, 0])), 1)
+    assert "agent.squash" not in diverging_scale_warning(squashed, dict(policy_scale=np.array([1e3, 0, 0])), 1)
 
 
 def test_learning_is_the_updates_one_after_the_other_each_on_its_own_normalised_batch():
@@ -349,12 +349,13 @@ def test_learning_is_the_updates_one_after_the_other_each_on_its_own_normalised_
     u-th key split from the step's key (folded with 1) and normalised by the seed's statistics."""
     cfg = build_config(dict(TINY, algo="apaa", num_seeds=2, num_envs=4, updates_per_step=3, warmup_steps=10**6,
                             **{"agent.normalize_observations": True}))
-    trainer = Trainer(cfg)
+    trainer = build_trainer(cfg)
     state = trainer.init()
+    iteration = jax.jit(iteration_fn(cfg, trainer.env, trainer.agent))
     for _ in range(4):  # 64 warm-up transitions per seed in the buffers, statistics recorded
-        state, _ = jax.jit(trainer._iteration)(state, None)
+        state, _ = iteration(state, None)
     key = jax.vmap(lambda k: jax.random.fold_in(k, 7))(state.key)
-    agent, metrics = jax.jit(trainer.learn)(state.agent, state.buffer, key)
+    agent, metrics = jax.jit(learn_fn(cfg, trainer.agent))(state.agent, state.buffer, key)
 
     update = jax.jit(jax.vmap(get_agent("apaa").update))
     expected, losses = state.agent, []
