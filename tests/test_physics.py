@@ -86,7 +86,7 @@ def test_a_training_run_on_warp_completes_and_resumes_bit_identically(tmp_path):
     import subprocess
     import sys
 
-    from apaa_jax import checkpoint
+    from apaa_jax import resume
     from apaa_jax.config import build_config
     from apaa_jax.loop import train
     from conftest import TINY_TASK
@@ -100,13 +100,6 @@ def test_a_training_run_on_warp_completes_and_resumes_bit_identically(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     first = train(build_config(overrides), run_dir=parts, progress=False, time_limit_s=0.0)
     assert not first.finished and len(first.rows) == 1
-    resumed = train(checkpoint.resume_config({"resume": str(parts)}), progress=False)
+    resumed = train(resume.resume_config({"resume": str(parts)}), progress=False)
     assert resumed.finished and rows(parts) == rows(whole)
-    states = []
-    for run_dir in (whole, parts):
-        reader = checkpoint.Checkpoints(run_dir, write=False)
-        try:
-            states.append(reader.restore_newest(resumed.trainer)[0])
-        finally:
-            reader.close()
-    assert_same_arrays(*states)
+    assert_same_arrays(*(resume.restore_newest(run_dir, resumed.trainer)[0] for run_dir in (whole, parts)))
