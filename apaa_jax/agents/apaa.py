@@ -28,7 +28,7 @@ from apaa_jax.agents.common import (CRITIC_KEYS, GAUSSIAN_KEYS, LEARNER_KEYS, Ag
 from apaa_jax.networks import APAAActor, TwinCritic, compute_dtype
 from apaa_jax.types import Transition
 
-__all__ = ["init", "act", "update", "q_value", "entropy_bonus", "KEYS"]
+__all__ = ["init", "act", "update", "q_value", "critic_q_values", "sample_action", "entropy_bonus", "KEYS"]
 
 # The agent keys APAA reads (apaa_jax.agents.base.Algorithm.keys): α fixed, β of k_t, the critic loss.
 KEYS = LEARNER_KEYS | GAUSSIAN_KEYS | CRITIC_KEYS | {"alpha", "beta", "critic_loss"}
@@ -53,11 +53,24 @@ def act(state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool =
     return gaussian_act(mean, scale, key, deterministic, cfg)
 
 
+def critic_q_values(state: AgentState, obs: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Each online critic's own Q(s, a) [N], (Q1, Q2): what Eq. 9 mixes (with c51 each distribution's mean)."""
+    _, critic = _nets(state.config, state.action_size)
+    return critic_values(state.config, critic.apply(state.critic_params, obs, action))
+
+
 def q_value(state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
     """The pairwise value estimate Q(s,a) = (1 − Γ(s))·Q1 + Γ(s)·Q2 (Eq. 9); with c51 the mixture's mean."""
-    actor, critic = _nets(state.config, state.action_size)
-    q1, q2 = critic_values(state.config, critic.apply(state.critic_params, obs, action))
+    actor, _ = _nets(state.config, state.action_size)
+    q1, q2 = critic_q_values(state, obs, action)
     return losses.pairwise_q(q1, q2, actor.apply(state.actor_params, obs)[3])
+
+
+def sample_action(state: AgentState, obs: jax.Array, key: jax.Array) -> jax.Array:
+    """ã ~ π(·|s) with no exploration noise [N, A]: the policy whose value Eq. 8's target bootstraps (its a')."""
+    actor, _ = _nets(state.config, state.action_size)
+    mean, scale, _, _ = actor.apply(state.actor_params, obs)
+    return sample_gaussian(mean, scale, key, state.config.squash)[0]
 
 
 def entropy_bonus(state: AgentState, obs: jax.Array, key: jax.Array) -> jax.Array:

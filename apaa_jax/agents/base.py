@@ -35,6 +35,13 @@ class Agent(Protocol):
     ``entropy_bonus(state, obs, key) -> [N]``: the term its soft value adds at each state,
     −w(s)·log π(ã|s) with ã ~ π(·|s) and w its entropy weight. The evaluation's soft value bias
     reads it (docs/algorithm.md#value-bias); without it the soft bias is the hard one.
+
+    Two more optional functions serve the buffer-state value bias (``buffer_bias=true``):
+    ``sample_action(state, obs, key) -> [N, A]``, an action ã ~ π(·|s) of a stochastic policy without
+    exploration noise, the policy its target bootstraps on (the bias then also rolls out with it;
+    with the key of ``entropy_bonus`` it draws the same ã); and ``critic_q_values(state, obs, action)
+    -> tuple of [N]``, each critic's own Q(s, a) (Q1, Q2 for twins), which the bias logs beside
+    ``q_value`` where there are two.
     """
 
     def init(self, key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> Any:

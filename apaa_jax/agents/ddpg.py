@@ -45,8 +45,8 @@ from apaa_jax.agents.common import (CRITIC_KEYS, LEARNER_KEYS, AgentState, advan
 from apaa_jax.networks import DeterministicPolicy, compute_dtype
 from apaa_jax.types import Transition
 
-__all__ = ["init", "act", "update", "q_value", "DeterministicVariant", "DDPG", "TD3", "KEYS", "TD3_KEYS",
-           "family_init", "family_update", "family_q_value", "CONFIG_DEFAULTS"]
+__all__ = ["init", "act", "update", "q_value", "critic_q_values", "DeterministicVariant", "DDPG", "TD3", "KEYS", "TD3_KEYS",
+           "family_init", "family_update", "family_q_value", "family_critic_q_values", "CONFIG_DEFAULTS"]
 
 # The canonical reading (Lillicrap et al.; Fujimoto et al.'s DDPG and TD3): a target actor μ' Polyak-averaged
 # at τ = 0.005, as the target critics are. ``agent.tau_actor=1`` is the APAA paper's Table 1 reading (τ_a = 1
@@ -73,6 +73,9 @@ class DeterministicVariant:
 
     def q_value(self, state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
         return family_q_value(self, state, obs, action)
+
+    def critic_q_values(self, state: AgentState, obs: jax.Array, action: jax.Array) -> tuple[jax.Array, ...]:
+        return family_critic_q_values(self, state, obs, action)
 
 
 DDPG = DeterministicVariant()
@@ -117,10 +120,16 @@ def act(state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool =
     return explore(action, key, state.config.exploration_noise_std)
 
 
+def family_critic_q_values(variant: DeterministicVariant, state: AgentState, obs: jax.Array,
+                           action: jax.Array) -> tuple[jax.Array, ...]:
+    """Each online critic's own Q(s, a) [N]: (Q,), or (Q1, Q2) for twins (with c51 each distribution's mean)."""
+    _, critic = _nets(variant, state.config, state.action_size)
+    return critic_values(state.config, _critic_outputs(variant, critic, state.critic_params, obs, action))
+
+
 def family_q_value(variant: DeterministicVariant, state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
     """The value estimate Q(s, a) (min(Q1, Q2) for twins) of the online critic(s)."""
-    _, critic = _nets(variant, state.config, state.action_size)
-    return _value(critic_values(state.config, _critic_outputs(variant, critic, state.critic_params, obs, action)))
+    return _value(family_critic_q_values(variant, state, obs, action))
 
 
 def family_update(variant: DeterministicVariant, state: AgentState, batch: Transition,
@@ -179,3 +188,8 @@ def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentS
 def q_value(state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
     """Q(s, a) of the online critic."""
     return family_q_value(DDPG, state, obs, action)
+
+
+def critic_q_values(state: AgentState, obs: jax.Array, action: jax.Array) -> tuple[jax.Array]:
+    """(Q(s, a),): DDPG's one critic."""
+    return family_critic_q_values(DDPG, state, obs, action)

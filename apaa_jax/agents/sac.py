@@ -56,7 +56,7 @@ from apaa_jax.agents.common import (CRITIC_KEYS, GAUSSIAN_KEYS, LEARNER_KEYS, Ag
                                     sample_gaussian, target_actor)
 from apaa_jax.types import Transition
 
-__all__ = ["init", "act", "update", "q_value", "entropy_bonus", "SacVariant", "SAC", "SAC_T", "BRAC", "KEYS",
+__all__ = ["init", "act", "update", "q_value", "critic_q_values", "sample_action", "entropy_bonus", "SacVariant", "SAC", "SAC_T", "BRAC", "KEYS",
            "SAC_T_KEYS", "BRAC_KEYS", "family_init", "family_update", "family_entropy_bonus", "sac_actor_objective"]
 
 Params = Any
@@ -115,6 +115,12 @@ class SacVariant:
     def q_value(self, state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
         return q_value(state, obs, action)
 
+    def critic_q_values(self, state: AgentState, obs: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+        return critic_q_values(state, obs, action)
+
+    def sample_action(self, state: AgentState, obs: jax.Array, key: jax.Array) -> jax.Array:
+        return sample_action(state, obs, key)
+
     def entropy_bonus(self, state: AgentState, obs: jax.Array, key: jax.Array) -> jax.Array:
         return family_entropy_bonus(self, state, obs, key)
 
@@ -141,10 +147,21 @@ def act(state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool =
     return gaussian_act(mean, scale, key, deterministic, cfg)
 
 
+def critic_q_values(state: AgentState, obs: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Each online critic's own Q(s, a) [N], (Q1, Q2) (with c51 each distribution's mean)."""
+    _, critic = _nets(state.config, state.action_size)
+    return critic_values(state.config, critic.apply(state.critic_params, obs, action))
+
+
 def q_value(state: AgentState, obs: jax.Array, action: jax.Array) -> jax.Array:
     """min(Q1, Q2)(s, a) of the online critics, the value the SAC family bootstraps from."""
-    _, critic = _nets(state.config, state.action_size)
-    return jnp.minimum(*critic_values(state.config, critic.apply(state.critic_params, obs, action)))
+    return jnp.minimum(*critic_q_values(state, obs, action))
+
+
+def sample_action(state: AgentState, obs: jax.Array, key: jax.Array) -> jax.Array:
+    """ã ~ π(·|s) with no exploration noise [N, A]: the policy whose value the soft target bootstraps (its a')."""
+    mean, scale = gaussian_policy(state.config, state.action_size).apply(state.actor_params, obs)
+    return sample_gaussian(mean, scale, key, state.config.squash)[0]
 
 
 def family_entropy_bonus(variant: SacVariant, state: AgentState, obs: jax.Array, key: jax.Array) -> jax.Array:
