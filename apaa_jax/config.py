@@ -92,6 +92,13 @@ class TrainConfig:
                          choices=PHYSICS)
     eval_every: int = field(2_500, "environment steps per seed between evaluations (paper: 500)", low=1)
     eval_episodes: int = field(10, "evaluation episodes per seed, run in parallel with the policy mean", low=1)
+    buffer_bias: bool = field(False, "at each evaluation also measure the buffer-state value bias, the paper's Fig. 5: "
+                                     "the learner's Q(s, a) at buffer_bias_states collected (state, action) pairs "
+                                     "against the discounted return of rollouts from them, ⌈log 0.01 / log γ⌉ steps "
+                                     "of the current policy (docs/algorithm.md#value-bias; its cost: BENCHMARKS.md)")
+    buffer_bias_states: int = field(1000, "K, the (state, action) pairs per seed the buffer-state value bias keeps, a "
+                                          "uniform sample of every collected state with the action taken in it, and "
+                                          "rolls out from (paper: 1,000)", low=1)
     run_dir: str = field("", "where the run writes; '' = runs/<env>-<algo>-<time>")
     overwrite: bool = field(False, "allow writing into an existing non-empty run_dir")
     tensorboard: bool = field(True, "write TensorBoard event files beside metrics.jsonl")
@@ -431,6 +438,9 @@ def validate(cfg: TrainConfig) -> None:
     if cfg.num_epochs * cfg.steps_per_epoch > MAX_INT:
         raise ConfigError(f"total_steps: at most {MAX_INT:,} env steps per seed once rounded up to whole epochs of "
                           f"{cfg.steps_per_epoch:,} (the device counts them in int32); got {cfg.total_steps:,}")
+    if cfg.buffer_bias and cfg.agent.discount >= 1.0:
+        raise ConfigError(f"buffer_bias: its rollouts stop where γ^t < 0.01, so it needs agent.discount < 1; "
+                          f"got {cfg.agent.discount:g} (set buffer_bias=false)")
     if cfg.batch_size > cfg.buffer_size:
         raise ConfigError(f"batch_size: must not exceed buffer_size ({cfg.buffer_size}); got {cfg.batch_size}")
     if cfg.buffer_size < cfg.num_envs:

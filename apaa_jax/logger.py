@@ -31,16 +31,16 @@ _NOT_SCALARS = ("learning_iterations", "train_episodes", "params_finite")
 def metrics_row(cfg: TrainConfig, epoch: int, env_steps: int, wall: float, train_s: float,
                 summary: Mapping[str, np.ndarray], evaluation: Mapping[str, np.ndarray]) -> dict[str, Any]:
     """The metrics row of epoch index ``epoch`` from its epoch summary and its evaluation (on the host):
-    the eval returns and value bias (mean over seeds and per seed), the speeds over ``train_s``, and
-    every training scalar as a mean over seeds and under ``per_seed``."""
+    the eval returns and value bias (mean over seeds and per seed), the buffer-state bias where the run
+    measures it (``buffer_bias``, each of its figures per seed, and ``buffer_bias_mean``), the speeds over
+    ``train_s``, and every training scalar as a mean over seeds and under ``per_seed``."""
     row: dict[str, Any] = dict(
         epoch=epoch,
         env_steps=env_steps,
         wall_s=round(wall, 3),
         eval_return_mean=float(np.mean(evaluation["eval_return"])),
         eval_return=evaluation["eval_return"].tolist(),
-        value_bias_mean=float(np.nanmean(evaluation["value_bias"])) if np.any(np.isfinite(evaluation["value_bias"]))
-        else None,
+        value_bias_mean=_mean_or_none(evaluation["value_bias"]),
         value_bias=evaluation["value_bias"].tolist(),
         value_bias_std=evaluation["value_bias_std"].tolist(),
         value_bias_soft=evaluation["value_bias_soft"].tolist(),
@@ -48,6 +48,10 @@ def metrics_row(cfg: TrainConfig, epoch: int, env_steps: int, wall: float, train
         total_env_steps_per_s=cfg.steps_per_epoch * cfg.num_seeds / train_s,
         learning_iterations=int(summary["learning_iterations"]),
     )
+    if "buffer_bias" in evaluation:  # trainer.buffer_bias_fn's figures, seed by seed
+        buffer = evaluation["buffer_bias"]
+        row["buffer_bias_mean"] = _mean_or_none(buffer["bias"])
+        row["buffer_bias"] = {name: np.asarray(values).tolist() for name, values in buffer.items()}
     scalars = sorted(key for key in summary if key not in _NOT_SCALARS)
     if clash := sorted(set(scalars) & {*row, "per_seed"}):  # a metric must not overwrite the row's own fields
         raise ValueError(f"the algorithm's update returns metric(s) named as a metrics row's fields: {clash}")
@@ -57,6 +61,11 @@ def metrics_row(cfg: TrainConfig, epoch: int, env_steps: int, wall: float, train
     row["per_seed"] = {key: np.asarray(summary[key], dtype=float).reshape(-1).tolist() for key in scalars}
     row["train_episodes"] = int(np.sum(summary["train_episodes"]))
     return row
+
+
+def _mean_or_none(values: np.ndarray) -> float | None:
+    """The mean over seeds of the finite values; None where none is."""
+    return float(np.nanmean(values)) if np.any(np.isfinite(values)) else None
 
 
 def _json_safe(value: Any) -> Any:
@@ -109,7 +118,8 @@ class ProcessLog:
     """One process's shard of a multi-process run: ``process-<i>.jsonl`` with its own seeds' values.
 
     Process 0 writes every seed into ``metrics.jsonl``; this file is each process's own record
-    (seed indices, per-seed eval returns and value bias), cut back to ``first_epoch`` rows on resume.
+    (seed indices, per-seed eval returns and value bias, and the buffer-state bias where measured), cut back
+    to ``first_epoch`` rows on resume.
     """
 
     def __init__(self, run_dir: Path, process: int, seeds: list[int], first_epoch: int = 0):
@@ -121,6 +131,8 @@ class ProcessLog:
     def write(self, row: Mapping[str, Any]) -> None:
         shard = dict(epoch=row["epoch"], env_steps=row["env_steps"], process=self.process, seeds=self.seeds)
         shard.update({key: [row[key][i] for i in self.seeds] for key in _PER_SEED_KEYS if key in row})
+        if "buffer_bias" in row:
+            shard["buffer_bias"] = {name: [values[i] for i in self.seeds] for name, values in row["buffer_bias"].items()}
         rundir.append_json(self.path, _json_safe(shard))
 
 

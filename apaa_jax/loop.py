@@ -127,7 +127,7 @@ class _Run:
                 if self.bar:
                     self.bar.close()  # a terminal's progress line ends first
                 print(warning, file=sys.stderr, flush=True)
-        evaluation = jax.device_get(trainer.evaluate(state.agent, trainer.eval_keys(epoch)))
+        evaluation = jax.device_get(trainer.evaluation(state, epoch))
         row = logger.metrics_row(cfg, epoch, env_steps, time.perf_counter() - self.start, train_s, summary, evaluation)
         self.rows.append(row)
         for log in (self.logger, self.shard_log):
@@ -166,7 +166,7 @@ def _epochs(cohort: Cohort, runs: Sequence[_Run], num_epochs: int, launched: flo
         states, summaries = cohort.run_epoch(tuple(r.state for r in runs))
         if epoch == runs[0].first_epoch:
             for i, run in enumerate(runs):
-                run.trainer.compile_ahead(ahead, "evaluate", prefix=f"{i}:")
+                run.trainer.compile_ahead(ahead, *run.trainer.evaluation_programs, prefix=f"{i}:")
         summaries = jax.device_get(summaries)  # waits for the epoch: train_s is its compute, not its dispatch
         train_s = time.perf_counter() - t0
         ahead.wait()

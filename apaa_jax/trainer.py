@@ -2,10 +2,12 @@
 
 Each builder takes the config, the env and the registered agent and returns a pure function
 that ``jax.jit`` traces: ``init_fn`` (agents, empty buffers, fresh episodes), ``act_fn`` and
-``store`` (the collection: act, then add the env step's transitions), ``learn_fn`` and
+``store`` (the collection: act, then add the env step's transitions, and with ``buffer_bias`` offer
+its states to the reservoir), ``learn_fn`` and
 ``advance_fn`` (the updates once warm-up is over), ``iteration_fn`` (one vectorised env step
 with its updates), ``epoch_fn`` (a ``lax.scan`` of ``iterations_per_epoch`` iterations, then
-``summarise``) and ``evaluate_fn`` (rollouts of the policy mean). The seed axis is vmapped
+``summarise``), ``evaluate_fn`` (rollouts of the policy mean) and ``buffer_bias_fn`` (rollouts from
+the reservoir's states, the paper's Fig. 5). The seed axis is vmapped
 inside each. ``build_trainer`` jits them for one run into a frozen ``Trainer``;
 ``apaa_jax.cohort`` and ``experiments/bench_train.py`` compose other epochs from the same
 builders. The Python loop in ``apaa_jax.loop`` only evaluates, logs and checkpoints between
@@ -25,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from apaa_jax import replay, sharding
+from apaa_jax import replay, reservoir, sharding
 from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.agents import Agent, AgentState, get_agent
 from apaa_jax.agents.common import observe, record_observations
@@ -33,10 +35,10 @@ from apaa_jax.config import TrainConfig
 from apaa_jax.envs import EnvState, VectorEnv, make_env, strongly_typed
 from apaa_jax.errors import ConfigError
 
-__all__ = ["TrainerState", "Trainer", "build_trainer", "init_fn", "sample_fn", "draw_batch_fn", "learn_fn",
-           "act_fn", "store", "advance_fn", "iteration_fn", "summarise", "epoch_fn", "jit_epoch", "evaluate_fn",
+__all__ = ["TrainerState", "TrainerStateWithReservoir", "Trainer", "build_trainer", "init_fn", "sample_fn",
+           "draw_batch_fn", "learn_fn", "act_fn", "store", "advance_fn", "iteration_fn", "summarise", "epoch_fn", "jit_epoch", "evaluate_fn",
            "eval_keys_fn", "policy_mean", "check_run_memory", "run_memory", "seed_keys", "returns_to_go",
-           "value_bias"]
+           "value_bias", "buffer_value_bias", "buffer_rollout_fn", "buffer_bias_fn"]
 
 
 @struct.dataclass
@@ -48,6 +50,24 @@ class TrainerState:
     env: EnvState
     key: jax.Array
     env_steps: jax.Array  # per seed, shared by all seeds
+
+
+@struct.dataclass
+class TrainerStateWithReservoir(TrainerState):
+    """A ``TrainerState`` with each seed's ``apaa_jax.reservoir.Reservoir`` (``buffer_bias``), the pairs
+    the buffer-state bias rolls out from. A subclass, not a field of ``TrainerState``, so that a run
+    without it keeps the tree that checkpoints written before the reservoir existed hold (as
+    ``envs.PooledEnvState`` keeps the env state's)."""
+
+    reservoir: reservoir.Reservoir
+
+
+# The loop key's counter that the reservoir's draws take (``fold_in``), which no split of the key reaches: the
+# draws are apart from every training draw, and the loop's keys stay as they are (a run learns the same with
+# the reservoir or without it).
+RESERVOIR_STREAM = 0x7E5E7
+# The evaluation key's counter of the buffer-state bias's rollouts, apart from ``evaluate_fn``'s keys.
+BUFFER_BIAS_STREAM = 0xB1A5
 
 
 def seed_keys(seed: int, num_seeds: int) -> jax.Array:
@@ -96,11 +116,17 @@ def run_memory(trainer: "Trainer") -> dict[str, int]:
         "batch_size": cfg.num_seeds * cfg.batch_size * row * LEARNER_NETWORKS,
         "eval_episodes": _nbytes(eval_env) * ENV_COPIES + records + 2 * cfg.num_seeds * n * row,  # policy and Q
     }
+    if cfg.buffer_bias:  # the reservoir, and its rollouts' env states and records (``buffer_rollout_fn``)
+        starts = cfg.num_seeds * cfg.buffer_bias_states * len(_rollout_policies(trainer.agent))
+        env_bytes = _nbytes(state.env) // (cfg.num_seeds * cfg.num_envs)
+        steps = _discount_horizon(cfg.agent.discount)
+        parts["buffer_bias_states"] = (_nbytes(state.reservoir) + starts * env_bytes * ENV_COPIES
+                                       + steps * starts * 6 * 4 + 2 * starts * row)  # 6: records, returns
     return {key: -(-need // devices) for key, need in parts.items()}
 
 
 _PART_NAMES = {"buffer_size": "replay buffers", "num_envs": "env states and acting", "agent.hidden_sizes": "agents",
-               "batch_size": "learner", "eval_episodes": "evaluation"}
+               "batch_size": "learner", "eval_episodes": "evaluation", "buffer_bias_states": "buffer-state bias"}
 
 
 def check_run_memory(trainer: "Trainer", fraction: float = 0.8) -> int:
@@ -177,15 +203,40 @@ def value_bias(q: jax.Array, reward: jax.Array, terminal: jax.Array, alive: jax.
     terminated = jnp.any(terminal, axis=0)  # [S, N]
     steps_left = length - jnp.arange(length)[:, None, None]
     valid = alive & (terminated[None] | (steps_left >= _discount_horizon(gamma)))
-    count = jnp.sum(valid, axis=(0, 2))
-    err = jnp.where(valid, q - g, 0.0)
-    bias = jnp.sum(err, axis=(0, 2)) / count
-    spread = jnp.sqrt(jnp.maximum(jnp.sum(jnp.where(valid, (q - g - bias[None, :, None]) ** 2, 0.0),
-                                          axis=(0, 2)) / count, 0.0))
-    soft_bias = jnp.sum(jnp.where(valid, q - g_soft, 0.0), axis=(0, 2)) / count
-    nan = jnp.full_like(bias, jnp.nan)
-    return dict(value_bias=jnp.where(count > 0, bias, nan), value_bias_std=jnp.where(count > 0, spread, nan),
-                value_bias_soft=jnp.where(count > 0, soft_bias, nan))
+    bias, spread, soft_bias = _bias_statistics(q, g, g_soft, valid, (0, 2))
+    return dict(value_bias=bias, value_bias_std=spread, value_bias_soft=soft_bias)
+
+
+def _masked_mean(x: jax.Array, valid: jax.Array, axis) -> jax.Array:
+    """The mean of ``x`` over ``axis`` where ``valid``; NaN where nothing is."""
+    count = jnp.sum(valid, axis=axis)
+    mean = jnp.sum(jnp.where(valid, x, 0.0), axis=axis) / jnp.maximum(count, 1)
+    return jnp.where(count > 0, mean, jnp.nan)
+
+
+def _bias_statistics(q: jax.Array, g: jax.Array, g_soft: jax.Array, valid: jax.Array, axis
+                     ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The mean and spread of Q − G, and the mean of Q − G^soft, over ``axis`` where ``valid``; NaN where
+    nothing is."""
+    bias = _masked_mean(q - g, valid, axis)
+    centred = q - g - jnp.expand_dims(bias, axis)
+    spread = jnp.sqrt(jnp.maximum(_masked_mean(centred ** 2, valid, axis), 0.0))
+    return bias, spread, _masked_mean(q - g_soft, valid, axis)
+
+
+def buffer_value_bias(q: jax.Array, reward: jax.Array, terminal: jax.Array, alive: jax.Array, bonus: jax.Array,
+                      held: jax.Array, gamma: float) -> dict[str, jax.Array]:
+    """The value bias of rollouts from stored (state, action) pairs (docs/algorithm.md#value-bias): per
+    seed, the mean discounted return G_0 of the rollouts, the mean and spread of Q(s, a) − G_0 and the
+    mean of Q(s, a) − G^soft_0 (``returns_to_go``), over the pairs ``held``. NaN where none is.
+
+    ``q`` [S, K] is the learner's value of each pair, ``held`` [S, K] which pairs there are; the
+    rollout arrays are [T, S, K] as ``value_bias`` takes them, step 0 the pair's own action, T the
+    truncation horizon. Returns ``return``, ``bias``, ``bias_std`` and ``bias_soft``, each [S].
+    """
+    g, g_soft = returns_to_go(reward, terminal.astype(jnp.float32), alive.astype(jnp.float32), bonus, gamma)
+    bias, spread, soft_bias = _bias_statistics(q, g[0], g_soft[0], held, 1)
+    return dict(bias=bias, bias_std=spread, bias_soft=soft_bias, **{"return": _masked_mean(g[0], held, 1)})
 
 
 
@@ -205,9 +256,12 @@ def init_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent, mesh: jax.sharding.M
         obs_size = episodes.sim.obs.shape[-1]  # static: read off this reset, no trace of its own
         agents = jax.vmap(lambda k: agent.init(k, obs_size, env.action_size, cfg.agent))(k_agent)
         buffer = jax.vmap(lambda _: replay.init_buffer(cfg.buffer_size, obs_size, env.action_size))(k_agent)
-        state = TrainerState(agent=agents, buffer=buffer, env=episodes, key=k_loop,
-                             env_steps=jnp.zeros((), jnp.int32))
-        return strongly_typed(state)
+        parts = dict(agent=agents, buffer=buffer, env=episodes, key=k_loop, env_steps=jnp.zeros((), jnp.int32))
+        if not cfg.buffer_bias:
+            return strongly_typed(TrainerState(**parts))
+        spec = reservoir.packing(episodes.sim, 2)
+        held = jax.vmap(lambda _: reservoir.init(spec, cfg.buffer_bias_states, env.action_size))(k_agent)
+        return strongly_typed(TrainerStateWithReservoir(**parts, reservoir=held))
 
     return init
 
@@ -285,8 +339,17 @@ def act_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent) -> Callable:
 
 
 def store(state: TrainerState, transition) -> TrainerState:
-    """``state`` with every seed's transitions [S, E] added to its buffer."""
-    return state.replace(buffer=jax.vmap(replay.add)(state.buffer, transition))
+    """``state`` with every seed's transitions [S, E] added to its buffer and, with a reservoir, the
+    states they start from (``state.env``, before the step) offered to it with the actions taken
+    (``reservoir.add``; its draws from ``state.key``'s ``RESERVOIR_STREAM``)."""
+    state = state.replace(buffer=jax.vmap(replay.add)(state.buffer, transition))
+    if not isinstance(state, TrainerStateWithReservoir):
+        return state
+    spec = reservoir.packing(state.env.sim, 2)
+    keys = jax.vmap(lambda k: jax.random.fold_in(k, RESERVOIR_STREAM))(state.key)
+    held = jax.vmap(lambda r, sim, a, k: reservoir.add(r, spec, sim, a, k))(
+        state.reservoir, state.env.sim, transition.action, keys)
+    return state.replace(reservoir=held)
 
 
 def advance_fn(cfg: TrainConfig, agent: Agent, gate: Callable = jax.lax.cond) -> Callable:
@@ -319,7 +382,7 @@ def advance_fn(cfg: TrainConfig, agent: Agent, gate: Callable = jax.lax.cond) ->
             episodes=jnp.sum(finished, axis=1),
             episode_return_sum=jnp.sum(jnp.where(finished, info.episode_return, 0.0), axis=1),
         )
-        return TrainerState(agent=agents, buffer=state.buffer, env=env_state, key=k_next, env_steps=env_steps), out
+        return state.replace(agent=agents, env=env_state, key=k_next, env_steps=env_steps), out
 
     return advance
 
@@ -424,6 +487,104 @@ def evaluate_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent) -> Callable:
     return evaluate
 
 
+def _rollout_policies(agent: Agent) -> tuple[str, ...]:
+    """The policies the buffer-state bias rolls out: the mean, and for a learner with ``sample_action`` a sample."""
+    return ("mean", "sampled") if callable(getattr(agent, "sample_action", None)) else ("mean",)
+
+
+def buffer_rollout_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent) -> Callable:
+    """``rollout(agents, starts, first_action, key) -> records``: from every start, one rollout per
+    policy of ``_rollout_policies``, all side by side.
+
+    ``starts`` are simulator states [S, K, ...] (``env.sim``), ``first_action`` [S, K, A] the action
+    each rollout takes first; after it each follows the current policy: its mean (``policy_mean``)
+    or, second, a sample of it (the learner's ``sample_action``, clipped to [−1, 1] as collection
+    clips). h = ⌈log 0.01 / log γ⌉ steps (γ^h < 0.01), with no time limit (the critic bootstraps at
+    one, so it values the return past it) and no reset: a terminated rollout is masked from then on.
+    ``key`` [S]: policy i's step t draws with ``fold_in(fold_in(key, i), t)``.
+
+    Records [h, S, P·K], policy i's rollouts at [..., i·K:(i + 1)·K]: ``reward`` (zero once over),
+    ``terminal``, ``alive`` and ``bonus``, the entropy term (``entropy_bonus``; zeros without one) of
+    each step's state, drawn with the step's key: for the sampled policy −w(s)·log π(a|s) of the very
+    action it takes, for the mean one of a draw of its own.
+    """
+    horizon = _discount_horizon(cfg.agent.discount)
+    policies = _rollout_policies(agent)
+    sample_action, entropy_bonus = getattr(agent, "sample_action", None), getattr(agent, "entropy_bonus", None)
+
+    def rollout(agents: AgentState, starts: Any, first_action: jax.Array, key: jax.Array) -> dict[str, jax.Array]:
+        seeds, k = first_action.shape[:2]
+        batch = (seeds, k * len(policies))
+        sims = jax.tree.map(lambda x: jnp.concatenate([x] * len(policies), axis=1), starts)
+        env_state = EnvState(sims, jnp.zeros(batch, jnp.int32), jnp.zeros(batch, jnp.float32),
+                             jnp.zeros((*batch, 2), jnp.uint32))  # time and key unread: no time limit, no reset
+        first = jnp.concatenate([first_action] * len(policies), axis=1)
+        policy_keys = [jax.vmap(lambda x: jax.random.fold_in(x, i))(key) for i in range(len(policies))]
+
+        def step(carry, t):
+            env_state, alive = carry
+            actions, bonuses = [], []
+            for i, policy in enumerate(policies):
+                obs = env_state.sim.obs[:, i * k:(i + 1) * k]
+                keys = jax.vmap(lambda x: jax.random.fold_in(x, t))(policy_keys[i])
+                if policy == "mean":
+                    action = jax.vmap(lambda a, o: policy_mean(agent, a, o))(agents, obs)
+                else:
+                    action = jnp.clip(jax.vmap(lambda a, o, x: sample_action(a, observe(a, o), x))(agents, obs, keys),
+                                      -1.0, 1.0)
+                actions.append(action)
+                bonuses.append(jax.vmap(lambda a, o, x: entropy_bonus(a, observe(a, o), x))(agents, obs, keys)
+                               if entropy_bonus else jnp.zeros(obs.shape[:2], jnp.float32))
+            action = jnp.where(t == 0, first, jnp.concatenate(actions, axis=1))
+            env_state, transition, info = env.step(env_state, action, auto_reset=False)
+            record = dict(reward=jnp.where(alive, transition.reward, 0.0), terminal=info.terminal & alive,
+                          alive=alive, bonus=jnp.concatenate(bonuses, axis=1))
+            return (env_state, alive & ~info.terminal), record
+
+        _, records = jax.lax.scan(step, (env_state, jnp.ones(batch, bool)), jnp.arange(horizon))
+        return records
+
+    return rollout
+
+
+def buffer_bias_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent, spec: reservoir.Packing) -> Callable:
+    """``buffer_bias(agents, reservoirs, key) -> dict``: the buffer-state value bias, the paper's Fig. 5
+    (docs/algorithm.md#value-bias), from every seed's reservoir of (state, action) pairs (``spec`` its
+    states' ``reservoir.Packing``): the learner's Q(s, a) (``q_value``) against the discounted return
+    G_0 of ``buffer_rollout_fn``'s rollouts from (s, a) (``buffer_value_bias``).
+
+    Returns per seed [S]: ``states`` (the pairs held),
+    ``q`` (their mean Q), ``q1`` and ``q2`` (each critic's mean, for a learner with two:
+    ``critic_q_values``), and for the policy mean ``return``, ``bias``, ``bias_std``, ``bias_soft``,
+    and the same with ``_sampled`` after ``return`` and ``bias`` for a sample of the policy, where
+    the learner has one (``sample_action``).
+    """
+    rollout, policies = buffer_rollout_fn(cfg, env, agent), _rollout_policies(agent)
+    critic_q_values = getattr(agent, "critic_q_values", None)
+
+    def buffer_bias(agents: AgentState, reservoirs: reservoir.Reservoir, key: jax.Array) -> dict[str, jax.Array]:
+        starts, action = reservoir.unpack(spec, reservoirs.states), reservoirs.action  # [S, K, ...]
+        held = jax.vmap(reservoir.held)(reservoirs)
+        k = held.shape[1]
+        q = jax.vmap(lambda a, o, u: agent.q_value(a, observe(a, o), u))(agents, starts.obs, action)
+        out = dict(states=jnp.sum(held, axis=1), q=_masked_mean(q, held, 1))
+        if critic_q_values is not None:
+            each = jax.vmap(lambda a, o, u: critic_q_values(a, observe(a, o), u))(agents, starts.obs, action)
+            if len(each) == 2:
+                out.update(q1=_masked_mean(each[0], held, 1), q2=_masked_mean(each[1], held, 1))
+        records = rollout(agents, starts, action, jax.vmap(lambda x: jax.random.fold_in(x, BUFFER_BIAS_STREAM))(key))
+        for i, policy in enumerate(policies):
+            part = {name: x[:, :, i * k:(i + 1) * k] for name, x in records.items()}
+            stats = buffer_value_bias(q, part["reward"], part["terminal"], part["alive"], part["bonus"], held,
+                                      cfg.agent.discount)
+            suffix = "" if policy == "mean" else f"_{policy}"
+            out.update({f"return{suffix}": stats["return"], f"bias{suffix}": stats["bias"],
+                        f"bias{suffix}_std": stats["bias_std"], f"bias{suffix}_soft": stats["bias_soft"]})
+        return out
+
+    return buffer_bias
+
+
 def eval_keys_fn(cfg: TrainConfig) -> Callable:
     """``eval_keys(epoch) -> keys [S]``: the evaluation keys per seed for the evaluation after
     ``epoch``, independent of the loop's keys."""
@@ -445,9 +606,10 @@ class Trainer:
     the state donated) and ``evaluate(agents, eval_keys(epoch)) -> dict`` (``evaluate_fn``). The
     seed axis of every carried array is sharded over ``mesh`` (``apaa_jax.sharding``): the programs
     are single SPMD programs whatever the device count, taking and returning seed-sharded states and
-    returning their summaries replicated. ``abstract_state`` is the state's shapes, dtypes and
-    shardings without allocating it (what checkpoints restore into); ``obs_size`` the env's
-    observation length, read off init's trace.
+    returning their summaries replicated. ``buffer_bias(agents, reservoirs, eval_keys(epoch)) -> dict``
+    (``buffer_bias_fn``) is there with ``cfg.buffer_bias``, else None; ``evaluation`` runs both.
+    ``abstract_state`` is the state's shapes, dtypes and shardings without allocating it (what
+    checkpoints restore into); ``obs_size`` the env's observation length, read off init's trace.
     """
 
     cfg: TrainConfig
@@ -462,29 +624,48 @@ class Trainer:
     run_epoch: Callable
     evaluate: Callable
     eval_keys_program: Callable
+    buffer_bias: Callable | None = None
 
     def eval_keys(self, epoch: int) -> jax.Array:
         """Evaluation keys per seed for the evaluation after ``epoch`` (``eval_keys_fn``)."""
         return self.eval_keys_program(np.int32(epoch))
+
+    @property
+    def evaluation_programs(self) -> tuple[str, ...]:
+        """The programs of an evaluation (``evaluation``): ``evaluate``, and ``buffer_bias`` where the run has it."""
+        return ("evaluate",) + (("buffer_bias",) if self.buffer_bias is not None else ())
+
+    def evaluation(self, state: TrainerState, epoch: int) -> dict[str, jax.Array]:
+        """The evaluation of ``state`` after ``epoch``, on the device: ``evaluate``'s outputs and, with
+        ``buffer_bias``, the buffer-state bias's (``buffer_bias_fn``) under ``buffer_bias``; the same keys
+        for both."""
+        keys = self.eval_keys(epoch)
+        out = dict(self.evaluate(state.agent, keys))
+        if self.buffer_bias is not None:
+            out["buffer_bias"] = self.buffer_bias(state.agent, state.reservoir, keys)
+        return out
 
     def policy_mean(self, agents: AgentState, obs: jax.Array) -> jax.Array:
         """One seed's policy mean for ``obs`` (``policy_mean`` of this run's agent)."""
         return policy_mean(self.agent, agents, obs)
 
     def compile_ahead(self, ahead: CompileAhead, *programs: str, prefix: str = "") -> None:
-        """Start compiling ``programs`` (of ``init``, ``run_epoch``, ``evaluate``) on ``ahead``'s
-        threads from the abstract state (``apaa_jax.compile_ahead``); a call to one must first
-        ``ahead.wait(prefix + name)``."""
-        args = {"init": (), "run_epoch": (self.abstract_state,),
-                "evaluate": (self.abstract_state.agent, self.abstract_eval_keys)}
+        """Start compiling ``programs`` (of ``init``, ``run_epoch``, ``evaluate``, ``buffer_bias``) on
+        ``ahead``'s threads from the abstract state (``apaa_jax.compile_ahead``); a call to one must
+        first ``ahead.wait(prefix + name)``."""
+        state = self.abstract_state
+        args = {"init": (), "run_epoch": (state,), "evaluate": (state.agent, self.abstract_eval_keys)}
+        if self.buffer_bias is not None:
+            args["buffer_bias"] = (state.agent, state.reservoir, self.abstract_eval_keys)
         for name in programs:
             ahead.submit(prefix + name, getattr(self, name), *args[name])
 
     @property
     def trace_counts(self) -> dict[str, int]:
-        """The programs jax holds for ``run_epoch`` and ``evaluate``, each its jitted function's
-        cache entries: one per distinct argument signature, so a retrace adds one."""
-        return {"run_epoch": self.run_epoch._cache_size(), "evaluate": self.evaluate._cache_size()}
+        """The programs jax holds for ``run_epoch``, ``evaluate`` (and ``buffer_bias``, where the run has
+        it), each its jitted function's cache entries: one per distinct argument signature, so a
+        retrace adds one."""
+        return {name: getattr(self, name)._cache_size() for name in ("run_epoch", *self.evaluation_programs)}
 
     @property
     def num_devices(self) -> int:
@@ -503,6 +684,10 @@ def build_trainer(cfg: TrainConfig, env: VectorEnv | None = None) -> Trainer:
     state_sharding = sharding.state_shardings(mesh, shapes)
     seeds, copy = sharding.seed_sharding(mesh), sharding.replicated(mesh)
     eval_keys = eval_keys_fn(cfg)
+    buffer_bias = None
+    if cfg.buffer_bias:
+        buffer_bias = jax.jit(buffer_bias_fn(cfg, env, agent, reservoir.packing(shapes.env.sim, 2)),
+                              in_shardings=(state_sharding.agent, state_sharding.reservoir, seeds), out_shardings=copy)
     return Trainer(
         cfg=cfg, env=env, agent=agent, mesh=mesh, state_sharding=state_sharding,
         abstract_state=sharding.with_sharding(shapes, state_sharding),
@@ -511,4 +696,4 @@ def build_trainer(cfg: TrainConfig, env: VectorEnv | None = None) -> Trainer:
         init=jax.jit(init, out_shardings=state_sharding),
         run_epoch=jit_epoch(epoch_fn(iteration_fn(cfg, env, agent), cfg.iterations_per_epoch), state_sharding, mesh),
         evaluate=jax.jit(evaluate_fn(cfg, env, agent), in_shardings=(state_sharding.agent, seeds), out_shardings=copy),
-        eval_keys_program=jax.jit(eval_keys, out_shardings=seeds))
+        eval_keys_program=jax.jit(eval_keys, out_shardings=seeds), buffer_bias=buffer_bias)
