@@ -5,7 +5,10 @@
 * Fig. 3 ``apaa_vs_sac_t``: the same for APAA and SAC-t only;
 * Fig. 5 ``value_bias``: the value bias (mean Q − discounted return-to-go, docs/algorithm.md#value-bias) over
   training, zero marked, so over- and under-estimation read off directly; ``value_bias(cells, soft=True)``
-  the same against the soft return-to-go (each algorithm's own entropy term added);
+  the same against the soft return-to-go (each algorithm's own entropy term added); both from the
+  evaluation episodes, which start from reset states;
+* Fig. 5 as the paper draws it, ``q_estimate``: from (state, action) pairs the collector visited (the
+  buffer-state bias, ``buffer_bias=true``), each algorithm's Q estimate and true Q over training;
 * ``performance_profiles``: the fraction of runs above each normalised score τ, every algorithm over
   the envs, at matched env steps and at matched wall-clock (``apaa_jax.stats.profile_scores``);
 * ``mechanism``: APAA's Γ, Λ, k_t, critic gap Q2 − Q1 and the lift of its pairwise Q above min(Q1, Q2)
@@ -28,15 +31,16 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Collection, Iterable, Sequence
 
 import numpy as np
 
 from apaa_jax import agents, stats
 from apaa_jax.results import CellResult, write_csv
 
-__all__ = ["Band", "auto_smoothing", "curve_bands", "curves_figure", "learning_curves",
-           "apaa_vs_sac_t", "value_bias", "performance_profiles", "profile_rows", "mechanism", "MECHANISM_METRICS",
+__all__ = ["Band", "auto_smoothing", "curve_values", "curve_bands", "curves_figure", "learning_curves",
+           "apaa_vs_sac_t", "value_bias", "q_estimate", "performance_profiles", "profile_rows", "mechanism",
+           "MECHANISM_METRICS",
            "band_rows", "table_markdown", "iqm_markdown", "write_figures", "label", "color", "time_to_return_figure"]
 
 # Brax's own learners, beside ours in experiments/time_to_return.py.
@@ -47,7 +51,9 @@ _FALLBACK_COLORS = ("#e377c2", "#bcbd22", "#aec7e8", "#ffbb78", "#98df8a", "#c5b
 _UNKNOWN_COLOR = "#7f7f7f"
 _FEW_SEEDS = 5  # below this the table warns that the percentile bootstrap is unreliable
 _FIELD_LABEL = {"eval_return": "evaluation return", "value_bias": "value bias: mean Q − discounted return-to-go",
-                "value_bias_soft": "soft value bias: mean Q − soft discounted return-to-go"}
+                "value_bias_soft": "soft value bias: mean Q − soft discounted return-to-go",
+                "buffer_q": "Q est: mean Q(s, a) over the buffer's pairs",
+                "buffer_q_true": "Q true: mean discounted return from them"}
 # APAA's update metrics the mechanism figure draws (docs/algorithm.md), with their axis labels.
 MECHANISM_METRICS = {"gate": "Γ(s), batch mean", "larger_critic_weight": "weight on the larger critic",
                      "lam": "Λ(s), batch mean", "k": "k_t = 1 − β^t",
@@ -88,6 +94,21 @@ class Band:
     synthetic: bool
 
 
+def curve_values(cell: CellResult, field: str) -> np.ndarray:
+    """``cell``'s curves [S, E] of ``field``: one of its own (``eval_return``, ``value_bias``, ...), or of
+    its buffer-state bias (``CellResult.buffer_bias``; NaN where not measured) ``buffer_q``, the mean of
+    its Q(s, a) over the pairs, or ``buffer_q_true``, the mean discounted return of the rollouts from
+    them that follow a sample of the policy where the learner has one (the policy whose value its
+    target estimates), else the policy mean (DDPG, TD3)."""
+    if not field.startswith("buffer_"):
+        return getattr(cell, field)
+    missing = np.full(np.shape(cell.eval_return), np.nan)
+    if field == "buffer_q":
+        return cell.buffer_bias.get("q", missing)
+    sampled = cell.buffer_bias.get("return_sampled")
+    return sampled if sampled is not None and np.isfinite(sampled).any() else cell.buffer_bias.get("return", missing)
+
+
 def auto_smoothing(cells: Iterable[CellResult], points: int = 100) -> int:
     """A moving-average window that leaves about ``points`` independent points per curve (1 for short curves)."""
     return max(1, round(max(len(c.env_steps) for c in cells) / points))
@@ -96,14 +117,15 @@ def auto_smoothing(cells: Iterable[CellResult], points: int = 100) -> int:
 def curve_bands(cells: Iterable[CellResult], field: str = "eval_return", *, algos: Sequence[str] | None = None,
                 smooth: int | None = None, level: float = 0.95, n_boot: int = 2_000, seed: int = 0) -> list[Band]:
     """The mean and percentile-bootstrap interval over seeds of ``field`` (``eval_return``,
-    ``value_bias`` or ``value_bias_soft``) at every evaluation of every cell (of ``algos`` if given), each
+    ``value_bias``, ``value_bias_soft`` or a ``curve_values`` field of the buffer-state bias) at every
+    evaluation of every cell (of ``algos`` if given), each
     seed's curve first smoothed by a trailing moving average over ``smooth`` evaluations (None:
     ``auto_smoothing``)."""
     cells = [c for c in cells if algos is None or c.algo in algos]
     smooth = auto_smoothing(cells) if smooth is None and cells else (smooth or 1)
     bands = []
     for c in cells:
-        curves = stats.moving_average(getattr(c, field), smooth)
+        curves = stats.moving_average(curve_values(c, field), smooth)
         est = stats.bootstrap_ci(curves, level=level, n_boot=n_boot, rng=stats.make_rng(seed, c.env, c.algo, field))
         bands.append(Band(env=c.env, algo=c.algo, field=field, env_steps=np.asarray(c.env_steps), estimate=est,
                           num_seeds=c.num_seeds, level=level, smooth=smooth, synthetic=c.synthetic))
@@ -163,7 +185,7 @@ def _seeds_text(bands: Sequence[Band]) -> str:
     return f"{counts[0]} seeds" if len(counts) == 1 else f"{counts[0]}–{counts[-1]} seeds"
 
 
-def _panel(ax, env: str, bands: Sequence[Band], *, zero_line: bool) -> None:
+def _panel(ax, env: str, bands: Sequence[Band], *, zero_line: bool, dashed: Collection[str] = ()) -> None:
     from matplotlib.ticker import EngFormatter
 
     ends = []
@@ -175,8 +197,9 @@ def _panel(ax, env: str, bands: Sequence[Band], *, zero_line: bool) -> None:
         x = b.env_steps[ok]
         ax.fill_between(x, est.low[ok], est.high[ok], color=color(b.algo), alpha=0.18, linewidth=0)
         ax.plot(x, est.mean[ok], color=color(b.algo), linewidth=1.6 if b.algo == "apaa" else 1.1,
-                label=label(b.algo))
-        ends.append((b.algo, float(x[-1]), float(est.mean[ok][-1])))
+                linestyle="--" if b.field in dashed else "-", label=label(b.algo))
+        if b.field not in dashed:  # a dashed line is named by its solid one's label
+            ends.append((b.algo, float(x[-1]), float(est.mean[ok][-1])))
     steps = max(int(b.env_steps[-1]) for b in bands)
     ax.set_title(f"{env} — {_seeds_text(bands)}, {steps:,} env steps", fontsize=10)
     ax.xaxis.set_major_formatter(EngFormatter(sep=""))
@@ -186,7 +209,7 @@ def _panel(ax, env: str, bands: Sequence[Band], *, zero_line: bool) -> None:
         ax.axhline(0.0, color="black", linewidth=0.9, linestyle="--")
         ax.text(0.01, 0.98, "↑ over-estimates", transform=ax.transAxes, va="top", fontsize=8, color="0.35")
         ax.text(0.01, 0.02, "↓ under-estimates", transform=ax.transAxes, va="bottom", fontsize=8, color="0.35")
-    if not ends:
+    if not any(np.isfinite(b.estimate.mean).any() for b in bands):
         ax.set_xlim(0, steps)
         ax.set_ylim(-1, 1)
         why = ("no evaluation step qualified\n(γ^h < 0.01 needs a terminated episode or\na long enough rest "
@@ -208,9 +231,11 @@ def _title(figure: str, bands: Sequence[Band]) -> str:
     return f"{figure}\n(mean over seeds, {b.level:.0%} bootstrap confidence band{smoothed}){synthetic}"
 
 
-def curves_figure(bands: Sequence[Band], *, figure: str, ylabel: str, zero_line: bool = False):
-    """One panel per env (in the bands' order), a mean line and band per algorithm; a Figure
-    (with a single note in place of panels where there are no bands). ``figure`` heads the title."""
+def curves_figure(bands: Sequence[Band], *, figure: str, ylabel: str, zero_line: bool = False,
+                  dashed: Collection[str] = ()):
+    """One panel per env (in the bands' order), a mean line and band per algorithm and field (the
+    fields in ``dashed`` dashed, unlabelled); a Figure (with a single note in place of panels where
+    there are no bands). ``figure`` heads the title."""
     if not bands:
         fig, (ax,) = _new_figure(1)
         ax.set_axis_off()
@@ -221,7 +246,7 @@ def curves_figure(bands: Sequence[Band], *, figure: str, ylabel: str, zero_line:
     envs = list(dict.fromkeys(b.env for b in bands))
     fig, axes = _new_figure(len(envs))
     for ax, env in zip(axes, envs):
-        _panel(ax, env, [b for b in bands if b.env == env], zero_line=zero_line)
+        _panel(ax, env, [b for b in bands if b.env == env], zero_line=zero_line, dashed=dashed)
     for ax in axes[:: min(len(envs), 3)]:
         ax.set_ylabel(ylabel)
     fig.suptitle(_title(figure, bands), fontsize=11)
@@ -256,6 +281,22 @@ def value_bias(cells: Iterable[CellResult], *, algos: Sequence[str] | None = Non
     figure = ("Fig. 5b: value estimate against the soft discounted return (each algorithm's entropy term)" if soft
               else "Fig. 5: value estimate against true discounted return")
     return curves_figure(bands, figure=figure, ylabel=_FIELD_LABEL[field], zero_line=True)
+
+
+def q_estimate(cells: Iterable[CellResult], *, algos: Sequence[str] | None = None,
+               bands: Sequence[Band] | None = None, **band_options):
+    """Fig. 5 in the paper's form (its Appendix G): per env, each algorithm's Q estimate (solid, "Q est":
+    the mean of its Q(s, a) over the (state, action) pairs of its buffer-state bias) and the true Q
+    (dashed, "Q true": the mean discounted return of rollouts from them under the current policy, a
+    sample of it where the learner's policy is stochastic, its mean for DDPG and TD3; ``curve_values``)
+    over env steps (docs/algorithm.md#value-bias). ``bands``: of ``buffer_q`` and ``buffer_q_true``."""
+    if bands is None:
+        bands = [b for field in ("buffer_q", "buffer_q_true")
+                 for b in curve_bands(cells, field, algos=algos, **band_options)]
+    return curves_figure(bands, figure="Fig. 5: value estimate (Q est, solid) against true value (Q true, dashed) "
+                                       "at (state, action) pairs of the replay buffer\nQ true: the discounted return "
+                                       "following a sample of a stochastic policy, the mean of a deterministic one",
+                         ylabel="Q(s, a) and the discounted return from (s, a)", dashed=("buffer_q_true",))
 
 
 # --------------------------------------------------------------------------- performance profiles
@@ -494,6 +535,7 @@ def write_figures(cells: Sequence[CellResult], out_dir: Path | str, *, k: int = 
     into ``out_dir``; returns the paths written. Fig. 3 is left out where no env has both APAA and
     SAC-t. ``smooth`` is the curves' moving-average window (None: ``auto_smoothing``); the tables
     use the raw evaluations. Besides: ``fig5_value_bias_soft`` where some cell holds the soft bias,
+    ``fig5_q_estimate`` (Fig. 5 in the paper's form, ``q_estimate``) where some cell holds the buffer-state bias,
     ``fig_profiles`` (performance profiles; bands of ``band_boot`` resamples) where some env has runs
     that differ, ``fig_mechanism`` where an APAA cell holds its update metrics, and ``table_iqm``
     (``stats.iqm_table`` at matched env steps and at matched wall-clock) as CSV and Markdown."""
@@ -511,6 +553,9 @@ def write_figures(cells: Sequence[CellResult], out_dir: Path | str, *, k: int = 
     if any(np.isfinite(c.value_bias_soft).any() for c in cells):
         soft = curve_bands(cells, "value_bias_soft", **options)
         figures.append(("fig5_value_bias_soft", value_bias(cells, bands=soft, soft=True), soft))
+    if any(np.isfinite(curve_values(c, "buffer_q")).any() for c in cells):
+        estimates = [b for field in ("buffer_q", "buffer_q_true") for b in curve_bands(cells, field, **options)]
+        figures.append(("fig5_q_estimate", q_estimate(cells, bands=estimates), estimates))
     for name, fig, bands in figures:
         fig.savefig(out / f"{name}.png", dpi=dpi)
         written += [out / f"{name}.png", write_csv(out / f"{name}.csv", band_rows(bands))]

@@ -7,7 +7,10 @@ folder (e.g. ``results/<grid name>/``):
   ``[E]``, ``eval_return``, ``value_bias`` and ``value_bias_soft`` ``[seeds][E]`` (null = no step
   qualified for the bias, docs/algorithm.md#value-bias; all null in files from before the soft one was
   logged), ``metrics`` (every per-seed metric of the algorithm's update, ``{name: [seeds][E]}``, the
-  epoch means of ``metrics.jsonl``'s ``per_seed``), ``wall_s`` ``[E]`` (wall-clock seconds of the run at each evaluation),
+  epoch means of ``metrics.jsonl``'s ``per_seed``), ``buffer_bias`` (the buffer-state value bias of runs
+  that measured it, each of its figures ``{name: [seeds][E]}``: ``q``, ``return``, ``bias`` ...;
+  docs/algorithm.md#value-bias; absent or empty otherwise), ``wall_s`` ``[E]`` (wall-clock seconds of
+  the run at each evaluation),
   ``total_steps`` (the env steps per seed the run is to reach) and ``finished``, the run's
   full ``config``, the package ``versions``, the ``git`` commit of the code, the ``device``;
 * ``<env>-<algo>.csv``: the same curves as a tidy table, one row per (seed, evaluation).
@@ -68,6 +71,8 @@ class CellResult:
     synthetic: bool = False  # made up by ``synthetic_cells`` (tests, the notebook's tiny mode)
     value_bias_soft: np.ndarray | None = None  # [S, E] mean Q − soft return-to-go; None: all NaN (not logged)
     metrics: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # update metrics per seed, each [S, E]
+    # the buffer-state value bias's figures per seed (q, return, bias, ...), each [S, E]; empty: not measured
+    buffer_bias: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
         if self.value_bias_soft is None:
@@ -101,11 +106,12 @@ def _per_seed(rows: Sequence[Mapping[str, Any]], key: str, num_seeds: int) -> np
     return np.asarray(table, dtype=float).reshape(len(rows), num_seeds).T
 
 
-def _update_metrics(rows: Sequence[Mapping[str, Any]], num_seeds: int) -> dict[str, np.ndarray]:
-    """Every metric of the rows' ``per_seed`` (the algorithm's update metrics) as ``[seeds, evaluations]``."""
-    per_seed = [row.get("per_seed") or {} for row in rows]
-    names = dict.fromkeys(name for seeds in per_seed for name in seeds)
-    return {name: _per_seed(per_seed, name, num_seeds) for name in names}
+def _nested_per_seed(rows: Sequence[Mapping[str, Any]], key: str, num_seeds: int) -> dict[str, np.ndarray]:
+    """Every per-seed list under the rows' ``key`` (``per_seed``: the algorithm's update metrics;
+    ``buffer_bias``: the buffer-state bias's figures) as ``[seeds, evaluations]``; NaN in a row without it."""
+    nested = [row.get(key) or {} for row in rows]
+    names = dict.fromkeys(name for seeds in nested for name in seeds)
+    return {name: _per_seed(nested, name, num_seeds) for name in names}
 
 
 def read_run(run_dir: Path | str) -> CellResult:
@@ -123,7 +129,9 @@ def read_run(run_dir: Path | str) -> CellResult:
         value_bias=_per_seed(rows, "value_bias", cfg.num_seeds),
         wall_s=np.asarray([math.nan if row.get("wall_s") is None else row["wall_s"] for row in rows], dtype=float),
         total_steps=final_env_steps(cfg), config=config,
-        value_bias_soft=_per_seed(rows, "value_bias_soft", cfg.num_seeds), metrics=_update_metrics(rows, cfg.num_seeds))
+        value_bias_soft=_per_seed(rows, "value_bias_soft", cfg.num_seeds),
+        metrics=_nested_per_seed(rows, "per_seed", cfg.num_seeds),
+        buffer_bias=_nested_per_seed(rows, "buffer_bias", cfg.num_seeds))
 
 
 load_run = read_run  # the name a run directory's reader also goes by (a torn last line is left out)
@@ -184,7 +192,9 @@ def write_cell(cell: CellResult, results_dir: Path | str) -> Path:
         total_steps=int(cell.total_steps), finished=cell.finished,
         env_steps=[int(s) for s in cell.env_steps], eval_return=_matrix(cell.eval_return),
         value_bias=_matrix(cell.value_bias), value_bias_soft=_matrix(cell.value_bias_soft),
-        metrics={name: _matrix(values) for name, values in cell.metrics.items()}, wall_s=[_num(float(w)) for w in cell.wall_s],
+        metrics={name: _matrix(values) for name, values in cell.metrics.items()},
+        buffer_bias={name: _matrix(values) for name, values in cell.buffer_bias.items()},
+        wall_s=[_num(float(w)) for w in cell.wall_s],
         config=cell.config, versions=cell.versions, git=cell.git, device=cell.device, synthetic=cell.synthetic,
         exported_at=time.strftime("%Y-%m-%d %H:%M:%S"))
     path = cell_path(results_dir, cell.env, cell.algo)
@@ -235,6 +245,7 @@ def _cell_from_data(data: Mapping[str, Any], path: Path) -> CellResult:
             value_bias=matrix(data["value_bias"]),
             value_bias_soft=matrix(data["value_bias_soft"]) if "value_bias_soft" in data else None,
             metrics={name: matrix(table) for name, table in (data.get("metrics") or {}).items()},
+            buffer_bias={name: matrix(table) for name, table in (data.get("buffer_bias") or {}).items()},
             wall_s=np.asarray([math.nan if w is None else w for w in data["wall_s"]], dtype=float),
             total_steps=int(data["total_steps"]), config=data["config"], versions=data.get("versions") or {},
             git=data.get("git"), device=data.get("device", ""), grid=data.get("grid", ""),
@@ -332,13 +343,15 @@ def git_info(path: Path | str) -> dict[str, Any] | None:
 def synthetic_cells(envs: Sequence[str] = ("hopper", "walker2d"), algos: Sequence[str] | None = None, *,
                     seeds: int = 5, evaluations: int = 20, eval_every: int = 500, seed: int = 0) -> list[CellResult]:
     """Made-up cells (``synthetic=True``, grid "synthetic") for tests and the notebook's tiny mode:
-    returns rising to an algorithm-specific level with seed noise, value biases decaying from an
-    algorithm-specific offset. They show how the figures look, not any result."""
+    returns rising to an algorithm-specific level with seed noise, value biases (and the buffer-state
+    bias's Q estimate over its true Q) decaying from an algorithm-specific offset. They show how the
+    figures look, not any result."""
     from apaa_jax.agents import ALGORITHMS
 
     algos = tuple(algos or ALGORITHMS)
     rng = np.random.default_rng(seed)
     extra = np.random.default_rng([seed, 1])  # the soft bias and the update metrics, apart from the curves' draws
+    made = np.random.default_rng([seed, 2])  # the buffer-state bias, apart from both
     steps = eval_every * np.arange(1, evaluations + 1)
     progress = steps / steps[-1]
     cells = []
@@ -357,12 +370,17 @@ def synthetic_cells(envs: Sequence[str] = ("hopper", "walker2d"), algos: Sequenc
                                k=np.broadcast_to(1 - 0.9995 ** (steps * 0.5), gap.shape).copy(),
                                larger_critic_weight=np.where(gap > 0, gate, 1 - gate),
                                q_above_min=gate * gap - np.minimum(gap, 0.0))
+            q_true = 0.1 * returns + made.normal(0, 3, (seeds, evaluations))
+            q_est = q_true + 40.0 * (i - len(algos) / 2) * np.exp(-2 * progress) + made.normal(0, 3, q_true.shape)
+            buffer = {"states": np.full(q_true.shape, 1000.0), "q": q_est, "return": q_true, "bias": q_est - q_true}
+            if entropy:  # a stochastic policy's sample scores a little less than its mean
+                buffer.update(return_sampled=q_true - 5.0, bias_sampled=q_est - q_true + 5.0)
             cells.append(CellResult(
                 env=env, algo=algo, seeds=list(range(seeds)), env_steps=steps.astype(np.int64), eval_return=returns,
                 value_bias=bias, wall_s=progress * 60.0, total_steps=int(steps[-1]),
                 config=dict(env=env, algo=algo, num_seeds=seeds, eval_every=eval_every, synthetic=True),
                 versions=package_versions(), grid="synthetic", synthetic=True, value_bias_soft=bias - entropy,
-                metrics=metrics))
+                metrics=metrics, buffer_bias=buffer))
     return cells
 
 
