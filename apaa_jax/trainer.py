@@ -500,7 +500,8 @@ def buffer_rollout_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent) -> Callabl
     each rollout takes first; after it each follows the current policy: its mean (``policy_mean``)
     or, second, a sample of it (the learner's ``sample_action``, clipped to [−1, 1] as collection
     clips). h = ⌈log 0.01 / log γ⌉ steps (γ^h < 0.01), with no time limit (the critic bootstraps at
-    one, so it values the return past it) and no reset: a terminated rollout is masked from then on.
+    one, so it values the return past it) and no reset: a terminated rollout is masked from then on,
+    and the loop ends early once all are.
     ``key`` [S]: policy i's step t draws with ``fold_in(fold_in(key, i), t)``.
 
     Records [h, S, P·K], policy i's rollouts at [..., i·K:(i + 1)·K]: ``reward`` (zero once over),
@@ -521,8 +522,8 @@ def buffer_rollout_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent) -> Callabl
         first = jnp.concatenate([first_action] * len(policies), axis=1)
         policy_keys = [jax.vmap(lambda x: jax.random.fold_in(x, i))(key) for i in range(len(policies))]
 
-        def step(carry, t):
-            env_state, alive = carry
+        def step(carry):
+            t, env_state, alive, records = carry
             actions, bonuses = [], []
             for i, policy in enumerate(policies):
                 obs = env_state.sim.obs[:, i * k:(i + 1) * k]
@@ -539,10 +540,15 @@ def buffer_rollout_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent) -> Callabl
             env_state, transition, info = env.step(env_state, action, auto_reset=False)
             record = dict(reward=jnp.where(alive, transition.reward, 0.0), terminal=info.terminal & alive,
                           alive=alive, bonus=jnp.concatenate(bonuses, axis=1))
-            return (env_state, alive & ~info.terminal), record
+            records = {name: records[name].at[t].set(value) for name, value in record.items()}
+            return t + 1, env_state, alive & ~info.terminal, records
 
-        _, records = jax.lax.scan(step, (env_state, jnp.ones(batch, bool)), jnp.arange(horizon))
-        return records
+        # a while loop, not a scan: it stops once every rollout has terminated (a falling hopper's early on),
+        # the records of the steps it skips left as a terminated rollout's are (zero, not alive)
+        records = dict(reward=jnp.zeros((horizon, *batch), jnp.float32), terminal=jnp.zeros((horizon, *batch), bool),
+                       alive=jnp.zeros((horizon, *batch), bool), bonus=jnp.zeros((horizon, *batch), jnp.float32))
+        carry = (jnp.zeros((), jnp.int32), env_state, jnp.ones(batch, bool), records)
+        return jax.lax.while_loop(lambda c: (c[0] < horizon) & jnp.any(c[2]), step, carry)[3]
 
     return rollout
 
