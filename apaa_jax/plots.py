@@ -37,7 +37,7 @@ from apaa_jax.results import CellResult, write_csv
 
 __all__ = ["Band", "auto_smoothing", "curve_bands", "curves_figure", "learning_curves",
            "apaa_vs_sac_t", "value_bias", "performance_profiles", "profile_rows", "mechanism", "MECHANISM_METRICS",
-           "band_rows", "table_markdown", "iqm_markdown", "write_figures", "label", "color", "time_to_return_figure"]
+           "band_rows", "table_markdown", "iqm_markdown", "pilot_markdown", "write_figures", "label", "color", "time_to_return_figure"]
 
 # Brax's own learners, beside ours in experiments/time_to_return.py.
 PEER_STYLE = {"brax_sac": ("Brax SAC", "#000000"), "brax_ppo": ("Brax PPO", "#8c564b")}
@@ -454,6 +454,29 @@ def iqm_markdown(tables: dict[str, Sequence[dict[str, Any]]], *, level: float = 
         f"algorithm with a bootstrap interval; p: two-sided permutation test of that difference (exact over every "
         f"split of the seeds up to 200,000 splits), Holm-adjusted over the env's baselines, per metric. Bold: "
         f"adjusted p < {1 - level:.2g}.")
+    return "\n".join(out) + "\n"
+
+
+def pilot_markdown(pilot: dict[str, Any]) -> str:
+    """A pilot's ``pilot.json`` (``apaa_jax.answer``) as Markdown: one row per (regime, algorithm) with the
+    IQM over seeds of each seed's return at its last evaluation within the budget, their range, the env
+    steps per seed reached, the evaluations inside the budget and the first one's time from launch; then
+    the winner (the regime of the highest reference IQM)."""
+    budget, reference = pilot["budget_s"], label(pilot["reference"])
+    out = [f"| regime | algorithm | seeds | IQM at {budget:g} s | seeds' range | env steps per seed | evaluations | "
+           f"first evaluation |", "|" + "---|" * 8]
+    for r in pilot["rows"]:
+        iqm = "–" if r["iqm"] is None else f"{r['iqm']:,.0f}"
+        spread = "–" if r["min"] is None else f"{r['min']:,.0f} to {r['max']:,.0f}"
+        first = "–" if r["first_evaluation_s"] is None else f"{r['first_evaluation_s']:,.0f} s"
+        regime = f"**{r['regime']}**" if r["regime"] == pilot["winner"] else r["regime"]
+        out.append(f"| {regime} | {label(r['algo'])} | {r['seeds']} | {iqm} | {spread} | {r['env_steps']:,} | "
+                   f"{r['evaluations']} | {first} |")
+    out += ["", f"{pilot['task']}: each regime one program of {', '.join(label(a) for a in pilot['algos'])} "
+                f"({pilot['seeds']} seeds each), a fresh process given {budget:g} s from its launch (compiles "
+                f"included); each seed scores its last evaluation at or before {budget:g} s. {pilot['device']}, "
+                f"{pilot['date']}. The regime of the highest {reference} IQM, **{pilot['winner']}**, is the task's "
+                f"default."]
     return "\n".join(out) + "\n"
 
 
