@@ -19,6 +19,10 @@ steps the same physics at the same cost.
     python experiments/time_to_return.py --envs humanoid --runs apaa sac_t td3 brax_sac \
         --preset throughput --budget-s 600 --thresholds 1000 4000 8000 --out ttr.json
 
+``--seeds N`` launches each run N times (seeds 0 to N-1, each a fresh process given the whole budget)
+and adds a ``summary`` per task and run: per threshold the median first time over the seeds that
+reached it, its range, and how many seeds reached it (``seed_summary``), printed as a table at the end.
+
 The JSON holds every run's points, the card and the package versions (read in the runs' own
 processes, so that this parent never takes the GPU); ``--plot ttr.json`` draws it as
 ``ttr.png`` (return against wall-clock, ``apaa_jax.plots.time_to_return_figure``), on a CPU.
@@ -32,6 +36,7 @@ import argparse
 import dataclasses
 import itertools
 import json
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -68,10 +73,11 @@ def our_point(row: dict, wall_s: float) -> dict:
     return dict(wall_s=wall_s, env_steps=row["env_steps"], eval_return=row["eval_return_mean"], learner=learner)
 
 
-def ours(env: str, algo: str, budget_s: float, launched: float, overrides: list[str], preset: str = "") -> list[dict]:
+def ours(env: str, algo: str, budget_s: float, launched: float, overrides: list[str], preset: str = "",
+         seed: int = 0) -> list[dict]:
     from apaa_jax.loop import train
 
-    cfg = our_config(env, overrides, algo, preset)
+    cfg = our_config(env, [f"seed={seed}", *overrides], algo, preset)
     points = []
 
     def record(row):
@@ -95,7 +101,7 @@ def brax_num_evals(eval_every: int) -> int:
 
 
 def brax(env: str, which: str, budget_s: float, launched: float, overrides: list[str],
-         eval_every: int = 500_000, preset: str = "") -> list[dict]:
+         eval_every: int = 500_000, preset: str = "", seed: int = 0) -> list[dict]:
     sys.path.insert(0, str(HERE))
     import peer_brax_sac  # noqa: F401  (aliases jax.device_put_replicated for Brax on jax >= 0.11)
     from brax import envs
@@ -119,7 +125,7 @@ def brax(env: str, which: str, budget_s: float, launched: float, overrides: list
         if which == "brax_sac":
             from brax.training.agents.sac import train as sac
             sac.train(environment=environment, num_timesteps=BRAX_TIMESTEPS, episode_length=1000, num_envs=128,
-                      num_eval_envs=128, learning_rate=6e-4, discounting=0.99, seed=0, batch_size=512,
+                      num_eval_envs=128, learning_rate=6e-4, discounting=0.99, seed=seed, batch_size=512,
                       num_evals=brax_num_evals(eval_every), normalize_observations=True, min_replay_size=8192, max_replay_size=1_000_000,
                       grad_updates_per_step=32, progress_fn=progress)
         else:
@@ -127,7 +133,7 @@ def brax(env: str, which: str, budget_s: float, launched: float, overrides: list
             ppo.train(environment=environment, num_timesteps=BRAX_TIMESTEPS, num_evals=brax_num_evals(eval_every), reward_scaling=0.1,
                       episode_length=1000, normalize_observations=True, action_repeat=1, unroll_length=10,
                       num_minibatches=32, num_updates_per_batch=8, discounting=0.97, learning_rate=3e-4,
-                      entropy_cost=1e-3, num_envs=2048, batch_size=1024, seed=0, progress_fn=progress)
+                      entropy_cost=1e-3, num_envs=2048, batch_size=1024, seed=seed, progress_fn=progress)
     except _OutOfTime:
         pass
     return points
@@ -142,9 +148,10 @@ def child(args) -> None:
     # First, so that a run killed at its deadline still names its card and versions.
     print("INFO " + json.dumps(dict(device=jax.devices()[0].device_kind, versions=package_versions())), flush=True)
     if args.child in OURS:
-        points = ours(args.envs[0], args.child, args.budget_s, launched, args.set, args.preset)
+        points = ours(args.envs[0], args.child, args.budget_s, launched, args.set, args.preset, args.seed)
     else:
-        points = brax(args.envs[0], args.child, args.budget_s, launched, args.set, args.brax_eval_every, args.preset)
+        points = brax(args.envs[0], args.child, args.budget_s, launched, args.set, args.brax_eval_every, args.preset,
+                      args.seed)
     # The parent keeps the points from the lines printed as they came; this line only says the run ended.
     print("RESULT " + json.dumps(dict(evaluations=len(points))), flush=True)
 
@@ -229,6 +236,44 @@ def run_variant(run: str, overrides: list[str], preset: str | None = None) -> st
     return " ".join(named + list(overrides))
 
 
+def seed_summary(rows: list[dict], thresholds: list[float]) -> list[dict]:
+    """Per (env, run) over its seeds (independent launches): per threshold the median, lowest and highest
+    first wall-clock at which a seed reached it (among the seeds that did) and the fraction of seeds that
+    did; the median and range of the seeds' best returns."""
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["env"], row["run"]), []).append(row)
+    out = []
+    for (env, run), group in groups.items():
+        best = sorted(r["best_return"] for r in group if r["best_return"] is not None)
+        entry = dict(env=env, run=run, seeds=len(group), best_return_median=statistics.median(best) if best else None,
+                     best_return_min=best[0] if best else None, best_return_max=best[-1] if best else None,
+                     time_to={})
+        for t in thresholds:
+            hits = sorted(r["time_to"][str(t)] for r in group if r["time_to"].get(str(t)) is not None)
+            entry["time_to"][str(t)] = dict(median=statistics.median(hits) if hits else None,
+                                            min=hits[0] if hits else None, max=hits[-1] if hits else None,
+                                            reached=f"{len(hits)}/{len(group)}")
+        out.append(entry)
+    return out
+
+
+def summary_markdown(summary: list[dict], thresholds: list[float]) -> str:
+    """``seed_summary`` as a Markdown table: per threshold the median first time [range] and the seeds that got there."""
+    def cell(t):
+        if t["median"] is None:
+            return f"– ({t['reached']})"
+        return f"{t['median']:.0f} s [{t['min']:.0f}, {t['max']:.0f}] ({t['reached']})"
+    lines = ["| env | run | seeds | " + " | ".join(f"{t:,.0f}" for t in thresholds) + " | best return, median [range] |",
+             "|" + "---|" * (len(thresholds) + 4)]
+    for e in summary:
+        best = ("–" if e["best_return_median"] is None else
+                f"{e['best_return_median']:,.0f} [{e['best_return_min']:,.0f}, {e['best_return_max']:,.0f}]")
+        lines.append(f"| {e['env']} | {e['run']} | {e['seeds']} | "
+                     + " | ".join(cell(e["time_to"][str(t)]) for t in thresholds) + f" | {best} |")
+    return "\n".join(lines) + "\n"
+
+
 def plot_results(paths: list[Path], envs: list[str] | None) -> list[dict]:
     """The runs of ``paths`` (``--out`` files) on ``envs`` (all when None), in file order; each row
     carries the ``--set`` overrides of its call that reached it as ``variant`` (``run_variant``; '' for none: so
@@ -243,13 +288,13 @@ def plot_results(paths: list[Path], envs: list[str] | None) -> list[dict]:
             if envs is not None and row["env"] not in envs:
                 continue
             variant = run_variant(row["run"], overrides, row.get("preset"))
-            key = (row["env"], row["run"], variant)
+            key = (row["env"], row["run"], variant, row.get("seed", 0))
             if key in seen:
-                name = " ".join(filter(None, key))
+                name = " ".join(filter(None, key[:3])) + (f" seed {key[3]}" if key[3] else "")
                 raise SystemExit(f"--plot: {name} is in both {seen[key]} and {path}; give one file per measurement")
             seen[key] = path
             results.append(dict(row, variant=variant))
-    drawn = {env for env, _, _ in seen}
+    drawn = {key[0] for key in seen}
     missing = [env for env in envs or () if env not in drawn]
     if missing or not results:
         raise SystemExit(f"--plot: no runs of {', '.join(missing) or 'any task'} in {', '.join(map(str, paths))}")
@@ -271,6 +316,9 @@ def main():
                         help="tasks to run (default humanoid); with --plot, the tasks to draw (default all)")
     parser.add_argument("--runs", nargs="+", default=list(RUNS), choices=RUNS)
     parser.add_argument("--budget-s", type=float, default=600.0)
+    parser.add_argument("--seeds", type=int, default=1,
+                        help="independent launches of each run, seeds 0 to N-1, each a fresh process with its own budget; "
+                             "the summary gives each threshold's median time and range over them")
     parser.add_argument("--thresholds", type=float, nargs="+", default=[1000, 4000, 8000])
     parser.add_argument("--preset", default="", help="our runs' preset (default: the library's default, "
                                                      "apaa_jax.config.DEFAULT_PRESET)")
@@ -287,7 +335,10 @@ def main():
     parser.add_argument("--png", default="", help="where --plot writes (default: beside its first file)")
     parser.add_argument("--child", default="", help=argparse.SUPPRESS)
     parser.add_argument("--launched", type=float, default=0.0, help=argparse.SUPPRESS)
+    parser.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.seeds < 1:
+        parser.error(f"--seeds: must be at least 1; got {args.seeds}")
     if args.child:
         child(args)
         return
@@ -299,29 +350,32 @@ def main():
 
     preset = args.preset or DEFAULT_PRESET
     results = []
-    for env in args.envs:
-        for run in args.runs:
-            cmd = [sys.executable, __file__, "--child", run, "--envs", env, "--budget-s", str(args.budget_s),
-                   "--launched", str(time.time()), "--brax-eval-every", str(args.brax_eval_every),
-                   "--preset", preset, "--set", *args.set]
-            deadline = args.budget_s + args.grace_s if args.grace_s >= 0 else None
-            child_run = _run_child(cmd, f"{env} {run}", deadline)
-            if not (child_run.finished and child_run.returncode == 0) and not (child_run.cut_off and child_run.points):
-                print(f"{env} {run}: failed (exit {child_run.returncode})\n{child_run.stderr[-2000:]}", flush=True)
-                continue
-            points = child_run.points
-            best = max((p["eval_return"] for p in points if p["eval_return"] == p["eval_return"]), default=None)
-            row = dict(env=env, run=run, preset=None if run.startswith("brax") else preset, budget_s=args.budget_s,
-                       best_return=best,
-                       time_to={str(t): first_time(points, t) for t in args.thresholds},
-                       device=child_run.info.get("device"), versions=child_run.info.get("versions"), points=points)
-            if child_run.cut_off:
-                row["cut_off"] = f"killed {args.grace_s:g} s past the budget (--grace-s)"
-            results.append(row)
-            print(json.dumps({k: v for k, v in row.items() if k not in ("points", "versions")}), flush=True)
-            if args.out:
-                Path(args.out).write_text(json.dumps(dict(date=time.strftime("%Y-%m-%d"), command=sys.argv,
-                                                          results=results), indent=1))
+    for env, run, seed in itertools.product(args.envs, args.runs, range(args.seeds)):
+        cmd = [sys.executable, __file__, "--child", run, "--envs", env, "--budget-s", str(args.budget_s),
+               "--launched", str(time.time()), "--brax-eval-every", str(args.brax_eval_every),
+               "--preset", preset, "--seed", str(seed), "--set", *args.set]
+        deadline = args.budget_s + args.grace_s if args.grace_s >= 0 else None
+        child_run = _run_child(cmd, f"{env} {run} seed {seed}", deadline)
+        if not (child_run.finished and child_run.returncode == 0) and not (child_run.cut_off and child_run.points):
+            print(f"{env} {run} seed {seed}: failed (exit {child_run.returncode})\n{child_run.stderr[-2000:]}",
+                  flush=True)
+            continue
+        points = child_run.points
+        best = max((p["eval_return"] for p in points if p["eval_return"] == p["eval_return"]), default=None)
+        row = dict(env=env, run=run, seed=seed, preset=None if run.startswith("brax") else preset,
+                   budget_s=args.budget_s, best_return=best,
+                   time_to={str(t): first_time(points, t) for t in args.thresholds},
+                   device=child_run.info.get("device"), versions=child_run.info.get("versions"), points=points)
+        if child_run.cut_off:
+            row["cut_off"] = f"killed {args.grace_s:g} s past the budget (--grace-s)"
+        results.append(row)
+        print(json.dumps({k: v for k, v in row.items() if k not in ("points", "versions")}), flush=True)
+        summary = seed_summary(results, args.thresholds)
+        if args.out:
+            Path(args.out).write_text(json.dumps(dict(date=time.strftime("%Y-%m-%d"), command=sys.argv,
+                                                      results=results, summary=summary), indent=1))
+    if results:
+        print(summary_markdown(seed_summary(results, args.thresholds), args.thresholds), flush=True)
 
 
 if __name__ == "__main__":

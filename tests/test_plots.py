@@ -499,3 +499,20 @@ def test_iqm_markdown_bolds_what_survives_holm():
     text = plots.iqm_markdown(tables)
     sac, td3 = [line for line in text.splitlines() if "| SAC |" in line or "| TD3 |" in line]
     assert sac.count("**+100 [") == 2 and "**" not in td3 and "p=1" in td3
+
+
+def test_time_to_return_seed_summary_gives_each_thresholds_median_range_and_seeds_that_reached_it():
+    sys.path.insert(0, str(REPO / "experiments"))
+    import time_to_return
+
+    def row(seed, best, t1000, t4000):
+        return dict(env="hopper", run="apaa", seed=seed, best_return=best, time_to={"1000.0": t1000, "4000.0": t4000})
+
+    rows = [row(0, 3000.0, 60.0, None), row(1, 4500.0, 90.0, 200.0), row(2, 4100.0, 75.0, 250.0)]
+    (entry,) = time_to_return.seed_summary(rows, [1000.0, 4000.0])
+    assert entry["seeds"] == 3 and entry["best_return_median"] == 4100.0
+    assert (entry["best_return_min"], entry["best_return_max"]) == (3000.0, 4500.0)
+    assert entry["time_to"]["1000.0"] == dict(median=75.0, min=60.0, max=90.0, reached="3/3")
+    assert entry["time_to"]["4000.0"] == dict(median=225.0, min=200.0, max=250.0, reached="2/3")
+    table = time_to_return.summary_markdown([entry], [1000.0, 4000.0])
+    assert "| hopper | apaa | 3 | 75 s [60, 90] (3/3) | 225 s [200, 250] (2/3) | 4,100 [3,000, 4,500] |" in table
