@@ -39,7 +39,7 @@ from apaa_jax import rundir
 __all__ = ["CellResult", "FORMAT", "read_run", "load_run", "final_env_steps", "export_run", "write_cell",
            "read_cell", "load_results", "cell_path", "write_csv", "package_versions", "git_info",
            "synthetic_cells", "write_synthetic_results", "newest_grid", "find_results", "overview", "device_name",
-           "DEFAULT_RESULTS_ROOT"]
+           "order_key", "write_text_atomic", "DEFAULT_RESULTS_ROOT"]
 
 FORMAT = 1
 KIND = "apaa_jax.cell"
@@ -161,7 +161,7 @@ def cell_path(results_dir: Path | str, env: str, algo: str, suffix: str = ".json
     return Path(results_dir) / f"{env}-{algo}{suffix}"
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def write_text_atomic(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file and a rename: never half a file."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -188,7 +188,7 @@ def write_cell(cell: CellResult, results_dir: Path | str) -> Path:
         config=cell.config, versions=cell.versions, git=cell.git, device=cell.device, synthetic=cell.synthetic,
         exported_at=time.strftime("%Y-%m-%d %H:%M:%S"))
     path = cell_path(results_dir, cell.env, cell.algo)
-    _write_atomic(path, _json_lines(data))
+    write_text_atomic(path, _json_lines(data))
     rows = [dict(env=cell.env, algo=cell.algo, seed=seed, env_steps=int(step), eval_return=cell.eval_return[i, j],
                  value_bias=cell.value_bias[i, j], value_bias_soft=cell.value_bias_soft[i, j])
             for i, seed in enumerate(cell.seeds) for j, step in enumerate(cell.env_steps)]
@@ -243,14 +243,18 @@ def _cell_from_data(data: Mapping[str, Any], path: Path) -> CellResult:
         raise ValueError(f"{path}: damaged results cell ({type(err).__name__}: {err})") from None
 
 
-def _order(cell: CellResult) -> tuple:
-    """Envs and algorithms in their registries' order (unknown names after, by name)."""
+def order_key(env: str, algo: str) -> tuple:
+    """The sort key of (env, algo): envs and algorithms in their registries' order (unknown names after, by name)."""
     from apaa_jax.agents import ALGORITHMS
     from apaa_jax.envs import ENV_NAMES
 
     def rank(name, names):
         return (names.index(name), "") if name in names else (len(names), name)
-    return rank(cell.env, ENV_NAMES), rank(cell.algo, ALGORITHMS)
+    return rank(env, ENV_NAMES), rank(algo, ALGORITHMS)
+
+
+def _order(cell: CellResult) -> tuple:
+    return order_key(cell.env, cell.algo)
 
 
 def load_results(results_dir: Path | str) -> list[CellResult]:
@@ -286,7 +290,7 @@ def write_csv(path: Path | str, rows: Sequence[Mapping[str, Any]], columns: Sequ
     writer.writerow(columns)
     for row in rows:
         writer.writerow([_csv_value(row.get(c)) for c in columns])
-    _write_atomic(Path(path), buf.getvalue())
+    write_text_atomic(Path(path), buf.getvalue())
     return Path(path)
 
 

@@ -577,19 +577,24 @@ def matched_scores(cells: Iterable[Any], clock: str = "env_steps", *, k: int = 1
 
 
 def iqm_table(cells: Iterable[Any], *, reference: str = "apaa", clock: str = "env_steps", k: int = 10,
-              level: float = 0.95, n_boot: int = 10_000, seed: int = 0) -> list[dict[str, Any]]:
+              level: float = 0.95, n_boot: int = 10_000, seed: int = 0,
+              metrics: Sequence[str] = ("final", "auc")) -> list[dict[str, Any]]:
     """One row per (env, algo) at the env's matched budget (``matched_scores``): final return and
-    normalised AUC, each the IQM over seeds with its stratified bootstrap interval (``iqm_ci``), and for
-    algorithms other than ``reference`` the reference's IQM difference (reference − algo, ``compare_iqm``)
-    with its interval, the permutation test's p and that p Holm-adjusted over the env's baselines
-    (``holm``, one family per env and metric); ``significant`` where the adjusted p < 1 − level."""
+    normalised AUC (or only those of ``metrics``), each the IQM over seeds with its stratified bootstrap
+    interval (``iqm_ci``), and for algorithms other than ``reference`` the reference's IQM difference
+    (reference − algo, ``compare_iqm``) with its interval, the permutation test's p and that p
+    Holm-adjusted over the env's baselines (``holm``, one family per env and metric); ``significant``
+    where the adjusted p < 1 − level."""
+    unknown = [m for m in metrics if m not in ("final", "auc")]
+    if unknown or not metrics:
+        raise ValueError(f"metrics: each must be final or auc; got {list(metrics)}")
     scores = matched_scores(cells, clock, k=k)
     rows = []
     for (env, algo), s in scores.items():
         ref = scores.get((env, reference)) if algo != reference else None
         row: dict[str, Any] = dict(env=env, algo=algo, seeds=int(np.size(s["final"])), clock=clock,
                                    budget=s["budget"], evaluations=s["evaluations"], reference=reference if ref else None)
-        for metric in ("final", "auc"):
+        for metric in metrics:
             est = iqm_ci(s[metric], level=level, n_boot=n_boot, rng=make_rng(seed, env, algo, metric, clock))
             row.update({f"{metric}_iqm": est.mean, f"{metric}_low": est.low, f"{metric}_high": est.high})
             cmp = (compare_iqm(ref[metric], s[metric], level=level, n_boot=n_boot,
@@ -599,13 +604,13 @@ def iqm_table(cells: Iterable[Any], *, reference: str = "apaa", clock: str = "en
         rows.append(row)
     for env in dict.fromkeys(r["env"] for r in rows):
         family = [r for r in rows if r["env"] == env and r["reference"]]
-        for metric in ("final", "auc"):
+        for metric in metrics:
             adjusted = holm([r[f"{metric}_p"] for r in family])
             for r, p in zip(family, adjusted):
                 r[f"{metric}_p_holm"] = float(p)
                 r[f"{metric}_significant"] = bool(p < 1.0 - level)
     for r in rows:
-        for metric in ("final", "auc"):
+        for metric in metrics:
             r.setdefault(f"{metric}_p_holm", None)
             r.setdefault(f"{metric}_significant", None)
     return rows

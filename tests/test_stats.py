@@ -413,6 +413,18 @@ def test_iqm_table_holm_adjusts_over_the_baselines_of_each_env():
         stats.iqm(stats.final_return(cells[0].eval_return)) - stats.iqm(stats.final_return(cells[2].eval_return)))
 
 
+def test_iqm_table_of_one_metric_is_that_metrics_columns_of_the_full_table():
+    rng = np.random.default_rng(6)
+    cells = [timed_cell("hopper", algo, rng.normal(level, 1.0, (10, 3)), [100, 200, 300], [1.0, 2.0, 3.0])
+             for algo, level in (("apaa", 10.0), ("sac", 9.0), ("td3", 0.0))]
+    full, final = stats.iqm_table(cells, n_boot=300), stats.iqm_table(cells, n_boot=300, metrics=("final",))
+    for f, one in zip(full, final):
+        assert not any(key.startswith("auc") for key in one)
+        assert one == {key: value for key, value in f.items() if not key.startswith("auc")}
+    with pytest.raises(ValueError, match="metrics: each must be final or auc; got .'return'."):
+        stats.iqm_table(cells, metrics=("return",))
+
+
 def test_profile_scores_normalise_each_env_over_every_algorithm():
     steps, wall = [100, 200], [1.0, 2.0]
     cells = [timed_cell("hopper", "apaa", [[0.0, 10.0], [0.0, 20.0]], steps, wall),
