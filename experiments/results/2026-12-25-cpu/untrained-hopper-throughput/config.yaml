@@ -1,0 +1,48 @@
+env: hopper
+algo: apaa
+preset: throughput
+seed: 0
+num_seeds: 10
+devices: []
+num_envs: 16
+total_steps: 16384
+warmup_steps: 32768
+updates_per_step: 8
+batch_size: 8192
+buffer_size: 16384
+n_step: 3
+episode_length: 0
+ls_iterations: 4
+start_pool: 0
+physics: jax
+eval_every: 16384
+eval_episodes: 10
+run_dir: untrained-hopper-throughput
+overwrite: false
+tensorboard: false
+checkpoint_every: 0
+keep_checkpoints: 2
+checkpoint_buffer: true
+resume: ''
+agent:
+  hidden_sizes:
+  - 256
+  - 256
+  actor_lr: 0.0003
+  critic_lr: 0.0003
+  discount: 0.99
+  tau_critic: 0.005
+  tau_actor: 1.0
+  alpha: 0.1
+  beta: 0.9995
+  exploration_noise_std: 0.0
+  min_scale: 0.0001
+  squash: true
+  critic_loss: joint
+  critic: mse
+  num_atoms: 101
+  v_min: -1000.0
+  v_max: 1000.0
+  critic_layer_norm: true
+  normalize_observations: true
+  compute_dtype: float32
