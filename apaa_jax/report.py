@@ -269,10 +269,10 @@ def _seeds(pairs: Sequence[tuple[Row, Row]]) -> str:
     return f"{counts.pop()} seeds each" if len(counts) == 1 else f"{min(counts)}–{max(counts)} seeds per algorithm"
 
 
-def _steps(pairs: Sequence[tuple[Row, Row]], *, unit: bool = True) -> str:
+def _steps(pairs: Sequence[tuple[Row, Row]]) -> str:
     steps = sorted({b.env_steps for _, b in pairs})
     text = f"{steps[0]:,}" if len(steps) == 1 else f"{steps[0]:,}–{steps[-1]:,}"
-    return f"{text} env steps per seed" if unit else text
+    return f"{text} env steps per seed"
 
 
 def _entries(pairs: Sequence[tuple[Row, Row]], *, budgets: bool, p: bool) -> dict[str, list[str]]:
