@@ -122,15 +122,13 @@ def test_ddpg_and_td3_have_a_target_actor_unless_the_paper_reading_is_asked_for(
 
 def test_a_presets_algorithm_section_applies_to_that_algorithm_only(tmp_path, monkeypatch):
     """defaults < algos[algo] < envs[env] < envs[env].algos[algo] < overrides: the fast preset starts
-    SAC-t at Brax's α = 1 and leaves APAA's fixed α = 0.1 (the paper's) alone, and gives APAA alone
-    the independent critic loss on halfcheetah (SAC's config shows the loss it has, the joint one)."""
+    SAC-t at Brax's α = 1 and leaves APAA's fixed α = 0.1 (the paper's) alone; a preset of one's own
+    layers its env section over its algorithm section, and that env's own algorithm section over both."""
     from apaa_jax import config
 
     assert build_config(["preset=fast", "algo=sac_t"]).agent.alpha == 1.0
     assert build_config(["preset=fast", "algo=apaa"]).agent.alpha == 0.1
     assert build_config(["preset=fast", "algo=sac_t", "agent.alpha=0.3"]).agent.alpha == 0.3
-    assert build_config(["preset=fast", "algo=apaa", "env=halfcheetah"]).agent.critic_loss == "independent"
-    assert build_config(["preset=fast", "algo=sac", "env=halfcheetah"]).agent.critic_loss == "joint"
     (tmp_path / "mine.yaml").write_text("defaults: {batch_size: 64}\nalgos: {sac: {batch_size: 32, total_steps: 7}}\n"
                                         "envs: {hopper: {batch_size: 16, algos: {sac: {warmup_steps: 5}}}}\n")
     monkeypatch.setattr(config, "PRESET_DIR", tmp_path)

@@ -107,9 +107,10 @@ def test_fast_preset_gives_sac_t_brax_target_entropy_minus_half_the_action_size(
 @pytest.mark.parametrize("preset", ["fast", "throughput"])
 def test_a_gpu_preset_gives_every_algorithm_of_a_task_the_same_loop_and_critics(preset):
     """The presets' comparisons are fair (issue 9): per task, every algorithm gets the same loop
-    shape, n-step returns and critic LayerNorm; only APAA's critic loss (a key no other learner
-    reads), SAC-t's initial α and the exploration noise differ: the deterministic actors (DDPG, TD3)
-    explore with N(0, 0.2²) added to μ(s), the stochastic ones by sampling, with no noise added."""
+    shape, n-step returns and critic LayerNorm, and APAA is the paper's (the joint critic loss of Eq. 9-10;
+    a project-tuned variant such as the independent loss is a labelled cell of its own, never the
+    default); only SAC-t's initial α and the exploration noise differ: the deterministic actors (DDPG,
+    TD3) explore with N(0, 0.2²) added to μ(s), the stochastic ones by sampling, with no noise added."""
     from apaa_jax.agents import ALGORITHMS
     from apaa_jax.config import build_config
     from apaa_jax.envs import ENV_NAMES
@@ -119,7 +120,7 @@ def test_a_gpu_preset_gives_every_algorithm_of_a_task_the_same_loop_and_critics(
         shared = {(c.num_envs, c.updates_per_step, c.batch_size, c.n_step, c.start_pool, c.agent.critic_layer_norm,
                    c.agent.normalize_observations, c.agent.squash) for c in configs.values()}
         assert len(shared) == 1, (name, shared)
-        assert {c.agent.critic_loss for a, c in configs.items() if a != "apaa"} == {"joint"}, name
+        assert {c.agent.critic_loss for c in configs.values()} == {"joint"}, name
         assert {a: c.agent.exploration_noise_std for a, c in configs.items() if c.agent.exploration_noise_std} == {
             "ddpg": 0.2, "td3": 0.2}, name
 
@@ -140,14 +141,14 @@ def test_the_throughput_preset_is_the_massively_parallel_regime_on_every_mjx_tas
 
 
 def test_the_fast_presets_per_task_critic_options():
-    """Ant, halfcheetah and walker2d take LayerNorm and APAA's independent loss, hopper and humanoid
-    neither (docs/presets.md says why)."""
+    """Ant, halfcheetah and walker2d take critic LayerNorm, hopper and humanoid do not (docs/presets.md
+    says why); APAA keeps the paper's joint loss on every task."""
     from apaa_jax.config import build_config
 
-    for name, with_options in [("ant", True), ("halfcheetah", True), ("walker2d", True),
-                               ("hopper", False), ("humanoid", False)]:
+    for name, with_norm in [("ant", True), ("halfcheetah", True), ("walker2d", True),
+                            ("hopper", False), ("humanoid", False)]:
         apaa = build_config(["preset=fast", f"env={name}", "algo=apaa"]).agent
-        assert (apaa.critic_layer_norm, apaa.critic_loss == "independent") == (with_options, with_options), name
+        assert (apaa.critic_layer_norm, apaa.critic_loss) == (with_norm, "joint"), name
 
 
 def test_only_the_fast_presets_humanoid_starts_episodes_from_a_start_pool():

@@ -36,10 +36,6 @@ envs:
     agent:
       target_entropy: -4.0
       critic_layer_norm: true
-    algos:
-      apaa:
-        agent:
-          critic_loss: independent
   halfcheetah:
     total_steps: 2097152
     ls_iterations: 4
@@ -47,10 +43,6 @@ envs:
     agent:
       target_entropy: -3.0
       critic_layer_norm: true
-    algos:
-      apaa:
-        agent:
-          critic_loss: independent
   hopper:
     total_steps: 1048576
     ls_iterations: 4
@@ -64,10 +56,6 @@ envs:
     agent:
       target_entropy: -3.0
       critic_layer_norm: true
-    algos:
-      apaa:
-        agent:
-          critic_loss: independent
   humanoid:
     total_steps: 3145728
     n_step: 3

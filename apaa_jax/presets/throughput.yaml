@@ -33,18 +33,10 @@ envs:
   ant:
     agent:
       target_entropy: -4.0
-    algos:
-      apaa:
-        agent:
-          critic_loss: independent
   halfcheetah:
     ls_iterations: 4
     agent:
       target_entropy: -3.0
-    algos:
-      apaa:
-        agent:
-          critic_loss: independent
   hopper:
     total_steps: 16777216
     ls_iterations: 4
@@ -54,10 +46,6 @@ envs:
     ls_iterations: 4
     agent:
       target_entropy: -3.0
-    algos:
-      apaa:
-        agent:
-          critic_loss: independent
   humanoid:
     start_pool: 8
     agent:
