@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from apaa_jax import rundir
+from apaa_jax import rundir, testhooks
 from apaa_jax.errors import CorruptCheckpoint, DiskError
 from apaa_jax.faults import disk_error, short
 from apaa_jax.sharding import host_value
@@ -150,6 +150,7 @@ class Checkpoints:
             digest["buffer"] = checksum(state.buffer)
         meta = dict(format=FORMAT, **meta, env_steps=step, buffer=buffer, layout=layout(state),
                     structure=structure(state), checksum=digest, saved_at=time.strftime("%Y-%m-%d %H:%M:%S"))
+        items.update(testhooks.save_items(step))  # none unless a test asks to stop inside this save
         try:
             saved = self.manager.save(step, args=ocp.args.Composite(meta=ocp.args.JsonSave(meta), **items))
         except Exception as err:  # a full or read-only disk: one line, and the older checkpoints stay

@@ -28,7 +28,7 @@ from typing import Any, Callable, Sequence
 
 import jax
 
-from apaa_jax import checkpoint, health, logger, resume, rundir, runlock, signals
+from apaa_jax import checkpoint, health, logger, resume, rundir, runlock, signals, testhooks
 from apaa_jax.cohort import Cohort, alone, build_cohort
 from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.config import TrainConfig
@@ -138,7 +138,8 @@ class _Run:
     def finish_epoch(self, epoch: int, row: dict[str, Any], stopping: bool, on_epoch: OnEpoch | None) -> None:
         """After the row: a checkpoint's rows are all on disk. Saved synchronously (run_epoch donates the state)."""
         if self.saver and resume.checkpoint_due(self.cfg, epoch, stopping):
-            resume.save(self.saver, self.trainer, self.state, epoch=epoch, rows=len(self.rows))
+            step = resume.save(self.saver, self.trainer, self.state, epoch=epoch, rows=len(self.rows))
+            testhooks.reached(f"saved {step}")
         if self.bar:
             self.bar.update(row["env_steps"], row["env_steps_per_s"], row["eval_return_mean"], train_s=self.train_s)
         if on_epoch:
@@ -171,6 +172,7 @@ def _epochs(cohort: Cohort, runs: Sequence[_Run], num_epochs: int, launched: flo
         train_s = time.perf_counter() - t0
         ahead.wait()
         rows = [run.record(epoch, state, summary, train_s) for run, state, summary in zip(runs, states, summaries)]
+        testhooks.reached(f"epoch {epoch} done")
         now = time.perf_counter()
         stopping = signals.stop_after_epoch(epoch, num_epochs, elapsed_s=now - launched, epoch_s=now - t0,
                                             time_limit_s=time_limit_s)
