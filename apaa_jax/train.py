@@ -10,7 +10,8 @@ host) it joins ``jax.distributed`` first and spreads the seeds over all hosts' d
 Compiled programs are cached on disk (``apaa_jax.compile_cache``), so a relaunch skips them.
 Exit codes: 0 done, 2 bad configuration (nothing written), 3 a non-finite loss or parameter,
 74 a save failed (disk full or read-only; resume once it is fixed), 75 stopped by SIGTERM/SIGINT
-after a checkpoint (resume to go on). See docs/reliability.md.
+after a checkpoint, or at once by a later signal (resume to go on; ``apaa_jax.signals``). A key given
+twice is refused (exit 2). See docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -94,7 +95,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         return fail(disk, EXIT_DISK)
     if not result.finished and stop_requested():
-        print(f"stopped by {signal_name()} after a checkpoint at {result.rows[-1]['env_steps']:,} env steps per seed; "
+        last = result.rows[-1]  # the epoch in progress ran to its end: its row is written, then the checkpoint
+        print(f"stopped by {signal_name()} after epoch {last['epoch'] + 1} of {cfg.num_epochs}: its metrics row is "
+              f"written and a checkpoint saved at {last['env_steps']:,} env steps per seed; "
               f"continue with: python -m apaa_jax.train resume={result.run_dir}", file=sys.stderr, flush=True)
         return EXIT_INTERRUPTED
     print(run_summary(result, cfg))

@@ -40,8 +40,10 @@ Exit codes: 0 every cell done, 2 bad input (nothing run or written), 3 a cell fa
 a crash; the others still ran), 75 cells left unfinished by the time limit (rerun to continue),
 75 also when stopped by SIGTERM or SIGINT: each running cell stops at its next epoch boundary with a
 checkpoint (the signal is passed on to the --parallel workers, which run in sessions of their own so
-that only this process hears a terminal's Ctrl-C) and no further cell starts; a second signal stops
-them at once, each keeping its newest complete checkpoint. Rerun the same command to continue.
+that only this process hears a terminal's Ctrl-C) and no further cell starts; signals of one kind
+within a second of the first are that same request (GNU timeout and batch systems send bursts), and a
+later one stops them at once, each keeping its newest complete checkpoint. Rerun the same command to
+continue.
 """
 
 from __future__ import annotations
@@ -405,16 +407,25 @@ _WORKERS: set[subprocess.Popen] = set()
 
 
 def _pass_on(signum: int, first: bool) -> None:
+    """A signal's request to this process, for the running --parallel workers too: the first one
+    passed on (each worker stops after its epoch with a checkpoint), a later one (not of the first
+    one's burst: ``apaa_jax.signals``) ending them at once with SIGKILL (a signal passed on again could
+    fall within a worker's own window), each keeping its newest complete checkpoint."""
     for proc in list(_WORKERS):
         try:
-            proc.send_signal(signum)
+            if first:
+                proc.send_signal(signum)
+            else:
+                proc.kill()
         except OSError:
             pass
-    print(f"\n{signals.signal_name(signum)}{' again' if not first else ''}: "
-          f"{'stopping every running cell after its epoch with a checkpoint' if first else 'stopping the cells now'}"
-          f"{'; send it again to stop at once' if first else ''}", file=sys.stderr, flush=True)
-    if not first:
-        os._exit(EXIT_INTERRUPTED)
+    if first:
+        print(f"\n{signals.signal_name(signum)}: stopping every running cell after its epoch with a checkpoint; "
+              f"{signals.stop_now_hint()}", file=sys.stderr, flush=True)
+        return
+    print(f"{signals.signal_name(signum)} again: stopping the cells now; rerun the same command to continue each "
+          f"from its newest complete checkpoint", file=sys.stderr, flush=True)
+    os._exit(EXIT_INTERRUPTED)
 
 
 def _stop(workers: Iterable[subprocess.Popen], grace_s: float = 60.0, signal_sent: bool = False) -> None:
