@@ -293,14 +293,20 @@ def _check_range(key: str, f: dataclasses.Field, value: Any) -> None:
         raise ConfigError(f"{key}: must be in {interval}; got {_shown(value)}")
 
 
-def parse_overrides(args: Sequence[str]) -> dict[str, str]:
-    """``["env=ant", "agent.alpha=0.2"]`` -> ``{"env": "ant", "agent.alpha": "0.2"}``; later ones win."""
+def parse_overrides(args: Sequence[str], *, later_wins: bool = False) -> dict[str, str]:
+    """``["env=ant", "agent.alpha=0.2"]`` -> ``{"env": "ant", "agent.alpha": "0.2"}``.
+
+    A key given twice is refused (a command line's ``seed=1 ... seed=2`` is a slip, not a choice),
+    unless ``later_wins``: code that layers settings as ``BASE + ["key=value"]`` lets the later win."""
     out: dict[str, str] = {}
     for arg in args:
         key, sep, value = arg.partition("=")
+        key, value = key.strip(), value.strip()
         if not sep or not key:
             raise ConfigError(f"{arg!r}: overrides are key=value (see --help for the keys)")
-        out[key.strip()] = value.strip()
+        if key in out and not later_wins:
+            raise ConfigError(f"{key}: given twice ({key}={out[key]} and {key}={value}); give each key once")
+        out[key] = value
     return out
 
 
@@ -366,7 +372,7 @@ def _algorithm_defaults(algo: str) -> dict[str, Any]:
 
 
 def _as_flat(overrides: Mapping[str, Any] | Sequence[str]) -> dict[str, Any]:
-    return _flatten(overrides) if isinstance(overrides, Mapping) else parse_overrides(overrides)
+    return _flatten(overrides) if isinstance(overrides, Mapping) else parse_overrides(overrides, later_wins=True)
 
 
 def build_config(overrides: Mapping[str, Any] | Sequence[str] = (), *,
@@ -382,7 +388,9 @@ def build_config(overrides: Mapping[str, Any] | Sequence[str] = (), *,
     of that kind is refused, a ``shared`` one (a setting of several runs of different algorithms,
     as a grid's ``--set``) is passed over as a preset's is.
 
-    ``overrides`` and ``shared`` are mappings of dotted keys or lists of ``key=value`` strings.
+    ``overrides`` and ``shared`` are mappings of dotted keys or lists of ``key=value`` strings; in a
+    list a later item for a key wins over an earlier one (the command lines refuse a key given twice:
+    ``parse_overrides``).
     """
     flat, common = _as_flat(overrides), _as_flat(shared)
     given = {**common, **flat}
