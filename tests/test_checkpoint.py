@@ -4,6 +4,8 @@ Every run is the same small pendulum config (10 epochs of 200 steps, a checkpoin
 2 epochs, 3 kept). Training runs go through the CLI in subprocesses that share a
 persistent XLA compilation cache, so only the first one pays the full compile (a resumed
 run must hit it too: it runs the very same executable as the uninterrupted one).
+A test that kills or signals a run synchronises on the run's test-hook events (``Child``,
+``apaa_jax.testhooks``): the run is held at the point named, so the kill lands exactly there.
 """
 
 from __future__ import annotations
@@ -12,12 +14,14 @@ import dataclasses
 import hashlib
 import json
 import os
+import select
 import shutil
 import signal
 import subprocess
 import sys
-import time
+import tempfile
 from pathlib import Path
+from typing import Sequence
 
 import jax
 import numpy as np
@@ -25,7 +29,7 @@ import orbax.checkpoint as ocp
 import pytest
 import yaml
 
-from apaa_jax import checkpoint, resume
+from apaa_jax import checkpoint, resume, testhooks
 from apaa_jax.checkpoint import Checkpoints
 from apaa_jax.config import ConfigError, build_config
 from apaa_jax.trainer import Trainer, build_trainer
@@ -58,6 +62,61 @@ def reference(env, tmp_path_factory) -> Path:
     proc = cli(env, *ARGS, f"run_dir={run_dir}")
     assert proc.returncode == 0, proc.stderr
     return run_dir
+
+
+class Child:
+    """A process under test whose test-hook events (``apaa_jax.testhooks``) come through a pipe:
+    ``wait_for(event)`` blocks until the process reaches ``event``, and ``hold``/``pause`` name the
+    event at which it stays until killed / until a signal's stop request, so that a kill or a
+    signal lands exactly there. A context manager: the process is killed on leaving it."""
+
+    HANG_GUARD_S = 600  # only against a test that would otherwise wait forever
+
+    def __init__(self, cmd: Sequence[str], env: dict[str, str], *, hold: str | None = None,
+                 pause: str | None = None, new_session: bool = False):
+        read, write = os.pipe()
+        env = {**env, testhooks.EVENTS_VAR: f"/dev/fd/{write}"}
+        env.update({var: event for var, event in ((testhooks.HOLD_VAR, hold), (testhooks.PAUSE_VAR, pause)) if event})
+        self._stderr = tempfile.TemporaryFile("w+")
+        self.proc = subprocess.Popen(list(cmd), env=env, stdout=subprocess.DEVNULL, stderr=self._stderr,
+                                     pass_fds=(write,), start_new_session=new_session)
+        os.close(write)  # the process (and what it starts) now holds the only write end: EOF when it ends
+        self._read, self._pending, self.seen = read, b"", []
+
+    def __enter__(self) -> "Child":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
+        os.close(self._read)
+        self._stderr.close()
+
+    def wait_for(self, event: str) -> bool:
+        """Block until the process reaches ``event`` (True) or ends first (False)."""
+        while event not in self.seen:
+            if not select.select([self._read], [], [], self.HANG_GUARD_S)[0]:
+                raise TimeoutError(f"no event in {self.HANG_GUARD_S} s; seen: {self.seen}")
+            chunk = os.read(self._read, 4096)
+            if not chunk:
+                return False
+            *lines, self._pending = (self._pending + chunk).split(b"\n")
+            self.seen += [line.decode() for line in lines]
+        return True
+
+    def signal(self, signum: int) -> None:
+        self.proc.send_signal(signum)
+
+    def finish(self) -> tuple[int, str]:
+        """The exit code and the stderr of the process, once it ends."""
+        code = self.proc.wait(timeout=self.HANG_GUARD_S)
+        self._stderr.seek(0)
+        return code, self._stderr.read()
+
+
+def train_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "apaa_jax.train", *args]
 
 
 def copy_run(src: Path, dst: Path) -> Path:
@@ -108,22 +167,15 @@ def steps(run_dir: Path) -> list[str]:
 # --------------------------------------------------------------------------- (1) kill and resume
 
 
-@pytest.mark.parametrize("kill_at, after_rows", [(400, 3), (1200, 0)],
-                         ids=["after-the-row-past-checkpoint-400", "as-soon-as-checkpoint-1200-exists"])
-def test_killed_run_resumes_bit_identically(env, reference, tmp_path, kill_at, after_rows):
+@pytest.mark.parametrize("event, saved, logged", [("epoch 2 done", {"400"}, 3), ("saved 1200", {"400", "800", "1200"}, 6)],
+                         ids=["with-a-row-past-checkpoint-400", "as-soon-as-checkpoint-1200-is-complete"])
+def test_killed_run_resumes_bit_identically(env, reference, tmp_path, event, saved, logged):
     run_dir = tmp_path / "run"
-    with (tmp_path / "stderr.txt").open("w") as err:
-        proc = subprocess.Popen([sys.executable, "-m", "apaa_jax.train", *ARGS, f"run_dir={run_dir}"],
-                                env=env, stdout=subprocess.DEVNULL, stderr=err)
-        metrics, deadline = run_dir / "metrics.jsonl", time.monotonic() + 300
-        while proc.poll() is None and time.monotonic() < deadline:
-            seen = metrics.read_bytes().count(b"\n") if metrics.is_file() else 0
-            if (run_dir / "checkpoints" / str(kill_at)).is_dir() and seen >= after_rows:
-                proc.send_signal(signal.SIGKILL)
-                break
-            time.sleep(0.005)
-        assert proc.wait(timeout=60) == -signal.SIGKILL, "the run ended before it could be killed"
-    assert not (run_dir / "checkpoints" / str(FINAL)).exists()
+    with Child(train_command(*ARGS, f"run_dir={run_dir}"), env, hold=event) as child:
+        assert child.wait_for(event), child.finish()[1]
+        child.signal(signal.SIGKILL)
+        assert child.finish()[0] == -signal.SIGKILL
+    assert set(steps(run_dir)) == saved and len(rows(run_dir)) == logged
 
     resumed = cli(env, f"resume={run_dir}")
     assert resumed.returncode == 0, resumed.stderr

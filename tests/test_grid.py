@@ -4,7 +4,9 @@ experiments/plot.py on its results.
 One uninterrupted grid (run with --parallel 2, so through worker processes) is the reference.
 Another grid is killed with SIGKILL once its first cell has a checkpoint, its second cell is
 stopped by the time limit after one epoch over a directory left without a checkpoint, and then
-the same command is run again: it must continue both cells and end with the reference's results.
+the same command is run again: it must continue both cells and end with the reference's results;
+a third is stopped by GNU timeout and continued the same way. A kill or a signal lands where the
+grid is held or paused by its test hooks (test_checkpoint's ``Child``, ``apaa_jax.testhooks``).
 The subprocesses and this process share the session's persistent XLA cache (conftest), so only
 the reference pays the compiles; what needs no subprocess runs ``main`` in this process.
 """
@@ -14,7 +16,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ import pytest
 import yaml
 
 from conftest import load_experiment
+from test_checkpoint import Child
 
 from apaa_jax import results, rundir, stats
 from apaa_jax.resume import config_differences
@@ -101,16 +103,11 @@ def test_reference_results_hold_the_runs_curves(reference):
 def test_interrupted_grid_continues_to_the_same_results(env, reference, tmp_path, capsys):
     runs = tmp_path / "runs" / "tiny"
     # 1. SIGKILL the grid as soon as its first cell has saved a checkpoint.
-    proc = subprocess.Popen([sys.executable, str(SCRIPT), *ARGS, *roots(tmp_path)], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 300
-    while proc.poll() is None and time.monotonic() < deadline:
-        if (runs / CELLS[0] / "checkpoints" / "200").is_dir():
-            proc.send_signal(signal.SIGKILL)
-            break
-        time.sleep(0.005)
-    assert proc.wait(timeout=60) == -signal.SIGKILL, "the grid ended before it could be killed"
-    assert not (runs / CELLS[1]).exists()
+    with Child([sys.executable, str(SCRIPT), *ARGS, *roots(tmp_path)], env, hold="saved 200") as proc:
+        assert proc.wait_for("saved 200"), proc.finish()[1]
+        proc.signal(signal.SIGKILL)
+        assert proc.finish()[0] == -signal.SIGKILL
+    assert (runs / CELLS[0] / "checkpoints" / "200").is_dir() and not (runs / CELLS[1]).exists()
 
     # 2. The second cell: a directory without a checkpoint (as a kill before the first save leaves
     #    it) is started afresh, and the time limit stops it after one epoch, with a checkpoint.
@@ -154,13 +151,38 @@ def test_cohort_grid_stops_and_continues_as_one_to_the_same_results(reference, t
     assert_same_results(tmp_path, reference)  # the same numbers as the cells trained apart
 
 
-def test_time_limit_leaves_cells_for_the_next_run_with_exit_75(tmp_path, capsys):
-    assert run_grid.main([*ARGS, *roots(tmp_path), "--time-limit", "0.01"]) == 75
+def test_time_limit_leaves_cells_for_the_next_run_with_exit_75(tmp_path, capsys, monkeypatch):
+    """Almost no time left whenever asked: the first cell runs its one epoch (a first epoch always runs)
+    and stops at a checkpoint; the second, with less time left than that epoch took, is not started."""
+    monkeypatch.setattr(run_grid, "_time_left", lambda deadline: None if deadline is None else 1e-9)
+    assert run_grid.main([*ARGS, *roots(tmp_path), "--time-limit", "10"]) == 75
     out = capsys.readouterr().out
-    assert "not started (time limit)" in out.split(CELLS[1])[-1], out  # the second cell at least is left
+    assert f"[{CELLS[0]}] unfinished" in out and f"{CELLS[1]}: not started (time limit)" in out, out
     assert run_grid.main([*ARGS, *roots(tmp_path), "--status"]) == 0
     states = dict(line.split()[:2] for line in capsys.readouterr().out.splitlines())
-    assert set(states) == set(CELLS) and states[CELLS[1]] == "new" and states[CELLS[0]] in ("new", "started")
+    assert states == {CELLS[0]: "started", CELLS[1]: "new"}
+
+
+def test_a_grid_stopped_by_timeout_continues_to_the_same_results(env, reference, tmp_path, capsys):
+    """GNU timeout signals the grid and its process group (a burst: one request): the running cell stops
+    after its epoch with a checkpoint, no other starts, the grid exits 75; the same command continues it.
+    SIGALRM is what timeout's own timer sends it when the time is up."""
+    cmd = ["timeout", "--preserve-status", "-s", "TERM", "600", sys.executable, str(SCRIPT), *ARGS, *roots(tmp_path)]
+    with Child(cmd, env, pause="epoch 1 done") as grid_run:
+        assert grid_run.wait_for("epoch 1 done"), grid_run.finish()[1]
+        grid_run.signal(signal.SIGALRM)
+        code, err = grid_run.finish()
+    assert code == 75, err
+    assert err.count("stopping every running cell after its epoch with a checkpoint") == 1, err
+    assert "stopping the cells now" not in err and "stopped by SIGTERM; rerun the same command to continue" in err, err
+    assert [run_grid.cell_state(c) for c in run_grid.plan(run_grid.parse_args([*ARGS, *roots(tmp_path)]))] == \
+        ["started", "new"]
+    assert results.read_cell(tmp_path / "results" / "tiny" / f"{CELLS[0]}.json").env_steps.tolist() == [200, 400]
+    capsys.readouterr()
+    assert run_grid.main([*ARGS, *roots(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert f"[{CELLS[0]}] continuing" in out and f"[{CELLS[1]}] starting" in out, out
+    assert_same_results(tmp_path, reference)
 
 
 @pytest.mark.parametrize("left_after_first, second_starts", [(50.0, False), (500.0, True)])
@@ -189,7 +211,8 @@ def test_no_cell_starts_with_less_time_left_than_a_first_epoch_took(tmp_path, mo
 
 def test_changed_config_is_refused_and_nothing_changes(reference, capsys):
     before = snapshot(reference)
-    assert run_grid.main([*ARGS, *roots(reference), "--set", "batch_size=32"]) == 2
+    changed = ["batch_size=32" if arg == "batch_size=64" else arg for arg in ARGS]
+    assert run_grid.main([*changed, *roots(reference)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "\n" not in err, err
     assert "batch_size (saved 64, asked 32)" in err
@@ -201,6 +224,7 @@ def test_changed_config_is_refused_and_nothing_changes(reference, capsys):
     (["--algos", "apaa,ppo"], "algo: unknown algorithm 'ppo'; allowed: apaa, ddpg, td3, sac, sac_t, brac"),
     (["--set", "algo=sac"], "algo: set by the grid (--algos)"),
     (["--set", "agent.alpha=-1"], "agent.alpha: must be in [0, inf)"),
+    (["--set", "batch_size=32"], "batch_size: given twice (batch_size=64 and batch_size=32); give each key once"),
     (["--only", "pendulum:sac"], "--only: pendulum:sac not in the grid; allowed: pendulum:apaa, pendulum:ddpg"),
     (["--parallel", "0"], "--parallel: must be at least 1"),
     (["--time-limit", "-5"], "--time-limit: must be positive"),

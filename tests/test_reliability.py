@@ -1,10 +1,12 @@
-"""Faults a run must survive (docs/reliability.md): SIGTERM/SIGINT, a second writer, a full or
-read-only disk, a torn metrics line, SIGKILL anywhere, and messages a user can read.
+"""Faults a run must survive (docs/reliability.md): SIGTERM/SIGINT as GNU timeout, a batch system and
+a terminal send them, a second writer, a full or read-only disk, a torn metrics line, SIGKILL
+anywhere, bad input, and messages a user can read.
 
 The runs are test_checkpoint's small pendulum config through the CLI in subprocesses sharing a
-persistent XLA cache; every resumed run must end bit-identical to one uninterrupted run.
-``pytest -m slow tests/test_reliability.py`` runs the ten-kill version too (the default suite
-deselects ``slow``).
+persistent XLA cache; every resumed run must end bit-identical to one uninterrupted run. A signal or
+a kill lands where the run is held or paused by its test hooks (``Child``, ``apaa_jax.testhooks``):
+no test waits on a clock. ``pytest -m slow tests/test_reliability.py`` runs the ten-kill version too
+(the default suite deselects ``slow``).
 """
 
 from __future__ import annotations
@@ -16,7 +18,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -25,77 +26,123 @@ import pytest
 from apaa_jax import checkpoint, resume, runlock
 from apaa_jax.config import ConfigError
 from apaa_jax.train import main as train_main
-from test_checkpoint import (ARGS, FINAL, assert_same_arrays, assert_same_final_state, cli, copy_run, env,  # noqa: F401
-                             reference, restore, rows, snapshot, steps)
+from test_checkpoint import (ARGS, FINAL, Child, assert_same_arrays, assert_same_final_state, cli,  # noqa: F401
+                             copy_run, env, reference, restore, rows, snapshot, steps, train_command)
+
+REPO = Path(__file__).resolve().parents[1]
+STEPS_PER_EPOCH, SAVES = 200, (400, 800, 1200, 1600, 2000)  # ARGS: eval_every=200, checkpoint_every=400
 
 
-def start(env, *args, stderr=subprocess.PIPE) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "apaa_jax.train", *args], env=env, stdout=subprocess.DEVNULL,
-                            stderr=stderr, text=True)
-
-
-def wait_for(condition, proc: subprocess.Popen, timeout: float = 300, poll: float = 0.005) -> bool:
-    """Poll ``condition`` until it holds (True) or ``proc`` ends (False)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        if proc.poll() is not None:
-            return False
-        time.sleep(poll)
-    raise TimeoutError("the run neither reached the moment nor ended")
-
-
-def metric_rows(run_dir: Path) -> int:
-    path = run_dir / "metrics.jsonl"
-    return path.read_bytes().count(b"\n") if path.is_file() else 0
-
-
-def assert_finishes_like_the_reference(env, run_dir: Path, reference: Path) -> subprocess.CompletedProcess:
-    resumed = cli(env, f"resume={run_dir}")
-    assert resumed.returncode == 0, resumed.stderr
+def assert_finishes_like_the_reference(run_dir: Path, reference: Path, capsys) -> str:
+    """Resume ``run_dir`` with the command line (in this process: no second start-up) to its end, equal
+    to ``reference``; its stderr."""
+    capsys.readouterr()
+    code = train_main([f"resume={run_dir}"])
+    err = capsys.readouterr().err
+    assert code == 0, err
     assert rows(run_dir) == rows(reference)
     assert_same_final_state(run_dir, reference)
-    return resumed
+    return err
+
+
+def assert_stopped_once_with_a_checkpoint(err: str, run_dir: Path, step: int, signame: str = "SIGTERM") -> None:
+    """One stop request, told once; its epoch's row written and checkpoint ``step`` saved; the resume
+    command on the last line."""
+    assert err.count("stopping after this epoch with a checkpoint") == 1 and "stopping now" not in err, err
+    assert "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == (
+        f"stopped by {signame} after epoch {step // STEPS_PER_EPOCH} of {FINAL // STEPS_PER_EPOCH}: its metrics row "
+        f"is written and a checkpoint saved at {step:,} env steps per seed; continue with: "
+        f"python -m apaa_jax.train resume={run_dir}")
+    assert max(int(s) for s in steps(run_dir)) == step and len(rows(run_dir)) == step // STEPS_PER_EPOCH
+
+
+def signalled_twice(env, run_dir: Path, signum: int, between: str, **hook: str) -> tuple[int, str]:
+    """The CLI on ARGS into ``run_dir``, held or paused at an event (``hold=`` or ``pause=``): sent ``signum``
+    once it is there and again once it reaches the event ``between``; its exit code and stderr."""
+    (event,) = hook.values()
+    with Child(train_command(*ARGS, f"run_dir={run_dir}"), env, **hook) as child:
+        assert child.wait_for(event), child.finish()[1]
+        child.signal(signum)
+        assert child.wait_for(between)
+        child.signal(signum)
+        return child.finish()
 
 
 # --------------------------------------------------------------------------- (1) SIGTERM and SIGINT
 
 
-def test_sigterm_stops_at_an_epoch_boundary_with_exit_75_and_resumes_bit_identically(env, reference, tmp_path):
+@pytest.mark.parametrize("where, preserve_status, stopped_at", [
+    ("epoch 0 done", False, 200),  # before the first periodic checkpoint (400): the stop saves one
+    ("inside save 800", True, 1000),  # in a periodic save: it completes, the next epoch runs and saves
+], ids=["before-the-first-periodic-checkpoint", "inside-a-periodic-save"])
+def test_stopped_by_timeout_the_run_resumes_bit_identically(env, reference, tmp_path, capsys, where, preserve_status,
+                                                            stopped_at):
+    """GNU timeout signals the run and then its whole process group: one request, so one checkpoint.
+    SIGALRM is what timeout's own timer sends it when the time is up: it then does just that."""
     run_dir = tmp_path / "run"
-    proc = start(env, *ARGS, f"run_dir={run_dir}")
-    assert wait_for(lambda: metric_rows(run_dir) >= 1, proc), proc.communicate()[1]
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 75, err
-    last = err.strip().splitlines()[-1]
-    assert "stopped by SIGTERM after a checkpoint" in last and f"python -m apaa_jax.train resume={run_dir}" in last
-    saved = steps(run_dir)
-    assert saved and str(FINAL) not in saved
-    assert len(rows(run_dir)) == int(saved[-1]) // 200  # the checkpoint has seen every row written
-
-    resumed = assert_finishes_like_the_reference(env, run_dir, reference)
-    assert f"resuming from the checkpoint at {int(saved[-1]):,} env steps per seed: " \
-           f"{run_dir / 'checkpoints' / saved[-1]}" in resumed.stderr
+    cmd = ["timeout", *(["--preserve-status"] if preserve_status else []), "-s", "TERM", "600",
+           *train_command(*ARGS, f"run_dir={run_dir}")]
+    with Child(cmd, env, pause=where) as child:
+        assert child.wait_for(where), child.finish()[1]
+        child.signal(signal.SIGALRM)
+        code, err = child.finish()
+    assert code == (75 if preserve_status else 124), err  # 124: timeout's own code for "the time was up"
+    assert_stopped_once_with_a_checkpoint(err, run_dir, stopped_at)
+    assert_finishes_like_the_reference(run_dir, reference, capsys)
 
 
-def test_a_second_signal_exits_at_once_and_resume_then_says_to_start_again(env, tmp_path):
-    """Both signals while the first epoch runs: no checkpoint yet, so resume= says to start again."""
+def test_the_slurm_script_under_a_kill_of_its_process_group_resumes_bit_identically(env, reference, tmp_path, capsys):
+    """``kill -TERM -PGID`` of experiments/slurm_train.sh (as Slurm signals a job's processes): the run gets
+    the group's SIGTERM and the script's, passed on a few milliseconds later; the script exits with the
+    run's 75."""
     run_dir = tmp_path / "run"
-    proc = start(env, *ARGS, f"run_dir={run_dir}")
-    assert wait_for(lambda: (run_dir / "config.yaml").is_file(), proc), proc.communicate()[1]
-    proc.send_signal(signal.SIGINT)
-    time.sleep(0.3)  # two pending signals of one kind are one: let the first be taken
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 75, err
-    assert "SIGINT again: stopping now" in err and "Traceback" not in err
-    assert not checkpoint.has_checkpoint(run_dir)
-    resumed = cli(env, f"resume={run_dir}")
-    assert resumed.returncode == 2
-    line = resumed.stderr.strip()
+    script = ["bash", str(REPO / "experiments" / "slurm_train.sh"), *ARGS, f"run_dir={run_dir}"]
+    with Child(script, {**env, "PYTHON": sys.executable}, pause="epoch 1 done", new_session=True) as child:
+        assert child.wait_for("epoch 1 done"), child.finish()[1]
+        subprocess.run(["kill", "-TERM", "--", f"-{child.proc.pid}"], check=True)  # its own session: pgid = pid
+        code, err = child.finish()
+    assert code == 75, err
+    assert_stopped_once_with_a_checkpoint(err, run_dir, 400)
+    resumed = assert_finishes_like_the_reference(run_dir, reference, capsys)
+    assert f"resuming from the checkpoint at 400 env steps per seed: {run_dir / 'checkpoints' / '400'}" in resumed
+
+
+def test_two_signals_a_few_milliseconds_apart_are_one_request(env, reference, tmp_path, capsys):
+    """The second SIGTERM sent as soon as the run has taken the first (a few ms later, after the first's
+    message): told as the same request; the stop saves its checkpoint."""
+    run_dir = tmp_path / "run"
+    code, err = signalled_twice(env, run_dir, signal.SIGTERM, "stop requested by SIGTERM", pause="epoch 2 done")
+    assert code == 75, err
+    assert "SIGTERM again, " in err and " ms after the first: the same request" in err, err
+    assert_stopped_once_with_a_checkpoint(err, run_dir, 600)
+    assert_finishes_like_the_reference(run_dir, reference, capsys)
+
+
+def test_a_later_signal_exits_at_once_and_resume_then_says_to_start_again(env, tmp_path, capsys):
+    """Ctrl-C twice: the second SIGINT once the first one's window is over stops at once, here before the
+    first checkpoint (the run held after its first epoch's row), so resume= says to start again."""
+    run_dir = tmp_path / "run"
+    code, err = signalled_twice(env, run_dir, signal.SIGINT, "signal window over", hold="epoch 0 done")
+    assert code == 75, err
+    assert "SIGINT: stopping after this epoch with a checkpoint; to stop at once instead, send it again 1 s or " \
+           "more after this one" in err, err
+    assert "SIGINT again, " in err and " s after the first: stopping now, without a new checkpoint" in err, err
+    assert "Traceback" not in err and not checkpoint.has_checkpoint(run_dir) and len(rows(run_dir)) == 1
+    capsys.readouterr()
+    assert train_main([f"resume={run_dir}"]) == 2
+    line = capsys.readouterr().err.strip()
     assert len(line.splitlines()) == 1 and "before its first checkpoint" in line and "overwrite=true" in line
+
+
+def test_a_burst_is_signals_of_the_first_ones_kind_within_the_window():
+    from apaa_jax.signals import BURST_S, same_request
+
+    first = (signal.SIGTERM, 100.0)
+    assert BURST_S == 1.0
+    assert same_request(first, signal.SIGTERM, 100.0) and same_request(first, signal.SIGTERM, 100.999)
+    assert not same_request(first, signal.SIGTERM, 101.0)  # a second later: a request of its own
+    assert not same_request(first, signal.SIGINT, 100.001)  # another kind: another sender
 
 
 # --------------------------------------------------------------------------- (2) one writer per run directory
@@ -103,22 +150,19 @@ def test_a_second_signal_exits_at_once_and_resume_then_says_to_start_again(env, 
 
 def test_a_second_writer_is_refused_naming_the_holder_and_a_dead_holders_lock_does_not_block(env, tmp_path, capsys):
     run_dir = tmp_path / "run"
-    holder = start(env, *ARGS, "total_steps=1000000", f"run_dir={run_dir}", stderr=subprocess.DEVNULL)
-    try:
-        assert wait_for(lambda: checkpoint.has_checkpoint(run_dir), holder, poll=0.1)
+    with Child(train_command(*ARGS, f"run_dir={run_dir}"), env, hold="saved 400") as holder:
+        assert holder.wait_for("saved 400"), holder.finish()[1]
         before = (run_dir / "config.yaml").read_bytes()
         second = cli(env, f"resume={run_dir}", "total_steps=1000000")  # a second process
         assert second.returncode == 2, second.stderr
         line = second.stderr.strip().splitlines()[-1]
-        assert line.startswith("error: resume: ") and f"is in use by process {holder.pid}" in line, line
+        assert line.startswith("error: resume: ") and f"is in use by process {holder.proc.pid}" in line, line
         capsys.readouterr()
         assert train_main([*ARGS, f"run_dir={run_dir}", "overwrite=true"]) == 2  # and this one
-        assert f"error: run_dir: {run_dir} is in use by process {holder.pid}" in capsys.readouterr().err
-        assert holder.poll() is None and (run_dir / "config.yaml").read_bytes() == before
-    finally:
-        holder.kill()
-        holder.wait()
-    assert (run_dir / runlock.LOCK_NAME).read_text().strip() == str(holder.pid)  # left behind ...
+        assert f"error: run_dir: {run_dir} is in use by process {holder.proc.pid}" in capsys.readouterr().err
+        assert holder.proc.poll() is None and (run_dir / "config.yaml").read_bytes() == before
+    pid = holder.proc.pid  # killed on leaving the block
+    assert (run_dir / runlock.LOCK_NAME).read_text().strip() == str(pid)  # left behind ...
     runlock.check_unlocked(run_dir)  # ... and blocking nothing
     lock = runlock.RunLock(run_dir)
     try:
@@ -206,59 +250,54 @@ def test_a_torn_metrics_line_is_read_past_and_repaired_on_resume(reference, tmp_
 # --------------------------------------------------------------------------- (5) SIGKILL anywhere
 
 
-def kill_anywhere(env, reference, tmp_path, kills: int, seed: int) -> list[str]:
-    """Kill a run ``kills`` times, by turns at a random moment after it starts writing and inside a save,
-    resuming it each time (or starting it again where it died before its first checkpoint); every
+def next_points(run_dir: Path) -> tuple[list[str], list[str]]:
+    """The events a run started on ``run_dir`` now reaches: its epochs' ends and the insides of its saves."""
+    saved = [int(s) for s in steps(run_dir) if s.isdigit()] if checkpoint.has_checkpoint(run_dir) else [0]
+    first_epoch = max(saved) // STEPS_PER_EPOCH
+    return ([f"epoch {e} done" for e in range(first_epoch, FINAL // STEPS_PER_EPOCH)],
+            [f"inside save {s}" for s in SAVES if s > max(saved)])
+
+
+def kill_anywhere(env, reference, tmp_path, capsys, kills: int, seed: int) -> list[str]:
+    """Kill a run ``kills`` times, by turns at the end of a random one of its epochs (its row written, its
+    checkpoint not yet) and inside a random one of its saves (held there, so the kill lands inside it every
+    time), resuming it each time (or starting it again where it died before its first checkpoint); every
     complete checkpoint a killed run leaves and the finished run must equal the uninterrupted run's."""
     rng = random.Random(seed)
     run_dir, moments = tmp_path / "run", []
     for i in range(kills):
         resuming = checkpoint.has_checkpoint(run_dir)
         args = [f"resume={run_dir}"] if resuming else [*ARGS, f"run_dir={run_dir}", "overwrite=true"]
-        config = run_dir / "config.yaml"
-        before = config.stat().st_mtime_ns if config.exists() else None
-        proc = start(env, *args, stderr=subprocess.DEVNULL)
-        began: list[float] = []  # when it (re)wrote config.yaml: the run directory is its own from then
-
-        def writing() -> bool:
-            if not began and config.exists() and config.stat().st_mtime_ns != before:
-                began.append(time.monotonic())
-            return bool(began)
-
-        if i % 2:  # inside a save: once orbax's temporary directory exists
-            condition = lambda: writing() and any(p.name.endswith("orbax-checkpoint-tmp")  # noqa: E731
-                                                  for p in (run_dir / "checkpoints").glob("*"))
-            moment = "inside a save"
-        else:
-            delay = rng.uniform(0.0, 2.5)
-            condition = lambda: writing() and time.monotonic() >= began[0] + delay  # noqa: E731
-            moment = f"{delay:.2f} s after it took the run directory"
-        if not wait_for(condition, proc, poll=0.001):
-            break  # it finished first
-        proc.send_signal(signal.SIGKILL)
-        assert proc.wait(timeout=60) == -signal.SIGKILL
+        epoch_ends, saves = next_points(run_dir)
+        moment = rng.choice(saves if i % 2 else epoch_ends)
+        with Child(train_command(*args), env, hold=moment) as child:
+            assert child.wait_for(moment), child.finish()[1]
+            child.signal(signal.SIGKILL)
+            assert child.finish()[0] == -signal.SIGKILL
         moments.append(moment)
+        if moment.startswith("inside save"):
+            assert (run_dir / "checkpoints" / f"{moment.split()[-1]}.orbax-checkpoint-tmp").is_dir()
         for step in set(steps(run_dir)) & {"1200", "1600", "2000"}:
             assert_same_arrays(restore(run_dir, int(step))[0], restore(reference, int(step))[0])
     if checkpoint.has_checkpoint(run_dir):
-        assert_finishes_like_the_reference(env, run_dir, reference)
+        assert_finishes_like_the_reference(run_dir, reference, capsys)
     else:
-        refused = cli(env, f"resume={run_dir}")
-        assert refused.returncode == 2 and "overwrite=true" in refused.stderr, refused.stderr
-        assert cli(env, *ARGS, f"run_dir={run_dir}", "overwrite=true").returncode == 0
+        capsys.readouterr()
+        assert train_main([f"resume={run_dir}"]) == 2 and "overwrite=true" in capsys.readouterr().err
+        assert train_main([*ARGS, f"run_dir={run_dir}", "overwrite=true"]) == 0
         assert rows(run_dir) == rows(reference)
         assert_same_final_state(run_dir, reference)
     assert steps(run_dir) == ["1200", "1600", "2000"]
     return moments
 
 
-def test_killed_at_random_moments_each_resume_is_bit_identical(env, reference, tmp_path):
-    assert len(kill_anywhere(env, reference, tmp_path, kills=2, seed=0)) >= 1
+def test_killed_at_random_points_and_inside_a_save_each_resume_is_bit_identical(env, reference, tmp_path, capsys):
+    assert len(kill_anywhere(env, reference, tmp_path, capsys, kills=2, seed=0)) == 2
 
 
 @pytest.mark.slow
-def test_killed_ten_times_each_resume_is_bit_identical(env, reference, tmp_path):
-    assert len(kill_anywhere(env, reference, tmp_path, kills=10, seed=1)) >= 5
+def test_killed_ten_times_each_resume_is_bit_identical(env, reference, tmp_path, capsys):
+    assert len(kill_anywhere(env, reference, tmp_path, capsys, kills=10, seed=1)) == 10
 
 
 # --------------------------------------------------------------------------- (7) messages a user can read
@@ -273,6 +312,18 @@ def test_a_run_killed_before_its_first_checkpoint_says_to_start_again(reference,
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "before its first checkpoint" in err and "overwrite=true" in err
     assert snapshot(run_dir) == before
+
+
+@pytest.mark.parametrize("args, line", [
+    (["seed=1", "seed=2"], "error: seed: given twice (seed=1 and seed=2); give each key once"),
+    (["agent.alpha=0.2", "env=pendulum", "agent.alpha = 0.3"],
+     "error: agent.alpha: given twice (agent.alpha=0.2 and agent.alpha=0.3); give each key once"),
+])
+def test_a_key_given_twice_is_refused_naming_it_and_nothing_is_written(tmp_path, capsys, args, line):
+    capsys.readouterr()
+    assert train_main([*args, f"run_dir={tmp_path / 'run'}"]) == 2
+    assert capsys.readouterr().err.strip() == line
+    assert not any(tmp_path.iterdir())
 
 
 def test_a_loaded_policy_names_the_observation_shape_it_expects(reference):
