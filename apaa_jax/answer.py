@@ -4,7 +4,9 @@ algorithms × 10 seeds trained on it, every piece shaped to fit GPU commands of 
 **The pilot** (per task): the reference algorithm SAC-t (``REFERENCE``) and APAA, ``PILOT_SEEDS``
 seeds each, trained as one program (a cohort) under each candidate regime (``REGIMES``: a preset
 each), every regime a fresh process given the same wall-clock from its launch (``PILOT_BUDGET_S``,
-compiles included). Each seed scores its last evaluation at or before the budget; the regime whose
+compiles included), all on one card. A regime's runs (an *arm*) may come from a command of their
+own: an arm already in the results with the same budget, algorithms, seeds and ``--set`` is kept
+(``pilot_arm``), and the table is made once every arm is there. Each seed scores its last evaluation at or before the budget; the regime whose
 SAC-t IQM of those scores is highest wins (``pilot_winner``). The winner is chosen on the reference
 algorithm, not on APAA, so the task's default is not tuned for the algorithm under test, and it
 becomes the task's default preset (``apaa_jax.config``), the same keys for every algorithm.
@@ -16,7 +18,8 @@ It stops once SAC-t's curve has flattened (``flattened``: the IQM over seeds of 
 
 Everything lands under a results root (``results/`` in the repository) as compact files:
 
-* ``pilot/<task>/<regime>/<task>-<algo>.json|.csv``: the pilot's cells (``apaa_jax.results``);
+* ``pilot/<task>/<regime>/<task>-<algo>.json|.csv``: the pilot's cells (``apaa_jax.results``), and
+  ``launch.json`` beside them: each evaluation's time from the arm's launch, its budget and ``--set``;
 * ``pilot/<task>/pilot.json``: per regime and algorithm the scores at the budget (``pilot_rows``),
   each cell's evaluation times from its launch, the winner, the card;
 * ``answer/<task>/<task>-<algo>.json|.csv``: the grid's cells;
@@ -38,20 +41,20 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from apaa_jax import stats
-from apaa_jax.results import CellResult
+from apaa_jax.results import CellResult, load_results
 
 __all__ = ["TASKS", "ALGOS", "REFERENCE", "PILOT_ALGOS", "PILOT_SEEDS", "PILOT_BUDGET_S", "REGIMES",
            "GRID_SEEDS", "MAX_CALLS", "FLAT_TOLERANCE", "FLAT_EVALS", "MIN_EVALS", "PILOT_EVAL_EVERY",
            "GRID_EVAL_EVERY", "pilot_folder", "answer_folder", "score_at_budget", "pilot_rows", "pilot_winner",
-           "iqm_curve", "flattened", "read_json", "write_json", "task_status", "pilot_done", "grid_done",
-           "STATUS_DONE"]
+           "iqm_curve", "flattened", "read_json", "write_json", "task_status", "pilot_done", "pilot_arm",
+           "grid_done", "STATUS_DONE"]
 
 TASKS = ("hopper", "humanoid", "walker2d", "halfcheetah", "ant")  # the order the answer is made in
 ALGOS = ("apaa", "sac", "sac_t", "td3", "ddpg")
 REFERENCE = "sac_t"  # the algorithm the pilot chooses on
 PILOT_ALGOS = (REFERENCE, "apaa")
 PILOT_SEEDS = 3
-PILOT_BUDGET_S = 240.0  # seconds from each regime's launch, compiles included
+PILOT_BUDGET_S = 200.0  # seconds from each regime's launch, compiles included
 REGIMES = ("fast", "throughput")
 GRID_SEEDS = 10
 MAX_CALLS = 2  # commands of at most ~9 minutes each, back to back on one machine
@@ -174,6 +177,24 @@ def pilot_done(roots: Sequence[Path | str], task: str) -> dict[str, Any] | None:
     return None
 
 
+def pilot_arm(roots: Sequence[Path | str], task: str, regime: str, *, budget_s: float, algos: Sequence[str],
+              seeds: int, sets: Sequence[str] = ()) -> Path | None:
+    """The folder of ``regime``'s finished arm of ``task``'s pilot in the first of ``roots`` that holds
+    one made as asked (the same budget, one cell per algorithm of ``algos`` with ``seeds`` seeds each,
+    the same ``--set``), else None. An arm is finished once its ``launch.json`` is written (last)."""
+    for root in roots:
+        folder = pilot_folder(root, task) / regime
+        launch = read_json(folder / "launch.json")
+        if launch is None:
+            continue
+        if launch.get("budget_s") != budget_s or list(launch.get("set", [])) != list(sets):
+            continue
+        cells = load_results(folder)
+        if sorted(c.algo for c in cells) == sorted(algos) and all(len(c.seeds) == seeds for c in cells):
+            return folder
+    return None
+
+
 def grid_done(roots: Sequence[Path | str], task: str) -> dict[str, Any] | None:
     """The task's ``task.json`` from the first of ``roots`` whose grid has stopped for good
     (``STATUS_DONE``), else None."""
@@ -188,7 +209,8 @@ def task_status(roots: Sequence[Path | str], task: str) -> str:
     """One line: where ``task`` stands in the answer (pilot, grid), from the first root that knows."""
     pilot = pilot_done(roots, task)
     if pilot is None:
-        return f"{task:<12} pilot: not run"
+        arms = sorted({p.parent.name for root in roots for p in pilot_folder(root, task).glob("*/launch.json")})
+        return f"{task:<12} pilot: " + (f"arm(s) {', '.join(arms)} run, the table not yet" if arms else "not run")
     head = f"{task:<12} pilot: {pilot['winner']} (SAC-t, {pilot['budget_s']:g} s)"
     for root in roots:
         data = read_json(answer_folder(root, task) / "task.json")

@@ -7,7 +7,8 @@ seeds train on it; every step fits a GPU command of a few minutes (``apaa_jax.an
     python experiments/answer.py --untrained TASK
 
 ``--next`` runs the first task not done (in ``apaa_jax.answer.TASKS``' order): its pilot if none is
-committed (each regime a fresh process given ``--budget-s`` from its launch), else the next command
+committed (each regime a fresh process given ``--budget-s`` from its launch; a regime already run with
+the same budget, seeds and ``--set``, on this card, is kept, so a pilot may span commands), else the next command
 of its grid (a cohort of every cell, continued from the checkpoints a previous ``--next`` left in
 ``--work`` on the same machine), and goes on with the following step while ``--time-limit`` leaves
 room for it. It writes the compact results of what it ran into ``--out`` as it goes (per-seed
@@ -82,10 +83,13 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--budget-s", type=float, default=answer.PILOT_BUDGET_S,
                    help="each pilot regime's seconds from its launch, compiles included")
     p.add_argument("--preset", default="", help="the grid's preset (default: the task's pilot winner)")
+    p.add_argument("--pilot-only", action="store_true",
+                   help="with --next: the pilots alone (each task's default regime), no grid")
     p.add_argument("--max-calls", type=int, default=answer.MAX_CALLS, help="commands a task's grid may take")
     p.add_argument("--set", dest="sets", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                    help="config overrides of every run (tiny test sizes); recorded in the results")
     p.add_argument("--regime", default="", help=argparse.SUPPRESS)
+    p.add_argument("--same-card", default="", help=argparse.SUPPRESS)  # the card of the pilot's other arms
     p.add_argument("--launched", type=float, default=None, help=argparse.SUPPRESS)
     # For the tests: ask each grid command to stop once this many epochs have logged (it stops at the end of the next).
     p.add_argument("--stop-after-epochs", type=int, default=None, help=argparse.SUPPRESS)
@@ -151,6 +155,10 @@ def pilot_child(args: argparse.Namespace) -> int:
     from apaa_jax.loop import train_cohort
 
     task, regime = args.pilot_child, args.regime
+    if args.same_card and results.device_name() != args.same_card:
+        print(f"[{task}] pilot: {regime} not run: this machine's card is {results.device_name()}, the pilot's "
+              f"other arms ran on {args.same_card}; one pilot's arms run on one card", file=sys.stderr)
+        return EXIT_CONFIG
     cfgs = pilot_configs(args, task, regime)
     runs = args.work / "runs" / "pilot" / task / regime
     run_dirs = [runs / f"{task}-{cfg.algo}" for cfg in cfgs]
@@ -167,23 +175,50 @@ def pilot_child(args: argparse.Namespace) -> int:
     device = results.device_name()
     for d in run_dirs:
         results.export_run(d, folder, grid=f"pilot-{task}-{regime}", device=device)
-    answer.write_json(folder / "launch.json", dict(launch_wall_s=walls, budget_s=args.budget_s))
+    answer.write_json(folder / "launch.json", dict(launch_wall_s=walls, budget_s=args.budget_s, set=args.sets))
     return EXIT_DONE
 
 
+def _arm_device(folder: Path) -> str:
+    """The card an arm ran on (its cells', one program's)."""
+    return results.load_results(folder)[0].device
+
+
 def run_pilot(args: argparse.Namespace, task: str, deadline: float) -> int:
-    """Every regime of ``task``'s pilot in turn, then its table and winner (``pilot.json``)."""
-    need = len(args.regimes) * (args.budget_s + PILOT_GRACE_S / 3)
-    if deadline - time.time() < need:
-        print(f"[{task}] pilot: needs about {need:,.0f} s, {deadline - time.time():,.0f} s left; not started")
-        return EXIT_UNFINISHED
+    """Each regime of ``task``'s pilot not yet run (an arm: ``answer.pilot_arm``) while the time lasts,
+    then, once every arm is there, the pilot's table and winner (``pilot.json``)."""
+    roots = [args.work / "results", args.results_root]
     folder = answer.pilot_folder(args.work / "results", task)
-    shutil.rmtree(folder, ignore_errors=True)
-    for regime in args.regimes:
+    asked = dict(budget_s=args.budget_s, algos=args.pilot_algos, seeds=args.pilot_seeds, sets=args.sets)
+    kept = {r: answer.pilot_arm(roots, task, r, **asked) for r in args.regimes}
+    todo = [r for r in args.regimes if kept[r] is None]
+    per_arm = args.budget_s + PILOT_GRACE_S / 3
+    if todo and deadline - time.time() < per_arm:
+        print(f"[{task}] pilot: an arm needs about {per_arm:,.0f} s, {deadline - time.time():,.0f} s left; "
+              f"{', '.join(todo)} not started")
+        return EXIT_UNFINISHED
+    cards = {}
+    for regime, src in kept.items():
+        if src is not None:
+            if src.resolve() != (folder / regime).resolve():
+                shutil.copytree(src, folder / regime, dirs_exist_ok=True)
+            cards[regime] = _arm_device(folder / regime)
+            print(f"[{task}] pilot: {regime} kept from {src} ({cards[regime]})")
+    if len(set(cards.values())) > 1:
+        print(f"[{task}] pilot: its arms ran on different cards ({cards}); remove all but one card's arms "
+              f"from {', '.join(str(r) for r in roots)} and run --next again", file=sys.stderr)
+        return EXIT_CONFIG
+    for regime in todo:
+        if deadline - time.time() < per_arm:
+            print(f"[{task}] pilot: {', '.join(todo[todo.index(regime):])} left for another command "
+                  f"(about {per_arm:,.0f} s each, {deadline - time.time():,.0f} s left)")
+            return EXIT_UNFINISHED
+        shutil.rmtree(folder / regime, ignore_errors=True)
         launched = time.time()
         cmd = [sys.executable, str(Path(__file__).resolve()), "--pilot-child", task, "--regime", regime,
                "--launched", repr(launched), "--budget-s", repr(args.budget_s), "--work", str(args.work),
                "--pilot-seeds", str(args.pilot_seeds), "--pilot-algos", ",".join(args.pilot_algos)]
+        cmd += ["--same-card", next(iter(cards.values()))] if cards else []
         cmd += ["--set", *args.sets] if args.sets else []
         print(f"[{task}] pilot: {regime}, {','.join(args.pilot_algos)} x {args.pilot_seeds} seeds, "
               f"{args.budget_s:g} s from launch", flush=True)
@@ -191,9 +226,12 @@ def run_pilot(args: argparse.Namespace, task: str, deadline: float) -> int:
             code = subprocess.run(cmd, timeout=args.budget_s + PILOT_GRACE_S).returncode
         except subprocess.TimeoutExpired:
             code = "killed past its budget"
+        if code == EXIT_CONFIG:
+            return EXIT_CONFIG
         if code != 0:
             print(f"[{task}] pilot: {regime} failed ({code}); the pilot is incomplete", file=sys.stderr)
             return EXIT_FAILED
+        cards[regime] = _arm_device(folder / regime)
     cells, walls = {}, {}
     for regime in args.regimes:
         cells[regime] = results.load_results(folder / regime)
@@ -313,12 +351,16 @@ def next_steps(args: argparse.Namespace) -> int:
                 pilot = answer.pilot_done(roots, task)
                 if pilot is None:
                     code = run_pilot(args, task, deadline)
+                elif args.pilot_only:
+                    break
                 else:
                     code = run_grid_command(args, task, args.preset or pilot["winner"], deadline)
                 _publish(args, task)
-                if code != EXIT_DONE or signals.stop_requested() and answer.grid_done(roots, task) is None:
+                done = answer.pilot_done if args.pilot_only else answer.grid_done
+                if code != EXIT_DONE or signals.stop_requested() and done(roots, task) is None:
                     return code if code != EXIT_DONE else EXIT_UNFINISHED
-    print("every task of the answer is done" if code == EXIT_DONE else "")
+    if code == EXIT_DONE:
+        print("every task's pilot is done" if args.pilot_only else "every task of the answer is done")
     return code
 
 

@@ -5,6 +5,7 @@ pilot, a grid continued over two commands equal to one uninterrupted grid, statu
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -130,6 +131,44 @@ def test_the_tiny_protocol_pilot_then_a_grid_over_two_commands_equal_to_one(tmp_
     assert "every cell reached total_steps" in reported.stdout
     for name in ("table_iqm.md", "table_returns.md", "fig2_learning_curves.png"):
         assert (committed / "answer" / "pendulum" / name).is_file(), name
+
+
+def test_a_pilot_spans_commands_one_arm_each_on_one_card(tmp_path):
+    committed = tmp_path / "committed"
+    # Command 1: the fast arm alone (--pilot-only: no grid follows); committed without its one-arm table.
+    first = run("--next", "--pilot-only", "--time-limit", "8000", "--work", str(tmp_path / "w1"), "--out",
+                str(committed), "--results-root", str(committed), *TINY)
+    assert first.returncode == 0 and "every task's pilot is done" in first.stdout, first.stdout + first.stderr
+    arm = committed / "pilot" / "pendulum" / "fast"
+    (committed / "pilot" / "pendulum" / "pilot.json").unlink()
+    launch = (arm / "launch.json").read_bytes()
+    assert json.loads(launch)["set"] == TINY[TINY.index("--set") + 1:]
+    assert "arm(s) fast run, the table not yet" in run("--status", "--results-root", str(committed), *TINY).stdout
+
+    # A fresh machine: the committed fast arm is kept (not run again), the throughput arm runs, the table has both.
+    card_of_fast = results.load_results(arm)[0].device
+    spare = tmp_path / "spare"
+    shutil.copytree(committed, spare)
+    second = run("--next", "--pilot-only", "--time-limit", "8000", "--work", str(tmp_path / "w2"), "--out",
+                 str(tmp_path / "out2"), "--results-root", str(committed), *TINY, "--regimes", "fast,throughput")
+    assert second.returncode == 0, second.stdout + second.stderr
+    assert "pilot: fast kept from" in second.stdout and "pilot: throughput," in second.stdout
+    assert "pilot: fast," not in second.stdout
+    out = tmp_path / "out2" / "pilot" / "pendulum"
+    assert (out / "fast" / "launch.json").read_bytes() == launch
+    pilot = json.loads((out / "pilot.json").read_text())
+    assert {(r["regime"], r["algo"]) for r in pilot["rows"]} == {
+        (g, a) for g in ("fast", "throughput") for a in ("apaa", "sac_t")}
+
+    # An arm from another card: the missing arm is not run here, nothing is written, exit 2.
+    for path in (spare / "pilot" / "pendulum" / "fast").glob("pendulum-*.json"):
+        path.write_text(path.read_text().replace(json.dumps(card_of_fast), json.dumps("gpu:Another card x1")))
+    third = run("--next", "--pilot-only", "--time-limit", "8000", "--work", str(tmp_path / "w3"), "--out",
+                str(tmp_path / "out3"), "--results-root", str(spare), *TINY, "--regimes", "fast,throughput")
+    assert third.returncode == 2, third.stdout + third.stderr
+    assert "one pilot's arms run on one card" in third.stderr
+    assert not (tmp_path / "out3" / "pilot" / "pendulum" / "pilot.json").exists()
+    assert not (tmp_path / "w3" / "results" / "pilot" / "pendulum" / "throughput" / "launch.json").exists()
 
 
 @pytest.mark.parametrize("args, message", [
