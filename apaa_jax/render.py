@@ -10,7 +10,9 @@ notebooks call these functions.
 MP4 needs an OpenGL backend for MuJoCo, which MuJoCo picks from ``MUJOCO_GL`` when it is first
 imported: ``choose_gl_backend`` (called by the CLI before anything imports MuJoCo) keeps a
 value the user set and otherwise tries EGL (GPU machines, or Mesa's EGL) and then OSMesa (CPU;
-``apt-get install libosmesa6``) in a subprocess and sets the first that renders. Only MJX
+``apt-get install libosmesa6``) in a subprocess and sets the first that renders. A failure to open
+MuJoCo's renderer is a ``RenderError`` only where ``gl_unavailable`` confirms that this process's
+backend cannot render a frame in a fresh process either; any other error is raised as it is. Only MJX
 envs have a MuJoCo model; the pure-JAX ``pendulum`` is refused. A file is written only once it
 is complete (into a temporary name beside it, then renamed).
 
@@ -35,8 +37,8 @@ from apaa_jax.cli import arguments, asks_for_help, fail
 from apaa_jax.config import parse_overrides
 from apaa_jax.errors import ConfigError, RenderError
 
-__all__ = ["Rollout", "RenderError", "FORMATS", "GL_BACKENDS", "choose_gl_backend", "check_gl", "rollout", "html",
-           "render_html", "render_mp4", "render", "main"]
+__all__ = ["Rollout", "RenderError", "FORMATS", "GL_BACKENDS", "choose_gl_backend", "backend_in_use", "gl_unavailable",
+           "check_gl", "rollout", "html", "render_html", "render_mp4", "render", "main"]
 
 FORMATS = (".html", ".mp4")
 # Tried in this order when MUJOCO_GL is unset: EGL renders headless on a GPU (or with Mesa's
@@ -120,6 +122,31 @@ def choose_gl_backend() -> str | None:
     return None
 
 
+def backend_in_use() -> str | None:
+    """The GL backend MuJoCo renders with in this process (``egl``, ``osmesa``, ``glfw``, ...), fixed when
+    MuJoCo was imported; None if that backend's library could not even be imported. Imports MuJoCo."""
+    import mujoco
+
+    context = getattr(mujoco, "GLContext", None)
+    module = getattr(context, "__module__", "") or ""
+    if not module.startswith("mujoco.") or module.startswith("mujoco.rendering"):
+        return None  # MuJoCo's placeholder, which raises ImportError: no backend library loaded
+    return module.split(".")[1]
+
+
+def gl_unavailable() -> str | None:
+    """Why MuJoCo cannot render in this process (one line), or None if it can.
+
+    The explicit check behind every RenderError about GL: the backend this process's MuJoCo uses
+    (``backend_in_use``) renders a one-sphere scene in a fresh process, or it does not; a failure
+    to render that is not this one is an error of its own, never "no GL backend"."""
+    backend = backend_in_use()
+    if backend is None:
+        return f"MuJoCo could not import the library of its GL backend (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r})"
+    reason = _probe(backend)
+    return f"MUJOCO_GL={backend} cannot render here ({reason})" if reason else None
+
+
 def _gl_failure(err: BaseException) -> RenderError:
     """A one-line RenderError naming the backend that failed and how to get one."""
     chosen = os.environ.get("MUJOCO_GL")
@@ -150,7 +177,12 @@ def check_gl() -> None:
 
 
 def _open_renderer(model: Any, width: int, height: int) -> Any:
-    """A ``mujoco.Renderer`` for ``model``; RenderError (naming the backend) if there is no GL context."""
+    """A ``mujoco.Renderer`` for ``model``; RenderError (naming the backend) if there is no GL context.
+
+    MuJoCo and PyOpenGL report a missing GL backend with many types (FatalError, ImportError,
+    AttributeError, RuntimeError), which a coding error raises too: a failure is a RenderError
+    only once ``gl_unavailable`` confirms that the backend cannot render here; otherwise it is raised as is.
+    """
     import mujoco
 
     _check_size(width, height)
@@ -160,7 +192,9 @@ def _open_renderer(model: Any, width: int, height: int) -> Any:
         with warnings.catch_warnings():  # GLFW warns before MuJoCo raises; the error says it all
             warnings.simplefilter("ignore")
             return mujoco.Renderer(model, height=height, width=width)
-    except Exception as err:  # MuJoCo and PyOpenGL raise many kinds (FatalError, ImportError, AttributeError)
+    except Exception as err:
+        if gl_unavailable() is None:
+            raise  # the backend renders: this is no missing GL, but an error of its own
         raise _gl_failure(err) from None
 
 

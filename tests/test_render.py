@@ -2,7 +2,9 @@
 
 The session's tiny hopper run (conftest; test_tasks.py uses it too) and one episode rolled out of
 its checkpoint. The CLI's bad inputs exit 2 with one line naming the key, and a missing GL backend
-exits 3 before the run is even loaded; none of them writes a file.
+exits 3 before the run is even loaded; none of them writes a file. A failure to render that is not a
+missing backend is raised as it is; the MP4 test skips only where ``render.gl_unavailable`` says this
+machine cannot render at all.
 """
 
 from __future__ import annotations
@@ -79,12 +81,13 @@ def test_the_html_page_holds_the_trajectory(episode, tmp_path):
 
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # imageio reads the video through an ffmpeg process
 def test_the_mp4_has_one_frame_per_state(episode, tmp_path):
+    """Skipped only where MuJoCo's GL backend cannot render at all (``render.gl_unavailable``, checked
+    before the MP4 is attempted; .ci/run installs OSMesa so that CI runs it): any error of the MP4 path fails."""
     import imageio.v2 as imageio
 
-    try:
-        path = render.render_mp4(episode, tmp_path / "policy.mp4", width=320, height=240)
-    except render.RenderError as err:
-        pytest.skip(f"no GL backend for MuJoCo here: {err}")
+    if (reason := render.gl_unavailable()) is not None:
+        pytest.skip(f"no GL backend for MuJoCo here: {reason}")
+    path = render.render_mp4(episode, tmp_path / "policy.mp4", width=320, height=240)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["policy.mp4"]
     reader = imageio.get_reader(path)
     try:
@@ -155,6 +158,7 @@ def test_an_env_without_a_mujoco_model_is_refused(pendulum_run, tmp_path, capsys
 
 
 def test_no_gl_backend_exits_3_naming_it_before_loading_the_run(tmp_path, capsys, monkeypatch):
+    """A machine whose backend cannot render (the probe of a fresh process fails too)."""
     import mujoco
 
     def no_context(*args, **kwargs):
@@ -163,13 +167,46 @@ def test_no_gl_backend_exits_3_naming_it_before_loading_the_run(tmp_path, capsys
     def no_load(*args, **kwargs):
         raise AssertionError("the run was loaded although the MP4 cannot be drawn")
 
+    probed = []
     monkeypatch.setenv("MUJOCO_GL", "osmesa")
     monkeypatch.setattr(mujoco, "Renderer", no_context)
+    monkeypatch.setattr(render, "_probe", lambda backend: probed.append(backend) or "libOSMesa.so: cannot open")
     monkeypatch.setattr(render, "_load", no_load)
     out = tmp_path / "out" / "policy.mp4"
     err = refused([f"run_dir={tmp_path / 'no-run'}", f"out={out}"], capsys, out, code=3)
     assert err.startswith("error: out: ") and "MUJOCO_GL=osmesa failed (FatalError: an OpenGL" in err
     assert "apt-get install libosmesa6" in err and "MUJOCO_GL=egl" in err
+    assert probed == [render.backend_in_use()]  # the backend this process's MuJoCo renders with, checked
+
+
+@pytest.mark.parametrize("error", [ValueError("a width the model's framebuffer lacks"),
+                                   AttributeError("'NoneType' object has no attribute 'model'")],
+                         ids=lambda e: type(e).__name__)
+def test_an_error_that_is_not_a_missing_gl_backend_is_raised_as_it_is(error, episode, tmp_path, monkeypatch):
+    """Where the backend renders (the fresh process's probe succeeds), a failure to open the renderer is a
+    bug to see, not "no GL backend" (no RenderError, so no exit 3 and no skip): nothing is written."""
+    import mujoco
+
+    def broken(*args, **kwargs):
+        raise error
+
+    monkeypatch.setattr(mujoco, "Renderer", broken)
+    monkeypatch.setattr(render, "_probe", lambda backend: "")
+    with pytest.raises(type(error)) as raised:
+        render.render_mp4(episode, tmp_path / "policy.mp4")
+    assert raised.value is error and not isinstance(raised.value, render.RenderError)
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(type(error)):
+        render.check_gl()
+
+
+def test_gl_unavailable_names_the_backend_in_use_and_its_probe(monkeypatch):
+    """The explicit check: None where the backend of this process renders in a fresh one, else why not."""
+    backend = render.backend_in_use()
+    monkeypatch.setattr(render, "_probe", lambda b: "" if b == backend else "not asked")
+    assert render.gl_unavailable() is None
+    monkeypatch.setattr(render, "_probe", lambda b: f"{b}: no display")
+    assert render.gl_unavailable() == f"MUJOCO_GL={backend} cannot render here ({backend}: no display)"
 
 
 def test_a_failing_backend_is_reported_by_the_probe(monkeypatch):
