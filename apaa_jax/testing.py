@@ -1,6 +1,7 @@
 """Helpers for tests and benchmarks: random data of the shapes the learners take, Adam's first
-moment as the learners keep it, a check that two settings of one task's physics step alike, and a
-rollout of random actions that two envs of one task can each run from the same resets."""
+moment as the learners keep it, the Gaussian policy's sample written out by hand, a check that two
+settings of one task's physics step alike, and a rollout of random actions that two envs of one
+task can each run from the same resets."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import jax.numpy as jnp
 
 from apaa_jax.types import Transition
 
-__all__ = ["random_transitions", "first_adam_moment", "step_deviations", "random_rollout"]
+__all__ = ["random_transitions", "first_adam_moment", "gaussian_sample_by_hand", "step_deviations", "random_rollout"]
 
 
 def random_transitions(key: jax.Array, batch: int, obs_size: int, action_size: int,
@@ -34,6 +35,23 @@ def first_adam_moment(grads) -> jax.Array:
     ``agents.common.adam`` keeps it: one flat vector of ``grads``' leaves in tree order."""
     flat, _ = jax.flatten_util.ravel_pytree(grads)
     return 0.1 * flat
+
+
+def gaussian_sample_by_hand(mean: jax.Array, scale: jax.Array, key: jax.Array, squash: bool):
+    """(a, log π(a|s)) of the Gaussian policy head written out from the densities, as a reference for
+    ``agents.common.sample_gaussian`` that shares none of its code (docs/algorithm.md#the-policy-head).
+
+    u = mean + scale·ε with ε ~ N(0, 1) drawn by ``key`` as the learners draw it; log N(u; mean, scale) =
+    Σ[−ε²/2 − log σ − log(2π)/2] over the action dimensions. Squashed: a = tanh(u) and, by the change of
+    variables, log π(a|s) = log N(u) − Σ log(1 − tanh²u); the literal head: a = u. Differentiable; the
+    plain ``log1p(−tanh²u)`` holds float32 precision only while |u| stays below about 4.
+    """
+    eps = jax.random.normal(key, mean.shape, mean.dtype)
+    u = mean + scale * eps
+    log_density = jnp.sum(-0.5 * jnp.square(eps) - jnp.log(scale) - 0.5 * math.log(2.0 * math.pi), axis=-1)
+    if not squash:
+        return u, log_density
+    return jnp.tanh(u), log_density - jnp.sum(jnp.log1p(-jnp.square(jnp.tanh(u))), axis=-1)
 
 
 def step_deviations(reference, others, num_envs: int, steps: int, key: jax.Array) -> dict[str, jax.Array]:

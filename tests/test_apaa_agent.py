@@ -12,10 +12,11 @@ from apaa_jax.agents import apaa
 from apaa_jax.agents.common import adam, target_actor
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import APAAActor
-from apaa_jax.testing import first_adam_moment, random_transitions
+from apaa_jax.testing import first_adam_moment, gaussian_sample_by_hand, random_transitions
 
 OBS, ACT, B = 5, 2, 32
 CFG = AgentConfig(hidden_sizes=(32, 32))
+UPDATE = jax.jit(apaa.update)  # one compile per config (a static field of the state)
 
 
 def random_batch(key, batch=B):
@@ -34,7 +35,7 @@ def any_differs(a, b):
 @pytest.fixture(scope="module")
 def one_update():
     state = apaa.init(jax.random.PRNGKey(0), OBS, ACT, CFG)
-    new, metrics = jax.jit(apaa.update)(state, random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
+    new, metrics = UPDATE(state, random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
     return state, new, metrics
 
 
@@ -211,14 +212,128 @@ def test_act_respects_bounds_and_determinism():
     np.testing.assert_array_equal(d1, d2)
 
 
-@pytest.mark.parametrize("overrides", [dict(squash=True), dict(critic_loss="independent"),
-                                       dict(critic_layer_norm=True)])
-def test_options_give_finite_updates(overrides):
-    cfg = dataclasses.replace(CFG, **overrides)
+def hand_target(state, batch, key):
+    """y of Eq. 8 at the first update (k_0 = 0, τ_a = 1: the target actor is the actor), written out, with
+    a' drawn by hand from the key the update draws it with."""
+    cfg = state.config
+    actor, critic = apaa._nets(cfg, ACT)
+    key_next, _ = jax.random.split(key)
+    mean_n, scale_n, lam_n, gate_n = actor.apply(state.actor_params, batch.next_obs)
+    action_n, logp_n = gaussian_sample_by_hand(mean_n, scale_n, key_next, cfg.squash)
+    q1_n, q2_n = critic.apply(state.target_critic_params, batch.next_obs, action_n)
+    soft_value = (1 - gate_n) * q1_n + gate_n * q2_n - cfg.alpha * lam_n * logp_n
+    return batch.reward + cfg.discount * (1 - batch.terminal) * soft_value
+
+
+def critic_loss_by_hand(mode, state, batch, key):
+    """(the loss, its gradient in the critics' parameters) of ``agent.critic_loss=mode``, from its gradient in
+    the critics' outputs worked by hand and pulled back through the critics. joint regresses the pairwise Q
+    of Eq. 9 (Eq. 10): ∂L/∂Q1 = (1 − Γ)(Q_Γ − y)/B, ∂L/∂Q2 = Γ(Q_Γ − y)/B; independent regresses each critic
+    on its own (§4.1's prose): ∂L/∂Qi = (Qi − y)/B."""
+    actor, critic = apaa._nets(state.config, ACT)
+    y = hand_target(state, batch, key)
+    gate = actor.apply(state.actor_params, batch.obs)[3]
+    (q1, q2), pullback = jax.vjp(lambda p: critic.apply(p, batch.obs, batch.action), state.critic_params)
+    if mode == "joint":
+        q = (1 - gate) * q1 + gate * q2
+        loss, cotangents = jnp.mean(0.5 * (q - y) ** 2), ((1 - gate) * (q - y) / B, gate * (q - y) / B)
+    else:
+        loss = jnp.mean(0.5 * (q1 - y) ** 2) + jnp.mean(0.5 * (q2 - y) ** 2)
+        cotangents = ((q1 - y) / B, (q2 - y) / B)
+    return loss, pullback(cotangents)[0]
+
+
+@pytest.mark.parametrize("mode", ["joint", "independent"])
+def test_the_critic_loss_option_is_the_regression_it_names(mode, one_update):
+    """The update's critic loss and its gradient (Adam's first moment) are those of ``mode`` worked by hand,
+    which differ from the other mode's."""
+    state = one_update[0].replace(config=dataclasses.replace(CFG, critic_loss=mode))  # the same shapes
+    batch, key = random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2)
+    new, metrics = UPDATE(state, batch, key)
+    loss, grads = critic_loss_by_hand(mode, state, batch, key)
+    np.testing.assert_allclose(metrics["critic_loss"], loss, rtol=1e-5)
+    np.testing.assert_allclose(new.critic_opt_state[0].mu, first_adam_moment(grads), rtol=1e-4, atol=1e-8)
+    other_loss, other_grads = critic_loss_by_hand({"joint": "independent"}.get(mode, "joint"), state, batch, key)
+    assert abs(float(other_loss) - float(loss)) > 0.1 * abs(float(loss))  # the check tells the two modes apart
+    assert np.abs(first_adam_moment(other_grads) - first_adam_moment(grads)).max() > 1e-3
+
+
+def test_critic_layer_norm_normalises_every_hidden_layer_of_each_critic():
+    """``agent.critic_layer_norm``: each hidden layer of each critic is normalised over its units before its
+    ReLU (zero mean, unit variance per sample; LayerNorm's ε = 1e-6), then scaled and offset by that critic's
+    own parameters, recomputed here with plain matmuls on observations of scale 100 (pre-activations far from
+    normalised). The critics after an update (scale and offset moved off 1 and 0) give the recomputed Q, and
+    the update's ``q`` metric (Eq. 9 before its critic step) is that of the normalised critics."""
+    cfg = dataclasses.replace(CFG, critic_layer_norm=True)
+    batch = random_batch(jax.random.PRNGKey(1))
+    batch = batch.replace(obs=100 * batch.obs)
     state = apaa.init(jax.random.PRNGKey(0), OBS, ACT, cfg)
-    new, metrics = apaa.update(state, random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
-    assert all(np.isfinite(v) for v in metrics.values())
-    assert any_differs(state.critic_params, new.critic_params)
+    new, metrics = UPDATE(state, batch, jax.random.PRNGKey(2))
+    actor, critic = apaa._nets(cfg, ACT)
+
+    def critics_by_hand(params, layer_norm=True):
+        trunk, heads = params["params"]["EnsembleTrunk_0"], params["params"]["heads"]
+        qs, spread = [], []
+        for m in (0, 1):
+            x = np.concatenate([batch.obs, batch.action], axis=-1).astype(np.float64)
+            for i in range(len(CFG.hidden_sizes)):
+                z = x @ np.asarray(trunk[f"kernel_{i}"][m], np.float64) + np.asarray(trunk[f"bias_{i}"][m])
+                if i == 0:  # the layer that sees the observations themselves
+                    spread.append(z.std(axis=-1))
+                if layer_norm:
+                    z = (z - z.mean(axis=-1, keepdims=True)) / np.sqrt(z.var(axis=-1, keepdims=True) + 1e-6)
+                    z = z * np.asarray(trunk[f"ln_scale_{i}"][m]) + np.asarray(trunk[f"ln_bias_{i}"][m])
+                x = np.maximum(z, 0.0)
+            qs.append((x @ np.asarray(heads["kernel"][m], np.float64) + np.asarray(heads["bias"][m]))[:, 0])
+        return qs, np.concatenate(spread)
+
+    (q1, q2), spread = critics_by_hand(new.critic_params)
+    assert spread.min() > 10  # unnormalised, the first layer's units spread far wider than unit variance
+    for got, want in zip(critic.apply(new.critic_params, batch.obs, batch.action), (q1, q2)):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+    (p1, p2), _ = critics_by_hand(new.critic_params, layer_norm=False)
+    assert np.abs(p1 - q1).mean() > 1.0  # without the normalisation the same parameters give another Q
+    gate = np.asarray(actor.apply(state.actor_params, batch.obs)[3])
+    (q1, q2), _ = critics_by_hand(state.critic_params)
+    np.testing.assert_allclose(metrics["q"], np.mean((1 - gate) * q1 + gate * q2), rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("squash", [True, False], ids=["squashed", "literal"])
+def test_the_policy_head_option_is_the_sample_and_log_prob_it_names(squash, one_update):
+    """``agent.squash`` against the sample written out by hand (``apaa_jax.testing.gaussian_sample_by_hand``):
+    the squashed head's a = tanh(μ + σε) lies in (−1, 1) and its log π subtracts Σ log(1 − tanh²u); the
+    literal head's a = μ + σε (μ the tanh of its MLP) leaves [−1, 1] and its log π is the Gaussian's. Seen in
+    the update (its ``logp`` metric, and the actor's gradient through the critics at a, Eq. 11-12), in the
+    target's entropy term and in the collected actions (exploration noise 0: a clipped to [−1, 1])."""
+    cfg = dataclasses.replace(CFG, squash=squash)
+    state = one_update[0].replace(config=cfg)  # the same shapes
+    batch, key = random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2)
+    new, metrics = UPDATE(state, batch, key)
+    actor, critic = apaa._nets(cfg, ACT)
+    _, key_actor = jax.random.split(key)
+
+    def objective(params):  # −J of Eq. 11 at k_0 = 0, on the critics just updated
+        mean, scale, lam, gate = actor.apply(params, batch.obs)
+        action, logp = gaussian_sample_by_hand(mean, scale, key_actor, squash)
+        q1, q2 = critic.apply(new.critic_params, batch.obs, action)
+        return -jnp.mean((1 - gate) * q1 + gate * q2 - cfg.alpha * lam * logp), logp
+
+    grads, logp = jax.grad(objective, has_aux=True)(state.actor_params)
+    np.testing.assert_allclose(new.actor_opt_state[0].mu, first_adam_moment(grads), rtol=1e-4, atol=1e-8)
+    np.testing.assert_allclose(metrics["logp"], jnp.mean(logp), rtol=1e-5, atol=1e-6)
+
+    obs, key = jax.random.normal(jax.random.PRNGKey(3), (256, OBS)), jax.random.PRNGKey(4)
+    mean, scale, lam, _ = actor.apply(state.actor_params, obs)
+    action, logp = gaussian_sample_by_hand(mean, scale, key, squash)
+    np.testing.assert_allclose(apaa.entropy_bonus(state, obs, key), -cfg.alpha * lam * logp, rtol=1e-4, atol=1e-6)
+    quiet = state.replace(config=dataclasses.replace(cfg, exploration_noise_std=0.0))
+    collected = jax.jit(apaa.act, static_argnums=3)(quiet, obs, key, False)
+    sample, _ = gaussian_sample_by_hand(mean, scale, jax.random.split(key)[0], squash)
+    np.testing.assert_allclose(collected, np.clip(sample, -1.0, 1.0), rtol=1e-5, atol=1e-6)
+    if squash:
+        assert np.all(np.abs(sample) < 1.0)
+    else:
+        assert np.mean(np.abs(sample) > 1.0) > 0.05  # a tenth or so of the samples lie outside [-1, 1]
 
 
 def test_actor_gradient_equals_autodiff_of_the_composed_objective():

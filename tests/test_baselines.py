@@ -16,7 +16,7 @@ from apaa_jax.agents.common import gaussian_policy, sample_gaussian
 from apaa_jax.agents.sac import SAC_T as sac_t
 from apaa_jax.config import AgentConfig
 from apaa_jax.networks import Critic, DeterministicPolicy, TwinCritic
-from apaa_jax.testing import first_adam_moment, random_transitions
+from apaa_jax.testing import first_adam_moment, gaussian_sample_by_hand, random_transitions
 
 OBS, ACT, B = 5, 2, 32
 # τ_a < 1 keeps a separate target actor, so the tests see its updates. Every test that can uses
@@ -312,13 +312,67 @@ def test_brac_kl_term_has_zero_gradient_at_theta_old():
     assert float(kl) > 0.0 and any(np.any(g != 0) for g in jax.tree.leaves(grads))
 
 
+@pytest.mark.parametrize("squash", [True, False], ids=["squashed", "literal"])
 @pytest.mark.parametrize("name", ("sac", "brac"))
-def test_the_literal_head_gives_finite_updates(name):
-    cfg = dataclasses.replace(CFG, squash=False)  # the paper's head; the squashed one is the default
-    state = init(name, cfg)
+def test_the_policy_head_option_is_the_sample_and_log_prob_it_names(name, squash):
+    """``agent.squash`` in the SAC family, against the sample written out by hand
+    (``apaa_jax.testing.gaussian_sample_by_hand``): squashed, a = tanh(μ + σε) and log π subtracts
+    Σ log(1 − tanh²u); the paper's literal head, a = μ + σε and the Gaussian's log π. The update's ``logp``
+    metric and its actor gradient (Adam's first moment: the critics just updated evaluated at a) are those of
+    the hand sample; BRAC's loss adds α_d·KL(π_θ ‖ π_θ_old), written out in closed form."""
+    cfg = dataclasses.replace(CFG, squash=squash)
+    state, batch, key = init(name, cfg), random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2)
     new, metrics = update(name, state)
-    assert all(np.isfinite(v) for v in metrics.values())
-    assert any_differs(state.critic_params, new.critic_params)
+    policy, critic = gaussian_policy(cfg, ACT), TwinCritic(CFG.hidden_sizes)
+    _, key_actor = jax.random.split(key)
+    kl_weight = cfg.kl_weight if name == "brac" else 0.0
+
+    @jax.jit
+    def reference(state, new):
+        old_mean, old_scale = jax.lax.stop_gradient(policy.apply(state.actor_params, batch.obs))
+
+        def objective(params):
+            mean, scale = policy.apply(params, batch.obs)
+            action, logp = gaussian_sample_by_hand(mean, scale, key_actor, squash)
+            q = jnp.minimum(*critic.apply(new.critic_params, batch.obs, action))
+            kl = jnp.sum(jnp.log(old_scale / scale) + (scale ** 2 + (mean - old_mean) ** 2) / (2 * old_scale ** 2) - 0.5,
+                         axis=-1)
+            return jnp.mean(cfg.alpha * logp - q) + kl_weight * jnp.mean(kl), logp
+        return jax.grad(objective, has_aux=True)(state.actor_params)
+
+    grads, logp = reference(state, new)
+    _adam_first_moment_matches(new.actor_opt_state, grads)
+    np.testing.assert_allclose(metrics["logp"], jnp.mean(logp), rtol=1e-5, atol=1e-6)
+
+
+def test_critic_layer_norm_normalises_every_hidden_layer_of_a_single_critic():
+    """``agent.critic_layer_norm`` on DDPG's one critic (an ``MLP``; APAA's twin ensemble is test_apaa_agent's):
+    each hidden layer normalised over its units before its ReLU (zero mean, unit variance per sample, LayerNorm's
+    ε = 1e-6), then LayerNorm's scale and offset, recomputed with plain matmuls on observations of scale 100.
+    The critic after an update gives the recomputed Q; the update's ``q`` metric is the normalised critic's."""
+    cfg = dataclasses.replace(CFG, critic_layer_norm=True)
+    batch = random_batch(jax.random.PRNGKey(1))
+    batch = batch.replace(obs=100 * batch.obs)
+    state = jitted("ddpg", "init")(jax.random.PRNGKey(0), OBS, ACT, cfg)  # its own shapes: LayerNorm's parameters
+    new, metrics = jitted("ddpg", "update")(state, batch, jax.random.PRNGKey(2))
+
+    def critic_by_hand(params, layer_norm=True):
+        layers = params["params"]["MLP_0"]
+        x = np.concatenate([batch.obs, batch.action], axis=-1).astype(np.float64)
+        for i in range(len(CFG.hidden_sizes)):
+            z = x @ np.asarray(layers[f"Dense_{i}"]["kernel"], np.float64) + np.asarray(layers[f"Dense_{i}"]["bias"])
+            if layer_norm:
+                z = (z - z.mean(axis=-1, keepdims=True)) / np.sqrt(z.var(axis=-1, keepdims=True) + 1e-6)
+                z = z * np.asarray(layers[f"LayerNorm_{i}"]["scale"]) + np.asarray(layers[f"LayerNorm_{i}"]["bias"])
+            x = np.maximum(z, 0.0)
+        out = layers[f"Dense_{len(CFG.hidden_sizes)}"]
+        return (x @ np.asarray(out["kernel"], np.float64) + np.asarray(out["bias"]))[:, 0]
+
+    q = critic_by_hand(new.critic_params)
+    np.testing.assert_allclose(Critic(CFG.hidden_sizes, layer_norm=True).apply(new.critic_params, batch.obs, batch.action),
+                               q, rtol=1e-4, atol=1e-5)
+    assert np.abs(critic_by_hand(new.critic_params, layer_norm=False) - q).mean() > 1.0  # the normalisation matters
+    np.testing.assert_allclose(metrics["q"], critic_by_hand(state.critic_params).mean(), rtol=1e-4, atol=1e-5)
 
 
 # --------------------------------------------------------------------------- learning

@@ -2,9 +2,13 @@
 the cheap env). Its table's first-hit rule and its plots are tests/test_plots.py's."""
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import threading
 import time
+import types
 
 import numpy as np
 from conftest import EXPERIMENTS, load_experiment
@@ -18,10 +22,12 @@ def test_each_of_our_points_keeps_the_learners_figures_of_its_metrics_row():
     """Our runs write no run directory, so a point carries the metrics row's scalars: a wall-clock run that
     rises and falls then says what Γ, Λ and the value bias did."""
     script = load_experiment("time_to_return")
-    points = script.ours("pendulum", "apaa", budget_s=1.0, launched=time.time(), overrides=TINY_FAST)
-    assert len(points) == 1  # the first epoch always runs; the 1-s budget stops the run after it
+    launched = time.time() - 1000.0  # a budget of 1,000 s from a launch 1,000 s ago: spent before the run starts
+    points = script.ours("pendulum", "apaa", budget_s=1000.0, launched=launched, overrides=TINY_FAST)
+    assert len(points) == 1  # the first epoch always runs; the spent budget stops the run after it
     (point,) = points
-    assert point["env_steps"] == 200 and np.isfinite(point["eval_return"]) and point["wall_s"] > 0
+    assert point["env_steps"] == 200 and np.isfinite(point["eval_return"])
+    assert point["wall_s"] >= 1000.0  # counted from the launch, not from the call
     learner = point["learner"]
     assert {"value_bias_mean", "gate", "lam", "k", "q", "critic_loss", "actor_loss", "logp"} <= set(learner)
     assert all(isinstance(v, float) and np.isfinite(v) for v in learner.values()), learner
@@ -39,22 +45,66 @@ print("{not JSON at all", flush=True)
 for i in range(2):
     print(json.dumps(dict(wall_s=float(i), env_steps=100 * i, eval_return=10.0 * i)), flush=True)
 if sys.argv[1] == "hang":
-    time.sleep(120)  # a Brax run between two evaluations, long past its budget
+    with open(sys.argv[2], "w") as ready:  # past its budget now: the test's deadline fires on this
+        ready.write("past the budget")
+    time.sleep(120)  # a Brax run between two evaluations, long past its budget (killed long before)
 print("RESULT {}", flush=True)
 """
 
 
-def test_a_run_past_its_deadline_is_killed_and_keeps_the_evaluations_it_printed():
+class DeadlineOnEvent:
+    """``threading.Timer`` as ``_run_child`` uses it (``Timer(deadline_s, proc.kill)``, ``start``, ``cancel``),
+    fired by an event instead of a clock: when the child writes to the FIFO ``ready`` (after printing its
+    evaluations), the moment a real deadline would fall, however slowly the child's interpreter started."""
+
+    def __init__(self, ready):
+        self.ready, self.fired, self.cancelled, self.interval = ready, threading.Event(), False, None
+
+    def __call__(self, interval, function):
+        self.interval, self.function = interval, function
+        self.thread = threading.Thread(target=self._wait_then_fire, daemon=True)
+        return self
+
+    def start(self):
+        self.thread.start()
+
+    def cancel(self):
+        self.cancelled = True
+
+    def _wait_then_fire(self):
+        with open(self.ready) as ready:  # blocks until a writer opens it, then reads to its close
+            ready.read()
+        if not self.cancelled:
+            self.fired.set()
+            self.function()
+
+    def release(self):
+        """End the wait of a timer whose child never wrote (one that finished before its deadline)."""
+        with open(self.ready, "w"):
+            pass
+        self.thread.join()
+
+
+def test_a_run_past_its_deadline_is_killed_and_keeps_the_evaluations_it_printed(tmp_path, monkeypatch):
     """Brax's runs stop only at an evaluation, which can come minutes past the budget: the parent kills a
-    run at budget + grace, and the row keeps what it printed (a call of N runs then fits N x (budget + grace))."""
+    run at budget + grace, and the row keeps what it printed (a call of N runs then fits N x (budget + grace)).
+    The deadline's timer is fired by the child's word that it is past its budget, not by a clock."""
     script = load_experiment("time_to_return")
-    started = time.time()
-    cut = script._run_child([sys.executable, "-c", FAKE_CHILD, "hang"], "fake", deadline_s=3.0)
-    assert time.time() - started < 60
-    assert cut.cut_off and not cut.finished and cut.returncode < 0
+    ready = tmp_path / "ready"
+    os.mkfifo(ready)
+    deadline = DeadlineOnEvent(ready)
+    monkeypatch.setattr(script, "threading", types.SimpleNamespace(Timer=deadline))
+    cut = script._run_child([sys.executable, "-c", FAKE_CHILD, "hang", str(ready)], "fake", deadline_s=130.0)
+    assert deadline.interval == 130.0 and deadline.fired.is_set()
+    assert cut.cut_off and not cut.finished and cut.returncode == -signal.SIGKILL
     assert [p["env_steps"] for p in cut.points] == [0, 100] and cut.info["device"] == "fake card"
 
+    deadline = DeadlineOnEvent(ready)
+    monkeypatch.setattr(script, "threading", types.SimpleNamespace(Timer=deadline))
     done = script._run_child([sys.executable, "-c", FAKE_CHILD, "finish"], "fake", deadline_s=60.0)
+    assert deadline.cancelled  # the run ended first: its deadline is called off
+    deadline.release()
+    assert not deadline.fired.is_set()
     assert done.finished and not done.cut_off and done.returncode == 0 and len(done.points) == 2
 
 
@@ -81,8 +131,10 @@ def test_a_cut_off_run_is_a_row_of_the_results_file_marked_so(tmp_path, monkeypa
 def test_a_whole_run_of_ours_through_the_parent_names_its_card_and_versions(tmp_path):
     """The child's INFO line (card, versions) and RESULT line, end to end: one short pendulum run."""
     out = tmp_path / "ttr.json"
+    # A budget of 0 s is spent before the first epoch, which always runs; no deadline (--grace-s -1), so
+    # nothing here depends on how long the child takes
     subprocess.run([sys.executable, str(EXPERIMENTS / "time_to_return.py"), "--envs", "pendulum", "--runs", "apaa",
-                    "--budget-s", "1", "--thresholds=-1e9", "--out", str(out), "--set", *TINY_FAST],
+                    "--budget-s", "0", "--grace-s", "-1", "--thresholds=-1e9", "--out", str(out), "--set", *TINY_FAST],
                    check=True, capture_output=True, text=True, timeout=600)
     (row,) = json.loads(out.read_text())["results"]
     assert row["device"] == "cpu" and row["versions"]["jax"] and "cut_off" not in row

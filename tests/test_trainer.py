@@ -14,6 +14,7 @@ import yaml
 from conftest import LEARN, LEARNED_RETURN, TINY, median_final_return
 
 from apaa_jax import envs as envs_module
+from apaa_jax import loop as loop_module
 from apaa_jax import replay
 from apaa_jax.agents import get_agent
 from apaa_jax.agents.common import observe
@@ -157,14 +158,43 @@ def test_the_soft_value_bias_leaves_the_evaluation_as_it_was(algo, monkeypatch):
         assert np.all(got["value_bias_soft"] != got["value_bias"]) and np.all(np.isfinite(got["value_bias_soft"]))
 
 
-def test_env_steps_per_s_times_the_epoch_itself_not_its_dispatch(learned):
-    """The epoch's training seconds (steps / env_steps_per_s) are most of the wall-clock between two
-    rows (the rest is evaluation and logging): timing only the asynchronous dispatch would make
-    them a tiny fraction."""
-    cfg = learned.trainer.cfg
-    for before, row in zip(learned.rows[1:], learned.rows[2:]):  # steady epochs: learning, no compile
-        train_s = cfg.steps_per_epoch / row["env_steps_per_s"]
-        assert 0.3 * (row["wall_s"] - before["wall_s"]) < train_s <= row["wall_s"] - before["wall_s"], (train_s, row)
+class EpochClock:
+    """The loop's clock (``apaa_jax.loop.time``, replaced), moved by the device alone: it reads one second more
+    for each epoch whose results the device has finished computing (``jax.Array.is_ready``, which never
+    waits), so it does not depend on how fast the machine is. A timer stopped once the epoch is done reads
+    the epoch's whole second; one stopped at the epoch's asynchronous dispatch reads nothing."""
+
+    def __init__(self):
+        self.seconds, self.in_flight = 0.0, None
+
+    def watch(self, outputs):
+        self.in_flight = outputs
+        return outputs
+
+    def perf_counter(self) -> float:
+        if self.in_flight is not None and all(x.is_ready() for x in jax.tree.leaves(self.in_flight)):
+            self.seconds, self.in_flight = self.seconds + 1.0, None
+        return self.seconds
+
+
+def test_env_steps_per_s_times_the_epoch_itself_not_its_dispatch(monkeypatch):
+    """The epoch's training seconds (steps / env_steps_per_s) end when its results are on the host: on a clock
+    that only a finished epoch moves (``EpochClock``), every epoch, the first one and its compile included,
+    takes exactly one second, and so does each row's wall-clock (the evaluation and logging move no clock)."""
+    clock = EpochClock()
+    real_alone = loop_module.alone
+
+    def watched(trainer):
+        cohort = real_alone(trainer)
+        return dataclasses.replace(cohort, run_epoch=lambda states: clock.watch(cohort.run_epoch(states)))
+
+    monkeypatch.setattr(loop_module, "alone", watched)
+    monkeypatch.setattr(loop_module, "time", clock)
+    cfg = build_config(dict(TINY, total_steps=600, warmup_steps=300, eval_every=200))
+    rows = train(cfg, write=False, progress=False).rows
+    assert [r["env_steps_per_s"] for r in rows] == [cfg.steps_per_epoch / 1.0] * 3
+    assert [r["wall_s"] for r in rows] == [1.0, 2.0, 3.0]
+    assert rows[-1]["learning_iterations"] > 0  # the epochs timed include updates, not only collection
 
 
 def test_warmup_steps_do_no_update():
