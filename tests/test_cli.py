@@ -1,12 +1,14 @@
 """The command line: every bad input exits 2 with one line naming the key, before writing anything."""
 
+import dataclasses
 import subprocess
 import sys
 
 import jax
 import pytest
+import yaml
 
-from apaa_jax.config import ConfigError, TrainConfig, _leaf_fields, build_config
+from apaa_jax.config import AgentConfig, ConfigError, TrainConfig, _leaf_fields, available_presets, build_config
 from apaa_jax.train import main
 
 BAD = [
@@ -88,12 +90,45 @@ def test_the_process_exit_code_is_2():
     assert proc.stderr.strip().splitlines()[-1].startswith("error: agent.beta")
 
 
+def bare_defaults() -> dict[str, str]:
+    """Every config key with its field's default as the help table prints it (a tuple comma-joined), in field
+    order, the agent section's keys where it sits: read off the dataclasses themselves."""
+    def shown(value):
+        return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
+    keys = {}
+    for f in dataclasses.fields(TrainConfig):
+        if f.name == "agent":
+            keys.update({f"agent.{g.name}": shown(g.default) for g in dataclasses.fields(AgentConfig)})
+        else:
+            keys[f.name] = shown(f.default)
+    return keys
+
+
 def test_help_lists_every_key_with_its_default(capsys):
+    """One row per key, named whole (``seed`` is not found inside ``num_seeds``), in field order; its bare
+    column is the field's default and the default preset's column begins with what fast.yaml's ``defaults``
+    set (read from the file)."""
+    from apaa_jax.config import DEFAULT_PRESET, PRESET_DIR, _flatten
+
     assert main(["--help"]) == 0
     out = capsys.readouterr().out
-    for key, _, _ in _leaf_fields(TrainConfig):
-        assert key in out, key
-    assert "paper" in out and "fast" in out
+    lines = out.splitlines()
+    header = next(i for i, line in enumerate(lines) if line.split()[:2] == ["key", "type"])
+    bare_at, preset_at = lines[header].index("bare"), lines[header].index(f"{DEFAULT_PRESET} (default)")
+    rows = {line.split()[0]: line for line in lines[header + 1:] if line.startswith("  ") and line.strip()}
+    expected = bare_defaults()
+    assert list(rows) == list(expected)
+    assert list(expected) == [key for key, _, _ in _leaf_fields(TrainConfig)]
+    for key, default in expected.items():
+        row = rows[key]
+        assert row[bare_at:].split(" ")[0] == (default if key != "preset" else "none"), row  # '' for an empty default
+    preset = _flatten(yaml.safe_load((PRESET_DIR / f"{DEFAULT_PRESET}.yaml").read_text())["defaults"])
+    assert preset and set(preset) <= set(rows)
+    for key, value in preset.items():
+        assert rows[key][preset_at:].startswith(str(value)), rows[key]
+    assert rows["seed"].split()[1:3] == ["int", "0"] and rows["num_seeds"].split()[1:3] == ["int", "1"]
+    assert f"Presets: {', '.join(available_presets())}" in out
 
 
 def test_overrides_presets_and_nested_keys_resolve_in_order():
