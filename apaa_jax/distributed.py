@@ -30,10 +30,21 @@ def _int_var(env: Mapping[str, str], name: str) -> int:
 
 
 def initialize_from_env(env: Mapping[str, str] | None = None) -> bool:
-    """Join the multi-process runtime if the environment asks for it; True if it did."""
+    """Join the multi-process runtime if the environment asks for it; True if it did.
+
+    A launch JAX cannot join (a variable missing or malformed, ``JAX_DISTRIBUTED=auto`` where JAX
+    detects no cluster) is a ConfigError naming the variable."""
     env = os.environ if env is None else env
-    if env.get("JAX_DISTRIBUTED", "").lower() == "auto":
-        jax.distributed.initialize()
+    mode = env.get("JAX_DISTRIBUTED", "").strip().lower()
+    if mode not in ("", "auto"):
+        raise ConfigError(f"JAX_DISTRIBUTED: expected auto (a cluster JAX detects by itself) or unset; "
+                          f"got {env['JAX_DISTRIBUTED']!r}")
+    if mode == "auto":
+        try:
+            jax.distributed.initialize()
+        except ValueError as err:  # what JAX raises where it detects no cluster (no coordinator address)
+            raise ConfigError(f"JAX_DISTRIBUTED: auto found no cluster that JAX detects ({err}); elsewhere set "
+                              f"JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and JAX_PROCESS_ID instead") from None
         return True
     if "JAX_NUM_PROCESSES" not in env:
         return False
