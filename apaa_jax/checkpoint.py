@@ -27,7 +27,10 @@ is JSON.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import logging
+import sys
 import time
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -48,6 +51,48 @@ __all__ = ["Checkpoints", "CorruptCheckpoint", "FORMAT", "has_checkpoint", "misf
 FORMAT = 1
 # The meta keys every checkpoint holds (the caller's own come on top).
 META_KEYS = ("format", "env_steps", "buffer", "layout", "checksum")
+
+
+class _EchoesOf(logging.Filter):
+    """Drops a log record that repeats an error of a save into ``directory``: orbax logs the exception of each of
+    its writer threads (absl, a traceback each; a thread the failed save abandoned fails again at the
+    interpreter's exit), and asyncio that of each write task under ``directory`` it abandoned."""
+
+    WRITER_THREAD = "_SignalingThread.run() raised an exception"
+
+    def __init__(self, directory: Path):
+        super().__init__()
+        self.directory = str(directory)
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        text = record.getMessage() + (repr(record.exc_info[1]) if record.exc_info else "")
+        return self.WRITER_THREAD not in text and self.directory not in text
+
+
+def _quiet_closed_loop(hook):
+    """``sys.unraisablehook`` without TensorStore's callbacks into the event loop of a save that failed, which
+    orbax has closed by then (RuntimeError('Event loop is closed'), one traceback per pending write)."""
+    def quiet(unraisable):
+        error = unraisable.exc_value
+        if not (isinstance(error, RuntimeError) and str(error) == "Event loop is closed"):
+            hook(unraisable)
+    return quiet
+
+
+@contextlib.contextmanager
+def _errors_reported_once(directory: Path):
+    """Within, a save whose writes fail reports the failure once, as its exception (which ``Checkpoints.save``
+    turns into one line for a disk fault), without orbax's and TensorStore's echoes of it (``_EchoesOf``,
+    ``_quiet_closed_loop``). After a failed save they stay quiet: its abandoned writes report after it returns."""
+    echoes, loggers, hook = _EchoesOf(directory), [logging.getLogger("absl"), logging.getLogger("asyncio")], \
+        sys.unraisablehook
+    for log in loggers:
+        log.addFilter(echoes)
+    sys.unraisablehook = _quiet_closed_loop(hook)
+    yield
+    for log in loggers:  # not reached when the save raised
+        log.removeFilter(echoes)
+    sys.unraisablehook = hook
 
 
 # --------------------------------------------------------------------------- array fingerprints
@@ -151,7 +196,8 @@ class Checkpoints:
         meta = dict(format=FORMAT, **meta, env_steps=step, buffer=buffer, layout=layout(state),
                     structure=structure(state), checksum=digest, saved_at=time.strftime("%Y-%m-%d %H:%M:%S"))
         try:
-            saved = self.manager.save(step, args=ocp.args.Composite(meta=ocp.args.JsonSave(meta), **items))
+            with _errors_reported_once(self.directory):
+                saved = self.manager.save(step, args=ocp.args.Composite(meta=ocp.args.JsonSave(meta), **items))
         except Exception as err:  # a full or read-only disk: one line, and the older checkpoints stay
             code = disk_error(err)
             if code is None:

@@ -30,8 +30,10 @@ class DiskError(OSError):
         super().__init__(code, os.strerror(code))
 
     def __str__(self) -> str:
+        remedy = ("lift the file-size limit (ulimit -f) or move the run to a file system that takes larger files"
+                  if self.errno == errno.EFBIG else "free space (or make the disk writable)")
         return (f"{self.what} {self.path} failed: {self.strerror} ({errno.errorcode.get(self.errno, self.errno)}); "
-                f"the newest complete checkpoint is intact: free space (or make the disk writable), then resume")
+                f"the newest complete checkpoint is intact: {remedy}, then resume")
 
 
 class NonFiniteError(RuntimeError):

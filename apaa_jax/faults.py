@@ -1,7 +1,8 @@
 """Disk faults a run turns into one line and an exit code instead of a traceback.
 
 A save (a checkpoint, a metrics row, the config) that fails because the disk is full, read-only
-or not writable (ENOSPC, EDQUOT, EROFS, EACCES, EPERM) is a ``DiskError``: the command line prints
+or not writable, or because the file outgrew a file-size limit (ENOSPC, EDQUOT, EROFS, EACCES, EPERM,
+EFBIG: ``ulimit -f``, or a file system's largest file) is a ``DiskError``: the command line prints
 the path and the error and exits ``EXIT_DISK`` (74, EX_IOERR). Orbax and TensorStore wrap the
 OSError (or only repeat its text), so ``disk_error`` looks through the chain of causes and the
 messages.
@@ -18,7 +19,7 @@ __all__ = ["EXIT_DISK", "DiskError", "disk_error", "as_disk_error", "short"]
 
 EXIT_DISK = 74
 
-DISK_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
+DISK_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG)
 _TEXTS = {os.strerror(e): e for e in DISK_ERRNOS}  # "No space left on device", ...
 
 

@@ -20,6 +20,7 @@ refused before any of it (``check_run_dir`` only reads). The user's own files in
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -146,6 +147,17 @@ def read_config(run_dir: Path | str, key: str = "resume") -> dict[str, Any]:
     return data
 
 
+@contextlib.contextmanager
+def _naming(path: Path):
+    """An OSError raised inside (a write's: full disk, read-only disk) names ``path`` if it names no file."""
+    try:
+        yield
+    except OSError as err:
+        if err.errno is not None and err.filename is None:  # (an OSError of a message only keeps its text)
+            err.filename = str(path)
+        raise
+
+
 def write_config(run_dir: Path | str, cfg: TrainConfig) -> None:
     """``config.yaml`` of ``cfg`` run in ``run_dir`` (that ``run_dir``, no ``resume``), replaced atomically:
     a kill mid-write must not leave a resume without its config, and a failed write leaves no temporary file."""
@@ -153,7 +165,7 @@ def write_config(run_dir: Path | str, cfg: TrainConfig) -> None:
     tmp = path.with_name(path.name + ".tmp")
     config = config_to_dict(dataclasses.replace(cfg, run_dir=str(run_dir), resume=""))
     try:
-        with tmp.open("w") as fh:
+        with _naming(tmp), tmp.open("w") as fh:
             yaml.safe_dump(config, fh, sort_keys=False)
         os.replace(tmp, path)
     finally:
@@ -194,7 +206,7 @@ def read_rows(run_dir: Path | str, rows: int) -> list[dict[str, Any]]:
 
 def append_json(path: Path, row: dict[str, Any]) -> None:
     """One JSON line at the end of ``path`` (values already JSON-safe)."""
-    with path.open("a") as fh:
+    with _naming(path), path.open("a") as fh:
         fh.write(json.dumps(row) + "\n")
 
 
