@@ -6,9 +6,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Sequence
+from typing import Mapping, Sequence
 
-__all__ = ["arguments", "asks_for_help", "fail", "OneLineParser", "add_statistics_options", "check_statistics_options"]
+from apaa_jax.errors import ConfigError
+
+__all__ = ["arguments", "asks_for_help", "fail", "int_argument", "OneLineParser", "add_statistics_options",
+           "check_statistics_options"]
 
 HELP_WORDS = ("-h", "--help", "help")
 
@@ -26,6 +29,21 @@ def fail(err: BaseException | str, code: int) -> int:
     """Print ``error: ERR`` on stderr and return ``code``, the process's exit status."""
     print(f"error: {err}", file=sys.stderr)
     return code
+
+
+def int_argument(args: Mapping[str, str], name: str, default: int, low: int | None = None) -> int:
+    """``args[name]`` of a ``key=value`` command line as an int (``default`` if absent); ConfigError naming
+    ``name`` if it is not an integer or, with ``low``, if it is below ``low``."""
+    raw = args.get(name)
+    if raw is None:
+        return default
+    try:
+        value = int(raw)
+    except ValueError:
+        raise ConfigError(f"{name}: expected an integer, got {raw!r}") from None
+    if low is not None and value < low:
+        raise ConfigError(f"{name}: must be at least {low}; got {value}")
+    return value
 
 
 class OneLineParser(argparse.ArgumentParser):

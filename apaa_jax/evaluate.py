@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apaa_jax.agents import AgentState
-from apaa_jax.cli import arguments, asks_for_help, fail
+from apaa_jax.cli import arguments, asks_for_help, fail, int_argument
 from apaa_jax.config import config_from_dict, parse_overrides
 from apaa_jax.errors import ConfigError
 from apaa_jax.resume import restore_newest
@@ -98,8 +98,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         unknown = set(args) - {"run_dir", "episodes"}
         if unknown or not args.get("run_dir"):
             raise ConfigError(f"{', '.join(sorted(unknown)) or 'run_dir'}: expected run_dir=DIR [episodes=N]")
-        changes = {"eval_episodes": args["episodes"]} if "episodes" in args else {"eval_episodes": 10}
-        trainer, agents, meta = load_run(args["run_dir"], **changes)
+        episodes = int_argument(args, "episodes", 10, low=1)  # checked before the run is loaded
+        trainer, agents, meta = load_run(args["run_dir"], eval_episodes=episodes)
     except ConfigError as err:
         return fail(err, 2)
     cfg = trainer.cfg

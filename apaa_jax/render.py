@@ -33,7 +33,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from apaa_jax.cli import arguments, asks_for_help, fail
+from apaa_jax.cli import arguments, asks_for_help, fail, int_argument
 from apaa_jax.config import parse_overrides
 from apaa_jax.errors import ConfigError, RenderError
 
@@ -397,17 +397,6 @@ def render(run_dir: Path | str, out: Path | str, *, seed: int = 0, steps: int = 
 # --------------------------------------------------------------------------- command line
 
 
-def _int(args: dict[str, str], name: str, default: int) -> int:
-    """``args[name]`` as an int (``default`` if absent); ConfigError naming the key if it is not one."""
-    raw = args.get(name)
-    if raw is None:
-        return default
-    try:
-        return int(raw)
-    except ValueError:
-        raise ConfigError(f"{name}: expected an integer, got {raw!r}") from None
-
-
 def _parse(argv: Sequence[str]) -> dict[str, Any]:
     """The CLI's arguments, checked (ConfigError naming the key) before anything is loaded."""
     args = parse_overrides(argv)
@@ -420,7 +409,7 @@ def _parse(argv: Sequence[str]) -> dict[str, Any]:
     _format(args["out"])
     parsed = dict(run_dir=args["run_dir"], out=args["out"])
     for name, default in (("seed", 0), ("steps", 0), ("key", 0), ("width", 640), ("height", 480)):
-        parsed[name] = _int(args, name, default)
+        parsed[name] = int_argument(args, name, default)
     return parsed
 
 

@@ -199,3 +199,48 @@ def test_a_path_too_long_for_the_filesystem_exits_2(key, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"error: {key}: a path of at most 4,095 bytes") and "\n" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+# --------------------------------------------------------------------------- python -m apaa_jax.evaluate
+
+
+@pytest.fixture(scope="module")
+def pendulum_run(tmp_path_factory):
+    """A one-epoch pendulum run with its checkpoint (to evaluate; none of the tests may change it)."""
+    from apaa_jax.loop import train
+
+    run_dir = tmp_path_factory.mktemp("evaluate") / "run"
+    train(build_config(["preset=none", "env=pendulum", "agent.hidden_sizes=16,16", "batch_size=32", "buffer_size=1000",
+                        "total_steps=200", "eval_every=200", "eval_episodes=2", "warmup_steps=100", "tensorboard=false"]),
+          run_dir=run_dir, progress=False)
+    return run_dir
+
+
+EVALUATE_BAD = [
+    ([], "run_dir: expected run_dir=DIR [episodes=N]"),
+    (["episodes=3"], "run_dir: expected run_dir=DIR [episodes=N]"),
+    (["run_dir={run}", "seed=1"], "seed: expected run_dir=DIR [episodes=N]"),
+    (["run_dir"], "'run_dir': overrides are key=value (see --help for the keys)"),
+    (["run_dir={run}", "episodes=ten"], "episodes: expected an integer, got 'ten'"),
+    (["run_dir={run}", "episodes=2.5"], "episodes: expected an integer, got '2.5'"),
+    (["run_dir={run}", "episodes="], "episodes: expected an integer, got ''"),
+    (["run_dir={run}", "episodes=0"], "episodes: must be at least 1; got 0"),
+    (["run_dir={run}", "episodes=-3"], "episodes: must be at least 1; got -3"),
+    (["run_dir={empty}"], "run_dir: {empty} holds no config.yaml, so it is not a run directory"),
+    (["run_dir={empty}/missing"], "run_dir: {empty}/missing holds no config.yaml, so it is not a run directory"),
+]
+
+
+@pytest.mark.parametrize("args,message", EVALUATE_BAD, ids=[" ".join(a) or "no arguments" for a, _ in EVALUATE_BAD])
+def test_evaluate_refuses_bad_input_in_one_line_naming_the_key(args, message, pendulum_run, tmp_path, capsys):
+    from apaa_jax.evaluate import main as evaluate_main
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    fill = dict(run=pendulum_run, empty=empty)
+    before = sorted(str(p) for p in pendulum_run.rglob("*"))
+    assert evaluate_main([a.format(**fill) for a in args]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert err == f"error: {message.format(**fill)}", err
+    assert captured.out == "" and sorted(str(p) for p in pendulum_run.rglob("*")) == before
