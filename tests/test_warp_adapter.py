@@ -9,8 +9,8 @@ which record what each call was given and then compute one world with MJX's JAX 
 everything of the adapter's own runs for real: the model built once per solver options, with the
 options of the Brax system; the solver-limit warnings cleared; the contacts stripped from the carried
 state and a fresh buffer tiled for each call; the vmapped axes (seeds and envs) folded into one call
-of all their worlds; and the state converted back to Brax's. A hopper rolled out on the fake from the
-same resets with the same actions matches MJX's JAX pipeline.
+of all their worlds; the quaternions normalised; and the state converted back to Brax's. A small MJX task
+rolled out on the fake from the same resets with the same actions matches MJX's JAX pipeline.
 
 The real thing, on a machine with an NVIDIA GPU (or slowly on a CPU, a minute per task to compile the
 kernels the first time)::
@@ -37,7 +37,7 @@ from mujoco.mjx._src import types as mjx_types
 from mujoco.mjx.warp import types as warp_types
 
 from apaa_jax import physics
-from apaa_jax.envs import make_env
+from apaa_jax.envs import VectorEnv, make_env
 from apaa_jax.testing import random_rollout
 
 SEEDS, ENVS, STEPS, EPISODE = 2, 2, 8, 4
@@ -137,23 +137,56 @@ def fake_warp(monkeypatch):
     return fake
 
 
-def test_a_hopper_on_the_adapter_steps_as_mjxs_jax_pipeline_in_one_call_of_all_its_worlds(fake_warp):
-    assert physics.warp_missing() is None  # the fake passes for an installed warp-lang
-    rollouts = {}
+# A box on a free joint (its quaternion drawn off the unit sphere by the reset, as MJX's kinematics then
+# normalises it) and a motorised hinge, without contacts: MJX's smallest programs, so both rollouts compile in
+# seconds (the adapter's contact buffer is the fake's either way).
+TINY_XML = """<mujoco><option timestep="0.01"/><default><geom contype="0" conaffinity="0"/></default><worldbody>
+  <body pos="0 0 0.3"><freejoint/><geom type="box" size="0.1 0.1 0.1"/></body>
+  <body pos="1 0 0.5"><joint name="hinge" type="hinge" axis="0 1 0"/>
+    <geom type="capsule" size="0.05" fromto="0 0 0 0.3 0 0"/></body>
+</worldbody><actuator><motor joint="hinge" gear="1"/></actuator></mujoco>"""
+
+
+def tiny_task(physics_name: str) -> VectorEnv:
+    from brax.envs.base import PipelineEnv, State
+    from brax.io import mjcf
+
+    class Tiny(PipelineEnv):
+        def __init__(self):
+            super().__init__(mjcf.loads(TINY_XML), backend="mjx", n_frames=2)
+
+        def reset(self, rng):
+            q = self.sys.init_q + jax.random.uniform(rng, (self.sys.q_size(),), minval=-0.1, maxval=0.1)
+            state = self.pipeline_init(q, jnp.zeros(self.sys.qd_size()))
+            return State(state, jnp.concatenate([state.q, state.qd]), jnp.zeros(()), jnp.zeros(()), {})
+
+        def step(self, state, action):
+            pipeline_state = self.pipeline_step(state.pipeline_state, action)
+            return state.replace(pipeline_state=pipeline_state, reward=-jnp.sum(pipeline_state.x.pos ** 2),
+                                 obs=jnp.concatenate([pipeline_state.q, pipeline_state.qd]))
+
+    task = Tiny()
+    physics.use_physics(task, physics_name)
+    return VectorEnv(task, episode_length=EPISODE)
+
+
+def test_the_adapter_steps_as_mjxs_jax_pipeline_in_one_call_of_all_its_worlds(fake_warp):
+    rollouts, envs = {}, {}
     for name in ("jax", "warp"):
-        env = make_env("hopper", episode_length=EPISODE, physics=name)
+        envs[name] = env = tiny_task(name)
         rollouts[name] = jax.device_get(random_rollout(env, (SEEDS, ENVS), STEPS, jax.random.PRNGKey(0)))
     assert isinstance(env.env._pipeline, physics.WarpPipeline) and fake_warp.module.config.log_level == 30
     (reset_jax, ref, _), (reset_warp, got, final) = rollouts["jax"], rollouts["warp"]
+    quaternions = np.linalg.norm(reset_warp[..., 3:7], axis=-1)
+    np.testing.assert_allclose(quaternions, 1.0, rtol=1e-6)  # normalised, as MJX's JAX kinematics stores them
     np.testing.assert_allclose(reset_warp, reset_jax, atol=1e-6)
     np.testing.assert_allclose(got.next_obs, ref.next_obs, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(got.reward, ref.reward, rtol=1e-5, atol=1e-5)
-    np.testing.assert_array_equal(got.terminal, ref.terminal)
     np.testing.assert_array_equal(got.truncated, ref.truncated)
     assert got.truncated.sum() > 0  # episodes reached the time limit and restarted within the rollout
 
-    worlds = SEEDS * ENVS
-    assert fake_warp.models == [dict(iterations=env.env.sys.opt.iterations, ls_iterations=env.env.sys.opt.ls_iterations)]
+    worlds, sys_ = SEEDS * ENVS, env.env.sys
+    assert fake_warp.models == [dict(iterations=sys_.opt.iterations, ls_iterations=sys_.opt.ls_iterations)]
     quiet = int(~0 & 0xFF) & ~int(Overflow.ITERATIONS | Overflow.LS_ITERATIONS)  # the solver's limits unwarned
     # one call of MuJoCo Warp per physics step (n_frames per env step) of all the envs of both vmapped axes,
     # and one forward per reset (the first, then each step where some episode ended), each with a fresh contact
@@ -168,10 +201,13 @@ def test_a_hopper_on_the_adapter_steps_as_mjxs_jax_pipeline_in_one_call_of_all_i
 
 
 def test_one_warp_model_per_distinct_solver_options_taking_the_systems_options(fake_warp):
-    """The Warp model is built from the MjModel with the Brax system's options (which Brax and
-    ``set_ls_iterations`` set on ``sys.opt``, not on the MjModel), once per distinct options."""
+    """A task made with ``physics=warp`` steps on the adapter, whose Warp model is built from the MjModel with
+    the Brax system's options (which Brax and ``set_ls_iterations`` set on ``sys.opt``, not on the MjModel),
+    once per distinct options."""
+    assert physics.warp_missing() is None  # the fake passes for an installed warp-lang
     env = make_env("hopper", physics="warp", ls_iterations=3)
     pipeline, sys = env.env._pipeline, env.env.sys
+    assert isinstance(pipeline, physics.WarpPipeline)
     assert sys.mj_model.opt.ls_iterations != 3  # the XML's, which the Warp model must not take
     pipeline.model(sys)
     pipeline.model(sys)
