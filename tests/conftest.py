@@ -9,6 +9,7 @@ import os
 import shutil
 import sys
 import tempfile
+import zlib
 from pathlib import Path
 
 # One persistent XLA cache per test session, inherited by the subprocesses the tests start:
@@ -55,14 +56,25 @@ TINY = {
     "tensorboard": False,
 }
 
-# The pendulum learning tests' settings (APAA's in test_trainer, each baseline's in test_baselines):
-# seeds 0, 1, 2 vmapped in one run, 10,000 env steps each (TD3 12,000); the bar is on the median of
-# the three final evaluation returns. With the squashed head every algorithm's seeds 0-2 end between
-# -100 and -260, and of seeds 3-5 all but one (DDPG's seed 3, near -1,040) between -110 and -290; at
-# 8,000 steps some seeds are still near -800 to -1,500 (SAC's median -610).
+def stable_seed(name: str) -> int:
+    """The first seed of a learning test: the CRC-32 of ``name`` (the same on every run, machine and Python,
+    unlike ``hash``), in [0, 2**32 - 16] so that ``seed + num_seeds - 1`` stays a uint32. It bears no relation
+    to the seeds the settings were chosen on (0-5); a test renamed draws new seeds."""
+    return zlib.crc32(name.encode()) % (2**32 - 16)
+
+
+# The pendulum learning tests' settings, the same for every algorithm and variant (APAA's in test_trainer, each
+# baseline's in test_baselines, the c51 critics' in test_distributional, bf16's in test_precision): three seeds
+# from stable_seed("LEARN") vmapped in one run, 10,000 env steps each; the bar is on the median of the three
+# final evaluation returns (each the mean of 10 episodes). The settings were chosen on seeds 0-5; on these
+# (2,673,499,884 + 0, 1, 2) the final returns were: apaa -213, -158, -525; sac -162, -149, -704; sac_t -161,
+# -171, -837; brac -162, -150, -789; td3 -722, -161, -192; ddpg -149, -148, -337; with c51 critics on
+# [-1000, 0] apaa -162, -146, -198 and sac -164, -159, -266; apaa in bf16 -214, -157, -783. At 8,000 steps
+# some seeds are still near -800 to -1,500.
 LEARN = {
     "preset": "none",
     "env": "pendulum",
+    "seed": stable_seed("LEARN"),
     "num_seeds": 3,
     "total_steps": 10000,
     "warmup_steps": 1000,
@@ -73,8 +85,8 @@ LEARN = {
     "tensorboard": False,
     "agent.hidden_sizes": "64,64",
 }
-# A random policy scores about -1,200 per 200-step pendulum episode, and no better than about -740 in
-# 64 episodes (checked in test_trainer); the learning tests' bar is on a mean of 10 episodes.
+# A random policy's evaluation (the mean of 10 episodes of 200 steps) is about -1,220 and no better than about
+# -1,010 in 64 draws; a constant torque's no better than about -960 (action 0; test_trainer checks both).
 LEARNED_RETURN = -600.0
 
 

@@ -378,23 +378,16 @@ def test_critic_layer_norm_normalises_every_hidden_layer_of_a_single_critic():
 # --------------------------------------------------------------------------- learning
 
 
-# The APAA learning test's settings (conftest.LEARN: seeds 0-2 vmapped, 10,000 pendulum steps,
-# hidden 64,64, batch 128) and bar on the median final return (conftest.LEARNED_RETURN = -600),
-# except that TD3 gets 12,000 steps: its delayed actor and delayed target critics (tau_c = 0.005
-# applied every second iteration) learn more slowly; at 10,000 steps one seed in three is still
-# near -700 to -800, at 12,000 every seed ends between -110 and -290.
-PENDULUM_STEPS = dict(td3=12_000)
-
-
 @pytest.mark.parametrize("name", ALGOS)
 def test_learns_pendulum(name):
-    """Seeds 0-2 in one vmapped run: the median of their final returns beats LEARNED_RETURN = -600
-    (a random policy scores about -1,200); each seed ends near -100 to -260 with these settings."""
+    """conftest.LEARN, the APAA learning test's settings for every baseline alike (three seeds from
+    ``stable_seed("LEARN")`` vmapped, 10,000 pendulum steps, hidden 64,64, batch 128): the median of the final
+    returns beats LEARNED_RETURN = -600, which neither a random policy's evaluation (about -1,220; the best of
+    64 about -1,010) nor a constant torque's (at best about -960) reaches. conftest lists each seed's figure."""
     from apaa_jax.config import build_config
     from apaa_jax.loop import train
 
-    overrides = dict(LEARN, algo=name, total_steps=PENDULUM_STEPS.get(name, LEARN["total_steps"]))
-    result = train(build_config(overrides), write=False, progress=False)
+    result = train(build_config(dict(LEARN, algo=name)), write=False, progress=False)
     returns = [[round(x) for x in row["eval_return"]] for row in result.rows]
     assert median_final_return(result) > LEARNED_RETURN, returns
 

@@ -193,21 +193,21 @@ def test_a_bad_critic_key_is_refused_in_one_line_naming_it(override, message):
 # --------------------------------------------------------------------------- learning and resuming
 
 
-# 51 atoms (the default 101 cost twice the update time on a CPU). APAA on the default support [-1000, 1000]:
-# seeds 0-2 end at -261, -195, -229. SAC there is slower (median -812 at 10,000 steps, -835 with 101 atoms);
-# on [-1000, 0], which holds the pendulum's values (its rewards are never positive), its seeds end at -194,
-# -116, -144.
-PENDULUM_SUPPORT = {"apaa": {}, "sac": {"agent.v_min": -1000, "agent.v_max": 0}}
+# 51 atoms (the default 101 cost twice the update time on a CPU) on [-1000, 0] for both learners: the pendulum's
+# rewards are never positive, so its values lie below 0 (the default support [-1000, 1000] spends half its atoms
+# on values it never takes; on it, at conftest.LEARN's seeds, APAA ended at -1,291, -158, -201 and SAC, slower
+# there, at -216, -832, -275, its median within 330 of the bar).
+PENDULUM_C51 = {"agent.critic": "c51", "agent.num_atoms": 51, "agent.v_min": -1000, "agent.v_max": 0}
 
 
 @pytest.mark.parametrize("name", ["apaa", "sac"])
 def test_learns_pendulum_with_the_c51_critic(name):
-    """conftest.LEARN's run (seeds 0-2 vmapped, 10,000 pendulum steps) with c51 critics: the median final
-    return beats LEARNED_RETURN = -600, as every mse learner's does."""
+    """conftest.LEARN's run (three seeds from ``stable_seed("LEARN")``, 10,000 pendulum steps) with c51 critics,
+    the same for both learners: the median final return beats LEARNED_RETURN = -600, as every mse learner's
+    does (a random policy's evaluation scores about -1,220, a constant torque's at best about -960)."""
     from apaa_jax.loop import train
 
-    overrides = dict(LEARN, algo=name, **{"agent.critic": "c51", "agent.num_atoms": 51}, **PENDULUM_SUPPORT[name])
-    result = train(build_config(overrides), write=False, progress=False)
+    result = train(build_config(dict(LEARN, algo=name, **PENDULUM_C51)), write=False, progress=False)
     returns = [[round(x) for x in row["eval_return"]] for row in result.rows]
     assert median_final_return(result) > LEARNED_RETURN, returns
 

@@ -172,14 +172,14 @@ def test_every_hidden_layer_matmul_of_a_bf16_update_is_bf16_forward_and_backward
 # --------------------------------------------------------------------------- learning
 
 
-def test_sac_in_bf16_learns_pendulum(tmp_path):
-    """conftest.LEARN's run (seeds 0-2 vmapped, 10,000 pendulum steps) of SAC in bf16, from the command line:
-    the median final return beats LEARNED_RETURN = -600; seeds 0-5 end between -100 and -220, as in float32.
-    (APAA in bf16 is slower there: two of seeds 0-5 still near -800 to -1,100 at 10,000 steps, all between
-    -110 and -460 at 12,000.) Its own process at XLA's default optimisation level, as test_trainer's default
+def test_apaa_in_bf16_learns_pendulum(tmp_path):
+    """conftest.LEARN's run (three seeds from ``stable_seed("LEARN")``, 10,000 pendulum steps) of APAA in bf16,
+    from the command line: the median final return beats LEARNED_RETURN = -600 (a random policy's evaluation
+    scores about -1,220, a constant torque's at best about -960); float32's seeds ended at -213, -158, -525,
+    bf16's at -214, -157, -783. Its own process at XLA's default optimisation level, as test_trainer's default
     run: a CPU has no bf16 matmul, so an update costs about 2.5x float32's at the suite's -O0, 2x at the default."""
     run_dir = tmp_path / "run"
-    overrides = dict(LEARN, algo="sac", checkpoint_every=0, run_dir=run_dir, **{"agent.compute_dtype": "bfloat16"})
+    overrides = dict(LEARN, algo="apaa", checkpoint_every=0, run_dir=run_dir, **{"agent.compute_dtype": "bfloat16"})
     env = dict(os.environ, XLA_FLAGS=os.environ.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0", ""))
     done = subprocess.run([sys.executable, "-m", "apaa_jax.train", *(f"{k}={v}" for k, v in overrides.items())],
                           env=env, capture_output=True, text=True, timeout=1800)

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import yaml
-from conftest import LEARN, LEARNED_RETURN, TINY, median_final_return
+from conftest import LEARN, LEARNED_RETURN, TINY, median_final_return, stable_seed
 
 from apaa_jax import envs as envs_module
 from apaa_jax import loop as loop_module
@@ -26,53 +26,64 @@ from apaa_jax.trainer import build_trainer, check_run_memory, iteration_fn, lear
 
 @pytest.fixture(scope="module")
 def learned():
-    return train(build_config(dict(LEARN, algo="apaa")), write=False, progress=False)  # seeds 0-2
+    return train(build_config(dict(LEARN, algo="apaa")), write=False, progress=False)  # conftest.LEARN's seeds
 
 
-def random_policy_returns(episodes=64, seed=0):
+CONSTANT_TORQUES = (-1.0, -0.5, 0.0, 0.5, 1.0)
+
+
+def simple_policy_evaluations(draws=64, episodes=10):
+    """What the evaluation (the mean return of ``episodes`` pendulum episodes) gives a policy that learned nothing,
+    ``draws`` times: {"random": uniform random actions, a: the constant action a} for a in CONSTANT_TORQUES."""
     env = VectorEnv(Pendulum(), episode_length=200)
+    n = draws * episodes
 
     @jax.jit
-    def rollout(key):
+    def rollout(key, constant, torque):
         k_reset, k_act = jax.random.split(key)
-        state = env.reset(jax.random.split(k_reset, episodes))
+        state = env.reset(jax.random.split(k_reset, n))
 
         def step(state, k):
-            action = jax.random.uniform(k, (episodes, 1), minval=-1.0, maxval=1.0)
+            action = jnp.where(constant, torque, jax.random.uniform(k, (n, 1), minval=-1.0, maxval=1.0))
             state, tr, _ = env.step(state, action, auto_reset=False)
             return state, tr.reward
         _, rewards = jax.lax.scan(step, state, jax.random.split(k_act, 200))
-        return rewards.sum(0)
+        return rewards.sum(0).reshape(draws, episodes).mean(axis=1)
 
-    return np.asarray(rollout(jax.random.PRNGKey(seed)))
+    key = jax.random.PRNGKey(0)
+    out = {"random": rollout(key, False, 0.0)} | {a: rollout(key, True, a) for a in CONSTANT_TORQUES}
+    return {name: np.asarray(means) for name, means in out.items()}
 
 
 def test_apaa_learns_pendulum_beyond_any_random_policy(learned):
-    """conftest.LEARN (seeds 0-2 vmapped, 10,000 env steps, squashed head): the median of the three
-    final returns beats LEARNED_RETURN = -600, which no random policy's episode reaches."""
-    random_returns = random_policy_returns()
-    assert random_returns.max() < LEARNED_RETURN, random_returns.max()  # the bar means something
+    """conftest.LEARN (three seeds from ``stable_seed("LEARN")`` vmapped, 10,000 env steps, squashed head): the
+    median of the three final returns beats LEARNED_RETURN = -600, which no evaluation of a random policy (about
+    -1,220, the best of 64 about -1,010) or of a constant torque (the best of 64 about -960, action 0) reaches."""
+    best = {name: float(means.max()) for name, means in simple_policy_evaluations().items()}
+    assert max(best.values()) < LEARNED_RETURN, best  # the bar means something
     assert median_final_return(learned) > LEARNED_RETURN, [[round(x) for x in r["eval_return"]] for r in learned.rows]
 
 
-# The no-argument run (build_config([]): the fast preset's pendulum demo, squashed head) cut to
-# 8,192 env steps (6,144 of them learning), seeds 0-2 vmapped: the median of their final returns
-# ends near -280 (every seed between -200 and -440), against about -1,200 for a typical random
-# episode and -740 for the best of 64; one evaluation earlier (6,144 steps) every seed is still
-# between -850 and -1,120, so no shorter run clears a bar above random. It runs as the user runs it,
-# through the CLI in a process of its own at XLA's default optimisation level (the suite's -O0 makes
-# this run-time-bound test about 2.5x slower).
+# The no-argument run (build_config([]): the fast preset's pendulum demo, squashed head, 20,480 env steps) cut to
+# 8,192 env steps (6,144 of them learning) to keep the suite's time, three seeds from stable_seed of this test's
+# name vmapped. 8,192 is the first evaluation at which the median of the final returns clears the bar: on the
+# seeds 0-2 it was chosen on (every seed between -200 and -440 there, between -850 and -1,120 one evaluation
+# earlier), and again on these fresh ones: -192, -159, -168 at 8,192 steps, -692, -923, -911 at 6,144. A random
+# policy's evaluation scores about -1,220, a constant torque's at best about -960 (simple_policy_evaluations).
+# It runs as the user runs it, through the CLI in a process of its own at XLA's default optimisation level (the
+# suite's -O0 makes this run-time-bound test about 2.5x slower).
 DEFAULT_RUN_STEPS = 8192
 DEFAULT_RUN_RETURN = -600.0
 
 
 def test_the_default_run_learns_pendulum_on_most_seeds(tmp_path):
-    """The default command, shortened to DEFAULT_RUN_STEPS and run for seeds 0-2: the median of the
-    final returns beats DEFAULT_RUN_RETURN, which no random policy's episode reaches."""
-    random_returns = random_policy_returns()
-    assert random_returns.max() < DEFAULT_RUN_RETURN, random_returns.max()  # the bar means something
+    """The default command, shortened to DEFAULT_RUN_STEPS, for three seeds: the median of the final returns beats
+    DEFAULT_RUN_RETURN, which no evaluation of a random policy or a constant torque reaches."""
+    best = {name: float(means.max()) for name, means in simple_policy_evaluations().items()}
+    assert max(best.values()) < DEFAULT_RUN_RETURN, best  # the bar means something
     run_dir = tmp_path / "run"
-    changed = dict(total_steps=DEFAULT_RUN_STEPS, num_seeds=3, tensorboard=False, checkpoint_every=0)
+    changed = dict(total_steps=DEFAULT_RUN_STEPS, seed=stable_seed("test_the_default_run_learns_pendulum_on_most_seeds"),
+                   num_seeds=3, tensorboard=False, checkpoint_every=0)
     env = dict(os.environ, XLA_FLAGS=os.environ.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0", ""))
     done = subprocess.run([sys.executable, "-m", "apaa_jax.train", *(f"{k}={v}" for k, v in changed.items()),
                            f"run_dir={run_dir}"], env=env, capture_output=True, text=True, timeout=1800)
