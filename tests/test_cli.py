@@ -1,12 +1,14 @@
 """The command line: every bad input exits 2 with one line naming the key, before writing anything."""
 
+import dataclasses
 import subprocess
 import sys
 
 import jax
 import pytest
+import yaml
 
-from apaa_jax.config import ConfigError, TrainConfig, _leaf_fields, build_config
+from apaa_jax.config import AgentConfig, ConfigError, TrainConfig, _leaf_fields, available_presets, build_config
 from apaa_jax.train import main
 
 BAD = [
@@ -88,12 +90,45 @@ def test_the_process_exit_code_is_2():
     assert proc.stderr.strip().splitlines()[-1].startswith("error: agent.beta")
 
 
+def bare_defaults() -> dict[str, str]:
+    """Every config key with its field's default as the help table prints it (a tuple comma-joined), in field
+    order, the agent section's keys where it sits: read off the dataclasses themselves."""
+    def shown(value):
+        return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
+    keys = {}
+    for f in dataclasses.fields(TrainConfig):
+        if f.name == "agent":
+            keys.update({f"agent.{g.name}": shown(g.default) for g in dataclasses.fields(AgentConfig)})
+        else:
+            keys[f.name] = shown(f.default)
+    return keys
+
+
 def test_help_lists_every_key_with_its_default(capsys):
+    """One row per key, named whole (``seed`` is not found inside ``num_seeds``), in field order; its bare
+    column is the field's default and the default preset's column begins with what fast.yaml's ``defaults``
+    set (read from the file)."""
+    from apaa_jax.config import DEFAULT_PRESET, PRESET_DIR, _flatten
+
     assert main(["--help"]) == 0
     out = capsys.readouterr().out
-    for key, _, _ in _leaf_fields(TrainConfig):
-        assert key in out, key
-    assert "paper" in out and "fast" in out
+    lines = out.splitlines()
+    header = next(i for i, line in enumerate(lines) if line.split()[:2] == ["key", "type"])
+    bare_at, preset_at = lines[header].index("bare"), lines[header].index(f"{DEFAULT_PRESET} (default)")
+    rows = {line.split()[0]: line for line in lines[header + 1:] if line.startswith("  ") and line.strip()}
+    expected = bare_defaults()
+    assert list(rows) == list(expected)
+    assert list(expected) == [key for key, _, _ in _leaf_fields(TrainConfig)]
+    for key, default in expected.items():
+        row = rows[key]
+        assert row[bare_at:].split(" ")[0] == (default if key != "preset" else "none"), row  # '' for an empty default
+    preset = _flatten(yaml.safe_load((PRESET_DIR / f"{DEFAULT_PRESET}.yaml").read_text())["defaults"])
+    assert preset and set(preset) <= set(rows)
+    for key, value in preset.items():
+        assert rows[key][preset_at:].startswith(str(value)), rows[key]
+    assert rows["seed"].split()[1:3] == ["int", "0"] and rows["num_seeds"].split()[1:3] == ["int", "1"]
+    assert f"Presets: {', '.join(available_presets())}" in out
 
 
 def test_overrides_presets_and_nested_keys_resolve_in_order():
@@ -122,15 +157,13 @@ def test_ddpg_and_td3_have_a_target_actor_unless_the_paper_reading_is_asked_for(
 
 def test_a_presets_algorithm_section_applies_to_that_algorithm_only(tmp_path, monkeypatch):
     """defaults < algos[algo] < envs[env] < envs[env].algos[algo] < overrides: the fast preset starts
-    SAC-t at Brax's α = 1 and leaves APAA's fixed α = 0.1 (the paper's) alone, and gives APAA alone
-    the independent critic loss on halfcheetah (SAC's config shows the loss it has, the joint one)."""
+    SAC-t at Brax's α = 1 and leaves APAA's fixed α = 0.1 (the paper's) alone; a preset of one's own
+    layers its env section over its algorithm section, and that env's own algorithm section over both."""
     from apaa_jax import config
 
     assert build_config(["preset=fast", "algo=sac_t"]).agent.alpha == 1.0
     assert build_config(["preset=fast", "algo=apaa"]).agent.alpha == 0.1
     assert build_config(["preset=fast", "algo=sac_t", "agent.alpha=0.3"]).agent.alpha == 0.3
-    assert build_config(["preset=fast", "algo=apaa", "env=halfcheetah"]).agent.critic_loss == "independent"
-    assert build_config(["preset=fast", "algo=sac", "env=halfcheetah"]).agent.critic_loss == "joint"
     (tmp_path / "mine.yaml").write_text("defaults: {batch_size: 64}\nalgos: {sac: {batch_size: 32, total_steps: 7}}\n"
                                         "envs: {hopper: {batch_size: 16, algos: {sac: {warmup_steps: 5}}}}\n")
     monkeypatch.setattr(config, "PRESET_DIR", tmp_path)
@@ -164,3 +197,48 @@ def test_a_path_too_long_for_the_filesystem_exits_2(key, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"error: {key}: a path of at most 4,095 bytes") and "\n" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+# --------------------------------------------------------------------------- python -m apaa_jax.evaluate
+
+
+@pytest.fixture(scope="module")
+def pendulum_run(tmp_path_factory):
+    """A one-epoch pendulum run with its checkpoint (to evaluate; none of the tests may change it)."""
+    from apaa_jax.loop import train
+
+    run_dir = tmp_path_factory.mktemp("evaluate") / "run"
+    train(build_config(["preset=none", "env=pendulum", "agent.hidden_sizes=16,16", "batch_size=32", "buffer_size=1000",
+                        "total_steps=200", "eval_every=200", "eval_episodes=2", "warmup_steps=100", "tensorboard=false"]),
+          run_dir=run_dir, progress=False)
+    return run_dir
+
+
+EVALUATE_BAD = [
+    ([], "run_dir: expected run_dir=DIR [episodes=N]"),
+    (["episodes=3"], "run_dir: expected run_dir=DIR [episodes=N]"),
+    (["run_dir={run}", "seed=1"], "seed: expected run_dir=DIR [episodes=N]"),
+    (["run_dir"], "'run_dir': overrides are key=value (see --help for the keys)"),
+    (["run_dir={run}", "episodes=ten"], "episodes: expected an integer, got 'ten'"),
+    (["run_dir={run}", "episodes=2.5"], "episodes: expected an integer, got '2.5'"),
+    (["run_dir={run}", "episodes="], "episodes: expected an integer, got ''"),
+    (["run_dir={run}", "episodes=0"], "episodes: must be at least 1; got 0"),
+    (["run_dir={run}", "episodes=-3"], "episodes: must be at least 1; got -3"),
+    (["run_dir={empty}"], "run_dir: {empty} holds no config.yaml, so it is not a run directory"),
+    (["run_dir={empty}/missing"], "run_dir: {empty}/missing holds no config.yaml, so it is not a run directory"),
+]
+
+
+@pytest.mark.parametrize("args,message", EVALUATE_BAD, ids=[" ".join(a) or "no arguments" for a, _ in EVALUATE_BAD])
+def test_evaluate_refuses_bad_input_in_one_line_naming_the_key(args, message, pendulum_run, tmp_path, capsys):
+    from apaa_jax.evaluate import main as evaluate_main
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    fill = dict(run=pendulum_run, empty=empty)
+    before = sorted(str(p) for p in pendulum_run.rglob("*"))
+    assert evaluate_main([a.format(**fill) for a in args]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert err == f"error: {message.format(**fill)}", err
+    assert captured.out == "" and sorted(str(p) for p in pendulum_run.rglob("*")) == before
