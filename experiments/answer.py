@@ -137,11 +137,11 @@ def pilot_configs(args: argparse.Namespace, task: str, regime: str):
 
 def grid_configs(args: argparse.Namespace, task: str, preset: str):
     """The grid's configs on ``task``: the task's defaults under ``preset`` for every algorithm, the
-    grid's seeds and evaluation period, unbounded in steps (its stop rule ends it), a checkpoint only
-    when a command ends."""
+    grid's seeds and evaluation period, the buffer-state value bias at every evaluation (the paper's
+    Fig. 5), unbounded in steps (its stop rule ends it), a checkpoint only when a command ends."""
     shared = dict(preset=preset, num_seeds=str(args.seeds), total_steps=str(UNBOUNDED_STEPS),
                   eval_every=str(answer.GRID_EVAL_EVERY.get(preset, 0) or ""), checkpoint_every="0",
-                  tensorboard="false")
+                  buffer_bias="true", tensorboard="false")
     shared = {k: v for k, v in shared.items() if v} | _overrides(args)
     return [build_config({"env": task, "algo": algo}, shared=shared) for algo in args.algos]
 

@@ -70,7 +70,8 @@ def test_iqm_curve_and_flattened_by_hand():
 
 TINY = ["--tasks", "pendulum", "--algos", "apaa,sac_t", "--seeds", "2", "--pilot-seeds", "2", "--regimes", "fast",
         "--budget-s", "3600", "--set", "total_steps=2048", "eval_every=512", "num_envs=4", "warmup_steps=256",
-        "updates_per_step=1", "batch_size=64", "buffer_size=4096", "agent.hidden_sizes=32,32", "eval_episodes=2"]
+        "updates_per_step=1", "batch_size=64", "buffer_size=4096", "agent.hidden_sizes=32,32", "eval_episodes=2",
+        "buffer_bias_states=16"]
 
 
 def run(*args, cwd=REPO):
@@ -117,6 +118,7 @@ def test_the_tiny_protocol_pilot_then_a_grid_over_two_commands_equal_to_one(tmp_
         np.testing.assert_array_equal(a.env_steps, b.env_steps)
         np.testing.assert_array_equal(a.eval_return, b.eval_return)
         assert a.total_steps == 2048 and a.finished
+        assert np.isfinite(a.buffer_bias["q"]).all()  # the grid measures the buffer-state bias at every evaluation
 
     # Once committed, the task is done: --next has nothing left; --report writes the tables and figures.
     (committed / "answer").mkdir(parents=True)
@@ -129,7 +131,7 @@ def test_the_tiny_protocol_pilot_then_a_grid_over_two_commands_equal_to_one(tmp_
     reported = run("--report", "--results-root", str(committed), *TINY)
     assert reported.returncode == 0, reported.stderr
     assert "every cell reached total_steps" in reported.stdout
-    for name in ("table_iqm.md", "table_returns.md", "fig2_learning_curves.png"):
+    for name in ("table_iqm.md", "table_returns.md", "fig2_learning_curves.png", "fig5_q_estimate.png"):
         assert (committed / "answer" / "pendulum" / name).is_file(), name
 
 
