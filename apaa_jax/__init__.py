@@ -79,10 +79,10 @@ class _QuietLoader:
 
 _quiet_third_party()
 
-from apaa_jax import losses, networks
-from apaa_jax.agents import ALGORITHMS, AgentState, get_agent
+from apaa_jax import agents, envs, losses, networks
+from apaa_jax.agents import AgentState, get_agent
 from apaa_jax.config import AgentConfig, TrainConfig, build_config
-from apaa_jax.envs import ENV_NAMES, make_env
+from apaa_jax.envs import make_env
 from apaa_jax.errors import ConfigError
 from apaa_jax.types import Transition
 
@@ -102,6 +102,16 @@ __all__ = [
     "train",
     "load_policy",
 ]
+
+
+def __getattr__(name: str):
+    """``ALGORITHMS`` and ``ENV_NAMES``: the registered algorithms and tasks, read at each access (also after
+    a ``register`` or ``register_env`` from outside the package)."""
+    if name == "ALGORITHMS":
+        return agents.ALGORITHMS
+    if name == "ENV_NAMES":
+        return envs.ENV_NAMES
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def train(cfg, **kwargs):

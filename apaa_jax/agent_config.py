@@ -64,7 +64,8 @@ class AgentConfig:
     target_noise: float = field(0.2, "TD3 target policy smoothing noise scale", low=0.0)
     target_noise_clip: float = field(0.5, "TD3 clip of the target smoothing noise", low=0.0)
     policy_delay: int = field(2, "TD3 actor and target update delay, in iterations", low=1)
-    target_entropy: float = field(0.5, "SAC-t target entropy H̄ (paper: 0.5)")
+    target_entropy: float = field(0.5, "SAC-t target entropy H̄ (paper: 0.5), of the whole action (log π summed over "
+                                       "its dimensions); auto = −|A|/2, from the task's action size (Brax SAC's)")
     alpha_lr: float = field(3e-4, "SAC-t Adam learning rate of log α", low=0.0, low_open=True)
     kl_weight: float = field(0.1, "BRAC α_d, weight of KL(π_θ ‖ π_θ_old) in the actor loss", low=0.0)
     compute_dtype: str = field("float32", "dtype of the networks' matmuls and activations: bfloat16 = mixed "

@@ -17,6 +17,11 @@ them. The others keep their field values and are not written to config.yaml: a p
 override (a grid's ``--set``, which spans algorithms) or a saved config.yaml may set any
 algorithm's keys and each run takes those its algorithm reads, while a ``key=value`` override of
 a key the algorithm does not read is refused (it would change nothing).
+
+A key of ``TASK_DERIVED`` may be given the value ``auto`` in any layer: the config then holds the
+value derived from the run's task registration (``apaa_jax.envs.EnvSpec``), e.g. SAC-t's target
+entropy −|A|/2 from the task's action size, so that a preset states the rule once and a task
+registered later gets it too.
 """
 
 from __future__ import annotations
@@ -46,18 +51,28 @@ __all__ = [
     "describe_fields",
     "key_table",
     "available_presets",
+    "AUTO",
+    "TASK_DERIVED",
 ]
 
 PRESET_DIR = Path(__file__).parent / "presets"
 DEFAULT_PRESET = "fast"  # the recipe every run gets unless it names another preset
 NO_PRESET = "none"  # the bare field values below, with no preset under them
 
+# The value that asks for a key's value derived from the run's task (a key of ``TASK_DERIVED``).
+AUTO = "auto"
+# The keys that may be ``auto``, each with the rule that derives its value from the task's registration.
+TASK_DERIVED: dict[str, typing.Callable[[envs.EnvSpec], Any]] = {
+    "agent.target_entropy": lambda spec: -spec.action_size / 2,  # Brax SAC's H̄ = −|A|/2 (docs/presets.md)
+}
+
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """One training run: environment, seeds, budget and loop shape. Steps count per seed."""
 
-    env: str = field("pendulum", "task name (see apaa_jax.envs.ENV_NAMES); pendulum, the default, is a CPU-sized demo")
+    env: str = field("pendulum", "task name, one registered (apaa_jax.envs.register_env; --help lists them); "
+                                 "pendulum, the default, is a CPU-sized demo")
     algo: str = field("apaa", "algorithm (see apaa_jax.agents.ALGORITHMS)")
     preset: str = field(DEFAULT_PRESET, "preset applied under the overrides (a file in apaa_jax/presets/): fast, the "
                                         "default recipe with a budget per task; throughput, thousands of envs and "
@@ -388,6 +403,9 @@ def build_config(overrides: Mapping[str, Any] | Sequence[str] = (), *,
     of that kind is refused, a ``shared`` one (a setting of several runs of different algorithms,
     as a grid's ``--set``) is passed over as a preset's is.
 
+    A key of ``TASK_DERIVED`` whose last value in these layers is ``auto`` gets the value its rule derives
+    from the run's task (the fast and throughput presets' ``agent.target_entropy``).
+
     ``overrides`` and ``shared`` are mappings of dotted keys or lists of ``key=value`` strings; in a
     list a later item for a key wins over an earlier one (the command lines refuse a key given twice:
     ``parse_overrides``).
@@ -395,9 +413,10 @@ def build_config(overrides: Mapping[str, Any] | Sequence[str] = (), *,
     flat, common = _as_flat(overrides), _as_flat(shared)
     given = {**common, **flat}
     algo = str(given.get("algo", TrainConfig.algo))
+    derived: set[str] = set()  # the keys whose last value set is ``auto``
 
     def under(cfg: TrainConfig, layer: Mapping[str, Any] | None) -> TrainConfig:
-        return _apply(cfg, _taken(_flatten(layer or {}), algo, strict=False))
+        return _layer(cfg, _flatten(layer or {}), algo, derived, strict=False)
 
     cfg = under(_fresh(algo), _algorithm_defaults(algo))
     preset = str(given.get("preset", DEFAULT_PRESET) or NO_PRESET)
@@ -410,17 +429,40 @@ def build_config(overrides: Mapping[str, Any] | Sequence[str] = (), *,
         for section in ((data.get("algos") or {}).get(algo), env_section, env_algos.get(algo)):
             cfg = under(cfg, section)
     cfg = under(cfg, common)
-    cfg = dataclasses.replace(_apply(cfg, _taken(flat, algo, strict=True)), preset=preset)  # the preset, by name
+    cfg = _derive(_layer(cfg, flat, algo, derived, strict=True), derived)
+    cfg = dataclasses.replace(cfg, preset=preset)  # the preset, by name
     validate(cfg)
     return cfg
+
+
+def _layer(cfg: TrainConfig, flat: Mapping[str, Any], algo: str, derived: set[str], *, strict: bool) -> TrainConfig:
+    """``cfg`` with one layer's dotted values set (those ``algo`` takes: ``_taken``). A key of
+    ``TASK_DERIVED`` valued ``auto`` is added to ``derived`` instead, for ``_derive`` to set once the
+    run's task is known; a layer that sets such a key to a value takes it out again."""
+    flat = _taken(flat, algo, strict=strict)
+    auto = {key for key, value in flat.items() if key in TASK_DERIVED and value == AUTO}
+    derived.difference_update(flat)
+    derived.update(auto)
+    return _apply(cfg, {key: value for key, value in flat.items() if key not in auto})
+
+
+def _derive(cfg: TrainConfig, derived: set[str]) -> TrainConfig:
+    """``cfg`` with each key of ``derived`` set by its ``TASK_DERIVED`` rule from the registration of
+    ``cfg.env``. An unknown task leaves them as they are, for ``validate`` to refuse the task."""
+    if not derived or cfg.env not in envs.ENV_NAMES:
+        return cfg
+    spec = envs.env_spec(cfg.env)
+    return _apply(cfg, {key: TASK_DERIVED[key](spec) for key in sorted(derived)})
 
 
 def validate(cfg: TrainConfig) -> None:
     """Check every field's range and the cross-field rules; raise ConfigError naming the key."""
     for key, f, _ in _config_fields(type(cfg.agent)):
         _check_range(key, f, _value(cfg, key))
-    if cfg.env not in envs.ENV_NAMES:
-        raise ConfigError(f"env: unknown env {cfg.env!r}; allowed: {', '.join(envs.ENV_NAMES)}")
+    try:
+        envs.env_spec(cfg.env)
+    except ValueError as err:  # the registry's message, naming the registered tasks
+        raise ConfigError(str(err)) from None
     if cfg.algo not in agents.ALGORITHMS:
         raise ConfigError(f"algo: unknown algorithm {cfg.algo!r}; allowed: {', '.join(agents.ALGORITHMS)}")
     if not isinstance(cfg.agent, agent_class := agents.algorithm(cfg.algo).config):
@@ -473,12 +515,15 @@ def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
 
 def config_from_dict(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> TrainConfig:
     """Inverse of ``config_to_dict``, then ``overrides`` (dotted or nested keys) on top: every key
-    checked and coerced, no preset re-applied. ``data`` may hold agent keys its algorithm does not
+    checked and coerced (an ``auto`` value derived from the task as ``build_config`` derives it), no
+    preset re-applied. ``data`` may hold agent keys its algorithm does not
     read (a config.yaml written before the run's config held only its algorithm's keys): they are
     passed over; ``overrides`` may not (``build_config``'s rule)."""
     flat, asked = _flatten(data), _flatten(overrides or {})
     algo = str(asked.get("algo", flat.get("algo", TrainConfig.algo)))
-    cfg = _apply(_apply(_fresh(algo), _taken(flat, algo, strict=False)), _taken(asked, algo, strict=True))
+    derived: set[str] = set()
+    cfg = _layer(_fresh(algo), flat, algo, derived, strict=False)
+    cfg = _derive(_layer(cfg, asked, algo, derived, strict=True), derived)
     validate(cfg)
     return cfg
 

@@ -1,5 +1,11 @@
-"""Environments: the five Brax/MJX locomotion tasks, a cheap pendulum for tests, and
-vectorised stepping with auto-reset that keeps each episode's real last observation.
+"""Environments: the registry of tasks (the five Brax/MJX locomotion tasks and a cheap pendulum for
+tests), and vectorised stepping with auto-reset that keeps each episode's real last observation.
+
+A task is an ``EnvSpec`` registered by ``register_env``: its name, how to build it, its action size
+and its time limit. ``register_env(EnvSpec(...))`` is the one line that makes
+``python -m apaa_jax.train env=NAME`` train on it, also from outside the package
+(docs/architecture.md#adding-a-task); ``unregister_env(NAME)`` takes it back. ``ENV_NAMES`` and
+``MJX_ENV_NAMES`` are the registered names, read at each access.
 
 ``VectorEnv.step`` works on states with any leading batch shape (e.g. [seeds, envs]): it
 steps every env, stores (s, a, r, s', terminal, truncated) with s' the true successor, tells a true
@@ -27,7 +33,8 @@ from flax import struct
 from apaa_jax.physics import PHYSICS, use_physics, warp_missing
 from apaa_jax.types import Transition
 
-__all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "EnvState", "PooledEnvState", "StepInfo", "VectorEnv", "make_env", "set_ls_iterations",
+__all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "register_env", "unregister_env", "env_names", "mjx_env_names",
+           "env_spec", "EnvState", "PooledEnvState", "StepInfo", "VectorEnv", "make_env", "set_ls_iterations",
            "ls_iterations_error", "physics_error", "select_envs", "strongly_typed", "Pendulum"]
 
 
@@ -85,13 +92,83 @@ class Pendulum:
 
 @dataclasses.dataclass(frozen=True)
 class EnvSpec:
-    """How to build a task and its time limit; ``mjx`` tasks have a MuJoCo solver to configure."""
+    """One registered task: ``env=name`` trains on the env ``factory()`` builds.
+
+    - ``factory``: a callable of no arguments that returns one env: ``reset(key)`` and
+      ``step(state, action)``, whose states carry the fields of ``brax.envs.base.State`` that
+      ``VectorEnv`` reads (``obs``, ``reward``, ``done``, ``pipeline_state``), and ``action_size``.
+      ``Pendulum`` is the smallest example.
+    - ``action_size``: |A|, the action's length, declared so that a config can be derived from it
+      without building the env (``apaa_jax.config.TASK_DERIVED``); ``make_env`` checks it against
+      the built env's.
+    - ``episode_length``: the task's time limit, in steps (``episode_length=0`` in a config keeps it).
+    - ``description``: one line, listed by ``--help``.
+    - ``mjx``: a Brax MJX task: it has a MuJoCo solver (``ls_iterations``), a choice of physics
+      (``physics=warp``) and a renderer (``apaa_jax.render``), and the reports list it among the tasks.
+    """
 
     name: str
     factory: Callable[[], Any]
+    _: dataclasses.KW_ONLY
+    action_size: int
     episode_length: int
-    description: str
-    mjx: bool = True
+    description: str = ""
+    mjx: bool = False
+
+    def __post_init__(self):
+        if not self.name or not all(c.isalnum() or c in "_-" for c in self.name):
+            raise ValueError(f"env: a task's name is letters, digits, '_' and '-'; got {self.name!r}")
+        if not callable(self.factory):
+            raise TypeError(f"env {self.name!r}: factory must be a callable that builds the env; got {self.factory!r}")
+        for key in ("action_size", "episode_length"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"env {self.name!r}: {key} must be a positive integer; got {value!r}")
+
+
+_REGISTRY: dict[str, EnvSpec] = {}
+
+
+def register_env(spec: EnvSpec) -> EnvSpec:
+    """Make ``env=spec.name`` train on ``spec.factory()``; ValueError if the name is taken."""
+    if spec.name in _REGISTRY:
+        raise ValueError(f"env: {spec.name!r} is registered already; unregister_env it first")
+    _REGISTRY[spec.name] = spec
+    return spec
+
+
+def unregister_env(name: str) -> EnvSpec:
+    """Take task ``name`` out of the registry; returns its registration."""
+    env_spec(name)
+    return _REGISTRY.pop(name)
+
+
+def env_names() -> tuple[str, ...]:
+    """The registered tasks' names, in the order they were registered."""
+    return tuple(_REGISTRY)
+
+
+def mjx_env_names() -> tuple[str, ...]:
+    """The registered Brax MJX tasks' names (``EnvSpec.mjx``), in the order they were registered."""
+    return tuple(spec.name for spec in _REGISTRY.values() if spec.mjx)
+
+
+def env_spec(name: str) -> EnvSpec:
+    """The registration of task ``name``; ValueError naming the registered ones if there is none."""
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"env: unknown env {name!r}; allowed: {', '.join(_REGISTRY)}") from None
+
+
+def __getattr__(name: str):
+    """``ENV_NAMES`` and ``MJX_ENV_NAMES``: the registered tasks and the MJX ones among them, read at
+    each access (also after a ``register_env`` from outside)."""
+    if name == "ENV_NAMES":
+        return env_names()
+    if name == "MJX_ENV_NAMES":
+        return mjx_env_names()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _brax(name: str) -> Callable[[], Any]:
@@ -113,20 +190,19 @@ def _mujoco_versions() -> str:
     return f"mujoco {version('mujoco')} and mujoco-mjx {version('mujoco-mjx')}"
 
 
-_SPECS = {
-    spec.name: spec
-    for spec in (
-        EnvSpec("ant", _brax("ant"), 1000, "Brax Ant (MJX)"),
-        EnvSpec("halfcheetah", _brax("halfcheetah"), 1000, "Brax HalfCheetah (MJX)"),
-        EnvSpec("hopper", _brax("hopper"), 1000, "Brax Hopper (MJX)"),
-        EnvSpec("walker2d", _brax("walker2d"), 1000, "Brax Walker2d (MJX)"),
-        EnvSpec("humanoid", _brax("humanoid"), 1000, "Brax Humanoid (MJX)"),
-        EnvSpec("pendulum", Pendulum, 200, "pure-JAX swing-up pendulum (Gym Pendulum-v1 dynamics), for tests",
-                mjx=False),
-    )
-}
-ENV_NAMES = tuple(_SPECS)
-MJX_ENV_NAMES = tuple(name for name, spec in _SPECS.items() if spec.mjx)
+# The built-in tasks, each registered as one from outside the package would be. A Brax task's action
+# size is its model's number of actuators (``make_env`` checks it).
+register_env(EnvSpec("ant", _brax("ant"), action_size=8, episode_length=1000, description="Brax Ant (MJX)", mjx=True))
+register_env(EnvSpec("halfcheetah", _brax("halfcheetah"), action_size=6, episode_length=1000,
+                     description="Brax HalfCheetah (MJX)", mjx=True))
+register_env(EnvSpec("hopper", _brax("hopper"), action_size=3, episode_length=1000, description="Brax Hopper (MJX)",
+                     mjx=True))
+register_env(EnvSpec("walker2d", _brax("walker2d"), action_size=6, episode_length=1000,
+                     description="Brax Walker2d (MJX)", mjx=True))
+register_env(EnvSpec("humanoid", _brax("humanoid"), action_size=17, episode_length=1000,
+                     description="Brax Humanoid (MJX)", mjx=True))
+register_env(EnvSpec("pendulum", Pendulum, action_size=Pendulum.action_size, episode_length=200,
+                     description="pure-JAX swing-up pendulum (Gym Pendulum-v1 dynamics), for tests"))
 
 
 # --------------------------------------------------------------------------- vectorised stepping
@@ -320,9 +396,9 @@ def set_ls_iterations(env: Any, ls_iterations: int) -> None:
 
 def ls_iterations_error(name: str, ls_iterations: int) -> str | None:
     """Why ``ls_iterations`` cannot be set for the task ``name`` (a one-line message), or None."""
-    if ls_iterations and name in _SPECS and not _SPECS[name].mjx:
+    if ls_iterations and name in _REGISTRY and not _REGISTRY[name].mjx:
         return (f"ls_iterations: {name} has no MuJoCo solver; allowed only for "
-                f"{', '.join(MJX_ENV_NAMES)} (0 keeps the task's own)")
+                f"{', '.join(mjx_env_names())} (0 keeps the task's own)")
     return None
 
 
@@ -330,8 +406,9 @@ def physics_error(name: str, physics: str) -> str | None:
     """Why the task ``name`` cannot run on ``physics`` (a one-line message), or None."""
     if physics not in PHYSICS:
         return f"physics: must be one of {', '.join(PHYSICS)}; got {physics!r}"
-    if physics == "warp" and name in _SPECS and not _SPECS[name].mjx:
-        return f"physics: warp is MJX's Warp implementation; {name} has no MJX physics; allowed for {', '.join(MJX_ENV_NAMES)}"
+    if physics == "warp" and name in _REGISTRY and not _REGISTRY[name].mjx:
+        return (f"physics: warp is MJX's Warp implementation; {name} has no MJX physics; allowed for "
+                f"{', '.join(mjx_env_names())}")
     if physics == "warp":
         return warp_missing()
     return None
@@ -343,12 +420,13 @@ def make_env(name: str, episode_length: int = 0, ls_iterations: int = 0, start_p
     ``ls_iterations`` 0 its solver's line search (``set_ls_iterations``; MJX tasks only),
     ``start_pool`` 0 a fresh reset per episode (``VectorEnv.auto_reset``) and ``physics`` the
     implementation of MJX that steps it (``apaa_jax.physics``; MJX tasks only)."""
-    if name not in _SPECS:
-        raise ValueError(f"env: unknown env {name!r}; allowed: {', '.join(ENV_NAMES)}")
-    spec = _SPECS[name]
+    spec = env_spec(name)
     if error := ls_iterations_error(name, ls_iterations) or physics_error(name, physics):
         raise ValueError(error)
     env = spec.factory()
+    if int(env.action_size) != spec.action_size:
+        raise ValueError(f"env: {name} is registered with action_size {spec.action_size}, but its env's is "
+                         f"{int(env.action_size)}; register the env's own (EnvSpec.action_size)")
     if ls_iterations:
         set_ls_iterations(env, ls_iterations)
     if spec.mjx:

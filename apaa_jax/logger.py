@@ -15,9 +15,8 @@ from typing import Any, Callable, Mapping
 import jax
 import numpy as np
 
-from apaa_jax import rundir
+from apaa_jax import envs, rundir
 from apaa_jax.config import TrainConfig
-from apaa_jax.envs import MJX_ENV_NAMES
 
 __all__ = ["MetricsLogger", "ProcessLog", "ProgressLine", "metrics_row", "run_summary", "cpu_budget_note",
            "CPU_BUDGET_STEPS", "COMPILING", "hms"]
@@ -272,7 +271,7 @@ def run_summary(result: Any, cfg: TrainConfig | None = None) -> str:
         lines.append(f"  run directory: {run_dir}")
         if not result.finished:
             lines.append(f"  go on from its checkpoint: python -m apaa_jax.train resume={run_dir}")
-        if cfg.env in MJX_ENV_NAMES:
+        if cfg.env in envs.MJX_ENV_NAMES:
             lines.append(f"  watch the policy: python -m apaa_jax.render run_dir={run_dir} out=policy.html")
         else:
             lines.append(f"  ({cfg.env} has no renderer; an MJX task such as env=hopper can be watched with "

@@ -19,7 +19,7 @@ from __future__ import annotations
 import sys
 from typing import Sequence
 
-from apaa_jax import agents
+from apaa_jax import agents, envs
 from apaa_jax.cli import HELP_WORDS, arguments, asks_for_help, fail
 from apaa_jax.config import DEFAULT_PRESET, NO_PRESET, available_presets, build_config, describe_fields, parse_overrides
 from apaa_jax.errors import ConfigError, NonFiniteError
@@ -36,6 +36,8 @@ Examples:
 
 Presets: {presets}
 Algorithms: {algorithms}
+Tasks (env=NAME):
+{tasks}
 Keys (type, the bare field value, the preset's, meaning){which}:
 {fields}
 """
@@ -50,7 +52,15 @@ def usage(overrides: dict[str, str]) -> str:
     which = (f"; the keys algo={algo} reads, as it gets them" if algo is not None
              else "; algo=NAME --help lists only the keys NAME reads")
     return USAGE.format(presets=", ".join(available_presets()), algorithms=", ".join(agents.ALGORITHMS),
-                        which=which, fields=describe_fields(algo, preset))
+                        tasks=task_list(), which=which, fields=describe_fields(algo, preset))
+
+
+def task_list() -> str:
+    """The registered tasks, one a line: name, action size, time limit and description (``apaa_jax.envs``)."""
+    specs = [envs.env_spec(name) for name in envs.ENV_NAMES]
+    width = max(len(spec.name) for spec in specs)
+    return "\n".join(f"  {spec.name:<{width}}  |A| = {spec.action_size:<3} {spec.episode_length:>5} steps  "
+                     f"{spec.description}" for spec in specs)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

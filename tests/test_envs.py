@@ -94,14 +94,35 @@ def test_carried_state_keeps_its_dtypes_and_has_no_weak_types():
 
 def test_fast_preset_gives_sac_t_brax_target_entropy_minus_half_the_action_size():
     """The fast preset follows Brax SAC: H̄ = −|A|/2 for each task (the paper's 0.5 is for its
-    unsquashed head), lr 6e-4, no noise added to the stochastic policy's actions."""
+    unsquashed head), lr 6e-4, no noise added to the stochastic policy's actions. |A| is the one each
+    task registers, which is its built env's."""
     from apaa_jax.config import build_config
-    from apaa_jax.envs import ENV_NAMES, make_env
+    from apaa_jax.envs import ENV_NAMES, env_spec, make_env
 
     for name in ENV_NAMES:
         agent = build_config(["preset=fast", f"env={name}", "algo=sac_t"]).agent  # the key is SAC-t's alone
-        assert agent.target_entropy == -make_env(name).action_size / 2, name
+        assert agent.target_entropy == -make_env(name).action_size / 2 == -env_spec(name).action_size / 2, name
         assert (agent.actor_lr, agent.critic_lr, agent.exploration_noise_std) == (6e-4, 6e-4, 0.0), name
+
+
+def test_every_presets_config_of_every_task_and_algorithm_is_the_one_recorded():
+    """``tests/fixtures/preset_configs.json`` holds ``config_to_dict`` of every preset × built-in task ×
+    built-in algorithm as they were built when the presets still spelled out SAC-t's target entropy per task
+    (before ``auto``): writing a preset differently must not change what it builds. Regenerate the file
+    only with a change meant to change a preset's configs, and say which in the commit."""
+    import json
+    from pathlib import Path
+
+    from apaa_jax.agents import ALGORITHMS
+    from apaa_jax.config import available_presets, build_config, config_to_dict
+    from apaa_jax.envs import ENV_NAMES
+
+    recorded = json.loads((Path(__file__).parent / "fixtures" / "preset_configs.json").read_text())
+    built = {f"{preset}/{env}/{algo}": config_to_dict(build_config([f"preset={preset}", f"env={env}", f"algo={algo}"]))
+             for preset in available_presets() for env in ENV_NAMES for algo in ALGORITHMS}
+    assert sorted(built) == sorted(recorded)
+    for key in recorded:
+        assert built[key] == recorded[key], key
 
 
 @pytest.mark.parametrize("preset", ["fast", "throughput"])

@@ -297,10 +297,11 @@ class NanPendulum(Pendulum):
 
 
 @pytest.fixture
-def nan_env(monkeypatch):
-    spec = envs_module.EnvSpec("nan_pendulum", NanPendulum, 200, "pendulum with NaN rewards")
-    monkeypatch.setitem(envs_module._SPECS, "nan_pendulum", spec)
-    monkeypatch.setattr(envs_module, "ENV_NAMES", envs_module.ENV_NAMES + ("nan_pendulum",))
+def nan_env():
+    envs_module.register_env(envs_module.EnvSpec("nan_pendulum", NanPendulum, action_size=1, episode_length=200,
+                                                 description="pendulum with NaN rewards"))
+    yield
+    envs_module.unregister_env("nan_pendulum")
 
 
 def test_non_finite_loss_stops_with_the_step_and_keeps_the_log(nan_env, tmp_path):

@@ -20,6 +20,7 @@ defaults:
     actor_lr: 6.0e-4
     critic_lr: 6.0e-4
     exploration_noise_std: 0.0
+    target_entropy: auto  # SAC-t's H̄ = −|A|/2 of the task's registered action size (Brax SAC's)
 algos:
   sac_t:
     agent:
@@ -34,34 +35,27 @@ envs:
   ant:
     total_steps: 3145728
     agent:
-      target_entropy: -4.0
       critic_layer_norm: true
   halfcheetah:
     total_steps: 2097152
     ls_iterations: 4
     n_step: 3
     agent:
-      target_entropy: -3.0
       critic_layer_norm: true
   hopper:
     total_steps: 1048576
     ls_iterations: 4
     n_step: 3
-    agent:
-      target_entropy: -1.5
   walker2d:
     total_steps: 2097152
     ls_iterations: 4
     n_step: 3
     agent:
-      target_entropy: -3.0
       critic_layer_norm: true
   humanoid:
     total_steps: 3145728
     n_step: 3
     start_pool: 8
-    agent:
-      target_entropy: -8.5
   pendulum:  # the no-argument demo: sized for a 2-core CPU
     total_steps: 20480
     num_envs: 16
@@ -70,5 +64,3 @@ envs:
     buffer_size: 100000
     warmup_steps: 2048
     eval_every: 2048
-    agent:
-      target_entropy: -0.5

@@ -22,6 +22,7 @@ defaults:
     actor_lr: 3.0e-4
     critic_lr: 3.0e-4
     exploration_noise_std: 0.0
+    target_entropy: auto  # SAC-t's H̄ = −|A|/2 of the task's registered action size
 algos:
   ddpg:
     agent:
@@ -30,26 +31,15 @@ algos:
     agent:
       exploration_noise_std: 0.2
 envs:
-  ant:
-    agent:
-      target_entropy: -4.0
   halfcheetah:
     ls_iterations: 4
-    agent:
-      target_entropy: -3.0
   hopper:
     total_steps: 16777216
     ls_iterations: 4
-    agent:
-      target_entropy: -1.5
   walker2d:
     ls_iterations: 4
-    agent:
-      target_entropy: -3.0
   humanoid:
     start_pool: 8
-    agent:
-      target_entropy: -8.5
   pendulum:  # sized for a 2-core CPU, as the fast preset's demo
     total_steps: 20480
     num_envs: 16
@@ -60,5 +50,3 @@ envs:
     eval_every: 2048
     n_step: 1
     checkpoint_every: 100000
-    agent:
-      target_entropy: -0.5
