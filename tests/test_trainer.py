@@ -308,8 +308,8 @@ def test_non_finite_loss_stops_with_the_step_and_keeps_the_log(nan_env, tmp_path
     from apaa_jax.train import main
 
     run_dir = tmp_path / "run"
-    args = [f"{k}={v}" for k, v in TINY.items()] + ["env=nan_pendulum", "total_steps=600", "warmup_steps=300",
-                                                    "eval_every=200", f"run_dir={run_dir}"]
+    settings = dict(TINY, env="nan_pendulum", total_steps=600, warmup_steps=300, eval_every=200, run_dir=run_dir)
+    args = [f"{k}={v}" for k, v in settings.items()]  # each key once, as the command line wants
     assert main(args) == 3
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert [r["env_steps"] for r in rows] == [200]  # the warm-up epoch was logged, then the guard fired
