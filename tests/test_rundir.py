@@ -13,6 +13,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
+import numpy as np
 import pytest
 import yaml
 
@@ -129,6 +131,27 @@ def _within(row, was):
     return {k: _within(row[k], v) if isinstance(v, dict) else row[k] for k, v in was.items() if k in row}
 
 
+# Across jaxlib versions XLA's CPU code may round a float32 sum differently in its last bits (the fixture's run
+# resumed with jaxlib 0.10.2 moved critic_gap, logp and q by ~1e-7 relative, every loss and the replay's
+# bookkeeping stayed exact): the old run's figures and arrays are compared to RTOL. A change of format or algorithm
+# moves them by far more; bit-identical resume within one installation is test_checkpoint's.
+RTOL, ATOL = 1e-5, 1e-6
+# The arrays after 200 more env steps: the pendulum's dynamics grow a last-bit difference of a state (its replay
+# holds them) to ~2e-5 over those steps.
+STATE_RTOL, STATE_ATOL = 1e-3, 1e-4
+
+
+def _assert_close(got, want, where: str) -> None:
+    if isinstance(want, dict):
+        assert set(want) <= set(got), where
+        for key, value in want.items():
+            _assert_close(got[key], value, f"{where}.{key}")
+    elif isinstance(want, float) or (isinstance(want, list) and any(isinstance(v, float) for v in want)):
+        np.testing.assert_allclose(np.asarray(got, float), np.asarray(want, float), rtol=RTOL, atol=ATOL, err_msg=where)
+    else:
+        assert got == want, where
+
+
 def _restore(run_dir: Path, step: int):
     cfg = resume.resume_config({"resume": str(run_dir)})
     reader = checkpoint.Checkpoints(run_dir, write=False)
@@ -138,11 +161,9 @@ def _restore(run_dir: Path, step: int):
         reader.close()
 
 
-def test_a_run_directory_of_commit_171dbd1_resumes_bit_identically(tmp_path):
+def test_a_run_directory_of_commit_171dbd1_resumes_to_its_own_figures(tmp_path):
     """Its newest checkpoint removed (as if killed after the first), the old run resumes with this code
-    and ends with exactly that checkpoint's arrays and the old run's rows."""
-    from test_checkpoint import assert_same_arrays
-
+    and ends with that checkpoint's arrays and the old run's rows, to float32 rounding (RTOL)."""
     old = shutil.copytree(OLD_RUN, tmp_path / "old")
     run_dir = shutil.copytree(OLD_RUN, tmp_path / "run")
     shutil.rmtree(rundir.checkpoints_dir(run_dir) / "400")
@@ -158,9 +179,14 @@ def test_a_run_directory_of_commit_171dbd1_resumes_bit_identically(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "resuming from the checkpoint at 200 env steps per seed" in proc.stderr
     resumed, before = _science(rundir.read_metrics(run_dir)), _science(rundir.read_metrics(old))
-    # Every figure the old run logged is logged again, bit for bit; this version may log more of them.
-    assert [_within(row, was) for row, was in zip(resumed, before)] == before
     assert len(resumed) == len(before)
+    for i, (row, was) in enumerate(zip(resumed, before)):  # this version may log more figures than the old one
+        _assert_close(row, was, f"row {i}")
     (state, got), (want, wanted) = _restore(run_dir, 400), _restore(old, 400)
     assert (got["epoch"], got["rows"]) == (wanted["epoch"], wanted["rows"]) == (3, 4)
-    assert_same_arrays(state, want)
+    assert jax.tree.structure(state) == jax.tree.structure(want)
+    for (path, x), (_, y) in zip(jax.tree_util.tree_flatten_with_path(state)[0],
+                                 jax.tree_util.tree_flatten_with_path(want)[0]):
+        assert x.dtype == y.dtype, jax.tree_util.keystr(path)
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=STATE_RTOL, atol=STATE_ATOL,
+                                   err_msg=jax.tree_util.keystr(path))
