@@ -34,13 +34,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from apaa_jax import stats
+from apaa_jax import atomic_write, stats
 from apaa_jax.results import CellResult, load_results
 
 __all__ = ["TASKS", "ALGOS", "REFERENCE", "PILOT_ALGOS", "PILOT_SEEDS", "PILOT_BUDGET_S", "REGIMES",
@@ -86,12 +85,7 @@ def read_json(path: Path | str) -> dict[str, Any] | None:
 
 def write_json(path: Path | str, data: Mapping[str, Any]) -> Path:
     """Write ``data`` as indented JSON, atomically (a reader sees the old file or the new one)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, path)
-    return path
+    return atomic_write.write_text(path, json.dumps(data, indent=1, sort_keys=True) + "\n")
 
 
 # --------------------------------------------------------------------------- the pilot

@@ -33,6 +33,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from apaa_jax import atomic_write
 from apaa_jax.cli import arguments, asks_for_help, fail, int_argument
 from apaa_jax.config import parse_overrides
 from apaa_jax.errors import ConfigError, RenderError
@@ -280,18 +281,6 @@ def rollout(run_dir: Path | str, seed: int = 0, steps: int = 0, key=0) -> Rollou
 # --------------------------------------------------------------------------- writers
 
 
-@contextlib.contextmanager
-def _atomic(path: Path):
-    """Yields a temporary path beside ``path`` (same suffix); renamed to ``path`` only on success."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def html(episode: Rollout, height: int = 480) -> str:
     """Brax's interactive viewer of ``episode`` as one HTML page (played back at the env's real time step)."""
     from brax.io import html as brax_html
@@ -302,11 +291,7 @@ def html(episode: Rollout, height: int = 480) -> str:
 
 def render_html(episode: Rollout, path: Path | str) -> Path:
     """Write ``html(episode)`` to ``path``; returns it."""
-    path = Path(path)
-    page = html(episode)
-    with _atomic(path) as tmp:
-        tmp.write_text(page)
-    return path
+    return atomic_write.write_text(path, html(episode))
 
 
 def _video_writer():
@@ -349,7 +334,7 @@ def _write_mp4(episode: Rollout, path: Path, renderer: Any) -> Path:
     imageio = _video_writer()
     images = _frames(episode, renderer)
     fps = max(1, round(1.0 / float(episode.env.dt)))
-    with _atomic(path) as tmp, warnings.catch_warnings():
+    with atomic_write.via_temporary(path, keep_suffix=True) as tmp, warnings.catch_warnings():  # ffmpeg reads .mp4
         # imageio-ffmpeg starts ffmpeg with subprocess (fork then exec at once), which JAX warns about
         warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
         imageio.mimwrite(tmp, images, fps=fps, format="FFMPEG", macro_block_size=1)

@@ -27,7 +27,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from apaa_jax import results, stats
+from apaa_jax import atomic_write, results, stats
 
 __all__ = ["Row", "Source", "PROTOCOL_LABELS", "SUMMARY_NAME", "DOCUMENTS", "untrained_return", "comparison_rows",
            "summary_rows", "verdict", "readme_table", "results_opening", "read_summary", "summary_text",
@@ -432,5 +432,5 @@ def write_files(files: Mapping[Path, str]) -> list[Path]:
     """Write those of ``files`` that differ, each through a temporary file and a rename; returns them."""
     changed = differing(files)
     for path in changed:
-        results.write_text_atomic(path, files[path])
+        atomic_write.write_text(path, files[path])
     return changed

@@ -34,12 +34,12 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from apaa_jax import rundir
+from apaa_jax import atomic_write, rundir
 
 __all__ = ["CellResult", "FORMAT", "read_run", "load_run", "final_env_steps", "export_run", "write_cell",
            "read_cell", "load_results", "cell_path", "write_csv", "package_versions", "git_info",
            "synthetic_cells", "write_synthetic_results", "newest_grid", "find_results", "overview", "device_name",
-           "order_key", "write_text_atomic", "DEFAULT_RESULTS_ROOT"]
+           "order_key", "DEFAULT_RESULTS_ROOT"]
 
 FORMAT = 1
 KIND = "apaa_jax.cell"
@@ -161,14 +161,6 @@ def cell_path(results_dir: Path | str, env: str, algo: str, suffix: str = ".json
     return Path(results_dir) / f"{env}-{algo}{suffix}"
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename: never half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _json_lines(data: Mapping[str, Any]) -> str:
     """A JSON object with one top-level key per line and each value on its line (small diffs, short files)."""
     body = ",\n".join(f" {json.dumps(key)}: {json.dumps(value, allow_nan=False)}" for key, value in data.items())
@@ -188,7 +180,7 @@ def write_cell(cell: CellResult, results_dir: Path | str) -> Path:
         config=cell.config, versions=cell.versions, git=cell.git, device=cell.device, synthetic=cell.synthetic,
         exported_at=time.strftime("%Y-%m-%d %H:%M:%S"))
     path = cell_path(results_dir, cell.env, cell.algo)
-    write_text_atomic(path, _json_lines(data))
+    atomic_write.write_text(path, _json_lines(data))
     rows = [dict(env=cell.env, algo=cell.algo, seed=seed, env_steps=int(step), eval_return=cell.eval_return[i, j],
                  value_bias=cell.value_bias[i, j], value_bias_soft=cell.value_bias_soft[i, j])
             for i, seed in enumerate(cell.seeds) for j, step in enumerate(cell.env_steps)]
@@ -290,7 +282,7 @@ def write_csv(path: Path | str, rows: Sequence[Mapping[str, Any]], columns: Sequ
     writer.writerow(columns)
     for row in rows:
         writer.writerow([_csv_value(row.get(c)) for c in columns])
-    write_text_atomic(Path(path), buf.getvalue())
+    atomic_write.write_text(path, buf.getvalue())
     return Path(path)
 
 

@@ -20,10 +20,8 @@ refused before any of it (``check_run_dir`` only reads). The user's own files in
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
-import os
 import shutil
 import sys
 import time
@@ -32,6 +30,7 @@ from typing import Any
 
 import yaml
 
+from apaa_jax import atomic_write
 from apaa_jax.config import TrainConfig, config_to_dict
 from apaa_jax.distributed import barrier, is_primary
 from apaa_jax.errors import ConfigError
@@ -147,29 +146,12 @@ def read_config(run_dir: Path | str, key: str = "resume") -> dict[str, Any]:
     return data
 
 
-@contextlib.contextmanager
-def _naming(path: Path):
-    """An OSError raised inside (a write's: full disk, read-only disk) names ``path`` if it names no file."""
-    try:
-        yield
-    except OSError as err:
-        if err.errno is not None and err.filename is None:  # (an OSError of a message only keeps its text)
-            err.filename = str(path)
-        raise
-
-
 def write_config(run_dir: Path | str, cfg: TrainConfig) -> None:
     """``config.yaml`` of ``cfg`` run in ``run_dir`` (that ``run_dir``, no ``resume``), replaced atomically:
-    a kill mid-write must not leave a resume without its config, and a failed write leaves no temporary file."""
-    path = Path(run_dir) / CONFIG_NAME
-    tmp = path.with_name(path.name + ".tmp")
+    a kill mid-write must not leave a resume without its config, and a failed write leaves no temporary file
+    (``atomic_write``; its OSError names ``config.yaml``)."""
     config = config_to_dict(dataclasses.replace(cfg, run_dir=str(run_dir), resume=""))
-    try:
-        with _naming(tmp), tmp.open("w") as fh:
-            yaml.safe_dump(config, fh, sort_keys=False)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    atomic_write.write_text(Path(run_dir) / CONFIG_NAME, yaml.safe_dump(config, sort_keys=False))
 
 
 # --------------------------------------------------------------------------- metrics.jsonl
@@ -206,7 +188,7 @@ def read_rows(run_dir: Path | str, rows: int) -> list[dict[str, Any]]:
 
 def append_json(path: Path, row: dict[str, Any]) -> None:
     """One JSON line at the end of ``path`` (values already JSON-safe)."""
-    with _naming(path), path.open("a") as fh:
+    with atomic_write.naming_errors(path), path.open("a") as fh:
         fh.write(json.dumps(row) + "\n")
 
 
@@ -218,9 +200,7 @@ def append_row(run_dir: Path | str, row: dict[str, Any]) -> None:
 def truncate_lines(path: Path, rows: int) -> None:
     """Keep the first ``rows`` lines of ``path``, byte for byte (replaced atomically; made empty if missing)."""
     lines = path.read_bytes().split(b"\n")[:rows] if path.is_file() else []
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(b"".join(line + b"\n" for line in lines))
-    os.replace(tmp, path)
+    atomic_write.write_bytes(path, b"".join(line + b"\n" for line in lines))
 
 
 def truncate_metrics(run_dir: Path | str, rows: int) -> None:

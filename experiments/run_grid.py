@@ -59,7 +59,7 @@ import traceback
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
-from apaa_jax import results, rundir, signals
+from apaa_jax import atomic_write, results, rundir, signals
 from apaa_jax.agents import ALGORITHMS
 from apaa_jax.cli import OneLineParser
 from apaa_jax.config import ConfigError, TrainConfig, build_config, parse_overrides
@@ -467,11 +467,7 @@ def _write_grid_json(args: argparse.Namespace, cells: Sequence[Cell]) -> None:
     spec = dict(name=args.name, envs=args.envs, algos=args.algos, seeds=args.seeds, preset=args.preset,
                 set=args.sets, runs=f"RUNS/{args.name}", cells=[c.name for c in cells],
                 command=_recorded_command(sys.argv), updated_at=time.strftime("%Y-%m-%d %H:%M:%S"))
-    path = args.results_root / args.name / "grid.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".grid.json.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(spec, indent=1) + "\n")
-    os.replace(tmp, path)
+    atomic_write.write_text(args.results_root / args.name / "grid.json", json.dumps(spec, indent=1) + "\n")
 
 
 def _exit_code(statuses: dict[str, str]) -> int:

@@ -23,14 +23,14 @@ from pathlib import Path
 
 import pytest
 
-from apaa_jax import resume
+from apaa_jax import atomic_write, resume
 from apaa_jax.config import build_config
 from apaa_jax.loop import train
 from apaa_jax.train import main as train_main
 from test_checkpoint import ARGS, assert_same_arrays, copy_run, env, restore, rows, steps  # noqa: F401
 
 TOTAL = 800  # 4 epochs of 200 steps, checkpoints at 400 and 800
-RUN = [*ARGS, f"total_steps={TOTAL}"]
+RUN = [*(arg for arg in ARGS if not arg.startswith("total_steps=")), f"total_steps={TOTAL}"]  # the CLI takes a key once
 REMEDY = "the newest complete checkpoint is intact: free space (or make the disk writable), then resume"
 REAL_OPEN = io.open
 
@@ -113,10 +113,10 @@ def test_a_config_the_disk_refuses_exits_74_and_leaves_no_config(code, refuse, t
     """The config is the first file of a run: refused, the directory holds no config (so no run), not even a
     temporary one, and a run started again there needs no ``overwrite``."""
     run_dir = tmp_path / "run"
-    refuse(run_dir / "config.yaml.tmp", code)
+    refuse(atomic_write.temporary_path(run_dir / "config.yaml"), code)  # the file written, then renamed
     assert train_main([*RUN, f"run_dir={run_dir}"]) == 74
     line = refused_line(capsys)
-    assert line == (f"error: writing {run_dir / 'config.yaml.tmp'} failed: {os.strerror(code)} "
+    assert line == (f"error: writing {run_dir / 'config.yaml'} failed: {os.strerror(code)} "
                     f"({errno.errorcode[code]}); {REMEDY}")
     assert sorted(p.name for p in run_dir.iterdir()) == ["run.lock"]
 
