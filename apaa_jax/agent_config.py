@@ -1,17 +1,32 @@
-"""The learner's hyperparameters, ``AgentConfig``, and ``field``, the typed field every config key is made of.
+"""The learner's hyperparameters, ``AgentConfig``; ``field``, the typed field every config key is made of;
+``flatten_dotted``, the dotted keys (``agent.actor_lr``) of a nested config mapping.
 
 Every learner in ``apaa_jax.agents`` takes an ``AgentConfig``; ``apaa_jax.config.TrainConfig``
 holds one as its ``agent`` section and builds, validates and serialises it with the rest of the
-run's keys. This module imports nothing of the package, so the learners need not import the
-config module (which looks the learners up by name).
+run's keys. This module imports nothing of the package, so the learners (and the registry, which
+checks an algorithm's defaults by their dotted keys) need not import the config module (which
+looks the learners up by name).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
-__all__ = ["AgentConfig", "field"]
+__all__ = ["AgentConfig", "field", "flatten_dotted"]
+
+
+def flatten_dotted(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``mapping`` with its nested mappings flattened into dotted keys, in order:
+    ``{"agent": {"actor_lr": 1e-3}, "seed": 0}`` is ``{"agent.actor_lr": 1e-3, "seed": 0}``. The form in
+    which overrides are given and config keys compared; values (lists and tuples too) are kept as they are."""
+    out: dict[str, Any] = {}
+    for key, value in mapping.items():
+        if isinstance(value, Mapping):
+            out.update(flatten_dotted(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
 
 
 def field(default: Any, doc: str, *, low: float | None = None, high: float | None = None,

@@ -31,7 +31,7 @@ from typing import Any, Mapping, Sequence
 import yaml
 
 from apaa_jax import agents, envs  # their registries are read at each call: a test may extend them
-from apaa_jax.agent_config import AgentConfig, field
+from apaa_jax.agent_config import AgentConfig, field, flatten_dotted
 from apaa_jax.errors import ConfigError
 from apaa_jax.physics import PHYSICS
 
@@ -310,16 +310,6 @@ def parse_overrides(args: Sequence[str], *, later_wins: bool = False) -> dict[st
     return out
 
 
-def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in mapping.items():
-        if isinstance(v, Mapping):
-            out.update(_flatten(v, prefix + str(k) + "."))
-        else:
-            out[prefix + str(k)] = v
-    return out
-
-
 def _unknown_key_message(key: str, known: Sequence[str]) -> str:
     leaf = key.rsplit(".", 1)[-1]
     similar = [k for k in known if k.rsplit(".", 1)[-1] == leaf]
@@ -372,7 +362,7 @@ def _algorithm_defaults(algo: str) -> dict[str, Any]:
 
 
 def _as_flat(overrides: Mapping[str, Any] | Sequence[str]) -> dict[str, Any]:
-    return _flatten(overrides) if isinstance(overrides, Mapping) else parse_overrides(overrides, later_wins=True)
+    return flatten_dotted(overrides) if isinstance(overrides, Mapping) else parse_overrides(overrides, later_wins=True)
 
 
 def build_config(overrides: Mapping[str, Any] | Sequence[str] = (), *,
@@ -397,7 +387,7 @@ def build_config(overrides: Mapping[str, Any] | Sequence[str] = (), *,
     algo = str(given.get("algo", TrainConfig.algo))
 
     def under(cfg: TrainConfig, layer: Mapping[str, Any] | None) -> TrainConfig:
-        return _apply(cfg, _taken(_flatten(layer or {}), algo, strict=False))
+        return _apply(cfg, _taken(flatten_dotted(layer or {}), algo, strict=False))
 
     cfg = under(_fresh(algo), _algorithm_defaults(algo))
     preset = str(given.get("preset", DEFAULT_PRESET) or NO_PRESET)
@@ -474,9 +464,9 @@ def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
 def config_from_dict(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> TrainConfig:
     """Inverse of ``config_to_dict``, then ``overrides`` (dotted or nested keys) on top: every key
     checked and coerced, no preset re-applied. ``data`` may hold agent keys its algorithm does not
-    read (a config.yaml written before the run's config held only its algorithm's keys): they are
-    passed over; ``overrides`` may not (``build_config``'s rule)."""
-    flat, asked = _flatten(data), _flatten(overrides or {})
+    read (a config.yaml may hold every agent key, not only its algorithm's): they are passed over;
+    ``overrides`` may not (``build_config``'s rule)."""
+    flat, asked = flatten_dotted(data), flatten_dotted(overrides or {})
     algo = str(asked.get("algo", flat.get("algo", TrainConfig.algo)))
     cfg = _apply(_apply(_fresh(algo), _taken(flat, algo, strict=False)), _taken(asked, algo, strict=True))
     validate(cfg)
@@ -499,22 +489,22 @@ def _key_rows(algo: str | None = None, preset: str = DEFAULT_PRESET) -> list[tup
     data = _load_preset(preset) if preset != NO_PRESET else {}
     spec = agents.algorithm(algo) if algo is not None else None
     env_sections = data.get("envs") or {}
-    in_defaults = _flatten(data.get("defaults") or {})
+    in_defaults = flatten_dotted(data.get("defaults") or {})
     per_task = {k for section in env_sections.values()
-                for k in _flatten({k: v for k, v in (section or {}).items() if k != "algos"})}
+                for k in flatten_dotted({k: v for k, v in (section or {}).items() if k != "algos"})}
     if spec is None:
         bare, fields = TrainConfig(), list(_leaf_fields(TrainConfig))
-        per_algo = {k for section in (data.get("algos") or {}).values() for k in _flatten(section or {})}
+        per_algo = {k for section in (data.get("algos") or {}).values() for k in flatten_dotted(section or {})}
         per_algo |= {k for section in env_sections.values() for algo_section in
-                     ((section or {}).get("algos") or {}).values() for k in _flatten(algo_section or {})}
-        per_algo |= {k for name in agents.ALGORITHMS for k in _flatten(agents.algorithm_defaults(name))}
+                     ((section or {}).get("algos") or {}).values() for k in flatten_dotted(algo_section or {})}
+        per_algo |= {k for name in agents.ALGORITHMS for k in flatten_dotted(agents.algorithm_defaults(name))}
     else:
-        bare = _apply(_fresh(algo), _taken(_flatten(spec.defaults), algo, strict=False))
+        bare = _apply(_fresh(algo), _taken(flatten_dotted(spec.defaults), algo, strict=False))
         fields = [(k, f, owner) for k, f, owner in _config_fields(spec.config)
                   if not k.startswith("agent.") or k[len("agent."):] in spec.keys]
-        in_defaults |= _flatten((data.get("algos") or {}).get(algo) or {})
+        in_defaults |= flatten_dotted((data.get("algos") or {}).get(algo) or {})
         per_task |= {k for section in env_sections.values()
-                     for k in _flatten(((section or {}).get("algos") or {}).get(algo) or {})}
+                     for k in flatten_dotted(((section or {}).get("algos") or {}).get(algo) or {})}
         per_algo = set()
     rows = []
     for key, f, owner in fields:

@@ -32,6 +32,7 @@ from typing import Any, Mapping, Sequence
 
 from apaa_jax import checkpoint, rundir
 from apaa_jax.checkpoint import Checkpoints
+from apaa_jax.agent_config import flatten_dotted
 from apaa_jax.config import TrainConfig, _check_path, config_from_dict, config_to_dict
 from apaa_jax.distributed import barrier, is_primary
 from apaa_jax.errors import ConfigError, CorruptCheckpoint
@@ -53,30 +54,21 @@ NO_CHECKPOINT_ADVICE = (" (the run stopped before its first checkpoint); start i
 # --------------------------------------------------------------------------- configs
 
 
-def _flat(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in mapping.items():
-        if isinstance(value, Mapping):
-            out.update(_flat(value, f"{prefix}{key}."))
-        else:
-            out[prefix + str(key)] = list(value) if isinstance(value, tuple) else value
-    return out
-
-
 def resume_config(overrides: Mapping[str, Any]) -> TrainConfig:
     """The config of ``overrides["resume"]``'s config.yaml with ``overrides`` (dotted keys) on top.
 
     The saved ``run_dir`` is dropped: the run continues where it is now, also if it was moved.
     """
     _check_path("resume", str(overrides["resume"]))  # before the filesystem is asked: ENAMETOOLONG
-    saved = _flat(rundir.read_config(overrides["resume"]))
-    return config_from_dict({**saved, "run_dir": ""}, _flat(overrides))
+    saved = flatten_dotted(rundir.read_config(overrides["resume"]))
+    return config_from_dict({**saved, "run_dir": ""}, flatten_dotted(overrides))
 
 
 def config_differences(saved: Mapping[str, Any], asked: Mapping[str, Any]) -> list[str]:
-    """``key (saved X, asked Y)`` for every field outside ``COSMETIC_FIELDS`` whose values differ."""
-    saved = _flat(config_to_dict(config_from_dict(saved)))  # defaults filled in, types normalised
-    asked = _flat(asked)
+    """``key (saved X, asked Y)`` for every field outside ``COSMETIC_FIELDS`` whose values differ. ``asked`` is
+    nested as ``config_to_dict`` writes it (sequences as lists, as config.yaml and a results cell hold them)."""
+    saved = flatten_dotted(config_to_dict(config_from_dict(saved)))  # defaults filled in, types normalised
+    asked = flatten_dotted(asked)
     return [f"{key} (saved {saved[key]!r}, asked {asked.get(key)!r})" for key in saved
             if key not in COSMETIC_FIELDS and saved[key] != asked.get(key)]
 

@@ -109,7 +109,8 @@ def test_help_lists_every_key_with_its_default(capsys):
     """One row per key, named whole (``seed`` is not found inside ``num_seeds``), in field order; its bare
     column is the field's default and the default preset's column begins with what fast.yaml's ``defaults``
     set (read from the file)."""
-    from apaa_jax.config import DEFAULT_PRESET, PRESET_DIR, _flatten
+    from apaa_jax.agent_config import flatten_dotted
+    from apaa_jax.config import DEFAULT_PRESET, PRESET_DIR
 
     assert main(["--help"]) == 0
     out = capsys.readouterr().out
@@ -123,7 +124,7 @@ def test_help_lists_every_key_with_its_default(capsys):
     for key, default in expected.items():
         row = rows[key]
         assert row[bare_at:].split(" ")[0] == (default if key != "preset" else "none"), row  # '' for an empty default
-    preset = _flatten(yaml.safe_load((PRESET_DIR / f"{DEFAULT_PRESET}.yaml").read_text())["defaults"])
+    preset = flatten_dotted(yaml.safe_load((PRESET_DIR / f"{DEFAULT_PRESET}.yaml").read_text())["defaults"])
     assert preset and set(preset) <= set(rows)
     for key, value in preset.items():
         assert rows[key][preset_at:].startswith(str(value)), rows[key]

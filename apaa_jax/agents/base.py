@@ -14,7 +14,7 @@ from typing import Any, Mapping, Protocol, runtime_checkable
 
 import jax
 
-from apaa_jax.agent_config import AgentConfig
+from apaa_jax.agent_config import AgentConfig, flatten_dotted
 from apaa_jax.types import Transition
 
 __all__ = ["Agent", "Algorithm", "register", "unregister", "algorithm", "names"]
@@ -86,15 +86,8 @@ class Algorithm:
         if unknown := sorted(self.keys - fields):
             raise ValueError(f"algorithm {self.name!r}: keys {', '.join(unknown)} are not fields of "
                              f"{self.config.__name__}")
-        if unread := sorted(k for k in _dotted(self.defaults) if k.startswith("agent.") and k[6:] not in self.keys):
+        if unread := sorted(k for k in flatten_dotted(self.defaults) if k.startswith("agent.") and k[6:] not in self.keys):
             raise ValueError(f"algorithm {self.name!r}: defaults set {', '.join(unread)}, which are not among its keys")
-
-
-def _dotted(mapping: Mapping[str, Any], prefix: str = "") -> list[str]:
-    out = []
-    for k, v in mapping.items():
-        out += _dotted(v, f"{prefix}{k}.") if isinstance(v, Mapping) else [prefix + str(k)]
-    return out
 
 
 _REGISTRY: dict[str, Algorithm] = {}
