@@ -27,7 +27,7 @@ from apaa_jax.resume import restore_newest
 from apaa_jax.rundir import read_config
 from apaa_jax.trainer import Trainer, build_trainer
 
-__all__ = ["load_run", "load_policy", "run_dir_errors", "main"]
+__all__ = ["load_trained_agents", "load_policy", "run_dir_errors", "main"]
 
 USAGE = """usage: python -m apaa_jax.evaluate run_dir=DIR [episodes=10]
 
@@ -43,8 +43,9 @@ def run_dir_errors():
         raise ConfigError("run_dir: " + str(err).removeprefix("resume: ")) from None
 
 
-def load_run(run_dir: Path | str, **changes: Any) -> tuple[Trainer, AgentState, dict[str, Any]]:
-    """(trainer, agent states [S], checkpoint meta) of a run; ``changes`` override config keys.
+def load_trained_agents(run_dir: Path | str, **changes: Any) -> tuple[Trainer, AgentState, dict[str, Any]]:
+    """(trainer, agent states [S], checkpoint meta) of a run's newest valid checkpoint, the trainer built from its
+    config.yaml with ``changes`` (config keys) on top (``apaa_jax.results.read_run_curves`` reads its curves instead).
     A run directory that cannot be loaded raises a ConfigError naming ``run_dir``."""
     # One local device by default: a run trained over several devices (or another machine's) loads anywhere.
     one_device = {"devices": [jax.local_devices()[0].id]}
@@ -64,7 +65,7 @@ def load_policy(path: Path | str, seed: int = 0) -> Callable[[jax.Array], jax.Ar
     valid checkpoint of run directory ``path`` is used. ``obs`` is one observation [obs_size]
     or a batch [N, obs_size]; the action is in [-1, 1].
     """
-    trainer, agents, _ = load_run(path)
+    trainer, agents, _ = load_trained_agents(path)
     if not 0 <= seed < trainer.cfg.num_seeds:
         raise ValueError(f"seed: the run has seed indices 0..{trainer.cfg.num_seeds - 1}; got {seed}")
     agent = jax.tree.map(lambda x: x[seed], agents)
@@ -99,7 +100,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if unknown or not args.get("run_dir"):
             raise ConfigError(f"{', '.join(sorted(unknown)) or 'run_dir'}: expected run_dir=DIR [episodes=N]")
         episodes = int_argument(args, "episodes", 10, low=1)  # checked before the run is loaded
-        trainer, agents, meta = load_run(args["run_dir"], eval_episodes=episodes)
+        trainer, agents, meta = load_trained_agents(args["run_dir"], eval_episodes=episodes)
     except ConfigError as err:
         return fail(err, 2)
     cfg = trainer.cfg

@@ -203,16 +203,16 @@ def _open_renderer(model: Any, width: int, height: int) -> Any:
 
 
 def _load(run_dir: Path | str, seed: int):
-    """``apaa_jax.evaluate.load_run`` of a run directory, its seed index checked first from config.yaml
+    """``apaa_jax.evaluate.load_trained_agents`` of a run directory, its seed index checked first from config.yaml
     (cheap, before the env is built and the checkpoint restored); ConfigError naming the key."""
     from apaa_jax.rundir import read_config
-    from apaa_jax.evaluate import load_run, run_dir_errors
+    from apaa_jax.evaluate import load_trained_agents, run_dir_errors
 
     with run_dir_errors():
         num_seeds = int(read_config(run_dir).get("num_seeds", 1))
     if not 0 <= seed < num_seeds:
         raise ConfigError(f"seed: the run has seed indices 0..{num_seeds - 1}; got {seed}")
-    return load_run(run_dir)
+    return load_trained_agents(run_dir)
 
 
 def _require_model(trainer) -> None:

@@ -164,7 +164,7 @@ def _sig(x: float | None) -> float | None:
 def _load(path: Path) -> list[results.CellResult]:
     """A results folder's cells, or a run directory (config.yaml and metrics.jsonl) as one cell."""
     if (path / "config.yaml").is_file():
-        return [results.read_run(path)]
+        return [results.read_run_curves(path)]
     return results.load_results(path)
 
 

@@ -36,7 +36,7 @@ import numpy as np
 
 from apaa_jax import atomic_write, rundir
 
-__all__ = ["CellResult", "FORMAT", "read_run", "load_run", "final_env_steps", "export_run", "write_cell",
+__all__ = ["CellResult", "FORMAT", "read_run_curves", "final_env_steps", "export_run", "write_cell",
            "read_cell", "load_results", "cell_path", "write_csv", "package_versions", "git_info",
            "synthetic_cells", "write_synthetic_results", "newest_grid", "find_results", "overview", "device_name",
            "order_key", "DEFAULT_RESULTS_ROOT"]
@@ -108,9 +108,10 @@ def _update_metrics(rows: Sequence[Mapping[str, Any]], num_seeds: int) -> dict[s
     return {name: _per_seed(per_seed, name, num_seeds) for name in names}
 
 
-def read_run(run_dir: Path | str) -> CellResult:
-    """A run directory's ``config.yaml`` and ``metrics.jsonl`` as a ``CellResult`` (no versions yet);
-    ConfigError (a ValueError) if it holds no config.yaml."""
+def read_run_curves(run_dir: Path | str) -> CellResult:
+    """A run directory's ``config.yaml`` and ``metrics.jsonl`` (a torn last line left out) as a ``CellResult``:
+    its curves, no versions yet. ConfigError (a ValueError) if it holds no config.yaml. Reads no checkpoint
+    (``apaa_jax.evaluate.load_trained_agents`` loads the trained agents)."""
     from apaa_jax.config import config_from_dict
 
     config = rundir.read_config(run_dir, key="run_dir")
@@ -126,9 +127,6 @@ def read_run(run_dir: Path | str) -> CellResult:
         value_bias_soft=_per_seed(rows, "value_bias_soft", cfg.num_seeds), metrics=_update_metrics(rows, cfg.num_seeds))
 
 
-load_run = read_run  # the name a run directory's reader also goes by (a torn last line is left out)
-
-
 def portable_config(config: dict[str, Any]) -> dict[str, Any]:
     """``config`` as a results file keeps it: the run directory (and a resumed one) by its name
     alone, since where it lay is the machine's, not the result's."""
@@ -138,7 +136,7 @@ def portable_config(config: dict[str, Any]) -> dict[str, Any]:
 def export_run(run_dir: Path | str, results_dir: Path | str, *, grid: str = "", device: str = "") -> CellResult:
     """Read a run directory and write its results (JSON and CSV) into ``results_dir``, stamped with
     the package versions and the git commit of this code."""
-    cell = read_run(run_dir)
+    cell = read_run_curves(run_dir)
     cell = dataclasses.replace(cell, config=portable_config(cell.config), versions=package_versions(),
                                git=git_info(Path(__file__).parent), device=device, grid=grid)
     write_cell(cell, results_dir)

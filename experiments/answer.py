@@ -284,7 +284,7 @@ def run_grid_command(args: argparse.Namespace, task: str, preset: str, deadline:
 
     def watch_reference(row):
         epochs.append(row["env_steps"])
-        if answer.flattened(answer.iqm_curve(results.read_run(run_dirs[reference]).eval_return)):
+        if answer.flattened(answer.iqm_curve(results.read_run_curves(run_dirs[reference]).eval_return)):
             signals.request_stop()  # the cohort stops after this epoch, with a checkpoint
         elif args.stop_after_epochs is not None and len(epochs) >= args.stop_after_epochs:
             signals.request_stop()

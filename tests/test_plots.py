@@ -104,7 +104,7 @@ def test_read_run_turns_metrics_rows_into_per_seed_curves(tmp_path):
     fake_run(tmp_path / "run", rows, algo="sac", seed=3)
     with (tmp_path / "run" / "metrics.jsonl").open("a") as fh:
         fh.write('{"env_steps": 600, "eval_ret')  # a kill mid-write leaves half a last line
-    cell = results.read_run(tmp_path / "run")
+    cell = results.read_run_curves(tmp_path / "run")
     assert (cell.env, cell.algo, cell.seeds, cell.total_steps, cell.finished) == ("pendulum", "sac", [3, 4], 600, False)
     np.testing.assert_array_equal(cell.env_steps, [200, 400])
     np.testing.assert_array_equal(cell.eval_return, [[-1500.0, -900.0], [-1400.0, -1000.0]])
@@ -126,7 +126,7 @@ def test_results_written_before_the_soft_bias_and_metrics_read_as_missing(tmp_pa
     assert np.isnan(old.value_bias_soft).all() and old.value_bias_soft.shape == (2, 3) and old.metrics == {}
     rows = [dict(env_steps=200, eval_return=[1.0, 2.0], value_bias=[0.5, 0.5])]  # a run logged before them
     fake_run(tmp_path / "run", rows)
-    run = results.read_run(tmp_path / "run")
+    run = results.read_run_curves(tmp_path / "run")
     assert np.isnan(run.value_bias_soft).all() and run.metrics == {}
 
 

@@ -242,7 +242,7 @@ def test_a_torn_metrics_line_is_read_past_and_repaired_on_resume(reference, tmp_
     run_dir = copy_run(reference, tmp_path / "run")
     want = (reference / "metrics.jsonl").read_bytes()
     (run_dir / "metrics.jsonl").write_bytes(want + want.split(b"\n")[0][:37])  # killed mid-write
-    assert len(results.load_run(run_dir).env_steps) == 10
+    assert len(results.read_run_curves(run_dir).env_steps) == 10
     assert train_main([f"resume={run_dir}"]) == 0  # at its end already: only the repair
     assert (run_dir / "metrics.jsonl").read_bytes() == want
 
