@@ -155,7 +155,7 @@ def _refill(restored: Any, abstract: Any) -> Any:
 def misfit(meta: Mapping[str, Any], abstract: TrainerState) -> str | None:
     """The first signature of ``meta`` that ``abstract`` does not share (``layout``: a leaf added or
     reshaped; ``structure``: an empty field added or dropped, which holds no leaf but changes the
-    tree orbax restores into; in the meta of checkpoints written since 2026-12-17), or None."""
+    tree orbax restores into; optional in format 1, so a meta without it is checked by its layout alone), or None."""
     for name, mine in (("layout", layout(abstract)), ("structure", structure(abstract))):
         if name in meta and meta[name] != mine:
             return name

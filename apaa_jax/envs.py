@@ -145,8 +145,8 @@ class EnvState:
 @struct.dataclass
 class PooledEnvState(EnvState):
     """An ``EnvState`` with its env's start pool (``VectorEnv(start_pool=M)``): M initial simulator
-    states. A subclass, not a field of ``EnvState``, so that a state without a pool keeps the tree
-    that checkpoints written before the pool existed hold."""
+    states. A subclass, not a field of ``EnvState``, so that a state without a pool has ``EnvState``'s
+    own tree, the one a checkpoint of a run without ``start_pool`` holds."""
 
     starts: Any
 

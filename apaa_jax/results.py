@@ -5,8 +5,8 @@ folder (e.g. ``results/<grid name>/``):
 
 * ``<env>-<algo>.json``: ``env``, ``algo``, ``seeds`` (the seed of each row), ``env_steps``
   ``[E]``, ``eval_return``, ``value_bias`` and ``value_bias_soft`` ``[seeds][E]`` (null = no step
-  qualified for the bias, docs/algorithm.md#value-bias; all null in files from before the soft one was
-  logged), ``metrics`` (every per-seed metric of the algorithm's update, ``{name: [seeds][E]}``, the
+  qualified for the bias, docs/algorithm.md#value-bias; ``value_bias_soft`` all null where the run's
+  metrics rows hold none), ``metrics`` (every per-seed metric of the algorithm's update, ``{name: [seeds][E]}``, the
   epoch means of ``metrics.jsonl``'s ``per_seed``), ``wall_s`` ``[E]`` (wall-clock seconds of the run at each evaluation),
   ``total_steps`` (the env steps per seed the run is to reach) and ``finished``, the run's
   full ``config``, the package ``versions``, the ``git`` commit of the code, the ``device``;
