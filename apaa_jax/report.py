@@ -27,7 +27,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from apaa_jax import atomic_write, results, stats
+from apaa_jax import atomic_write, results, rundir, stats
 
 __all__ = ["Row", "Source", "PROTOCOL_LABELS", "SUMMARY_NAME", "DOCUMENTS", "untrained_return", "comparison_rows",
            "summary_rows", "verdict", "readme_table", "results_opening", "read_summary", "summary_text",
@@ -163,7 +163,7 @@ def _sig(x: float | None) -> float | None:
 
 def _load(path: Path) -> list[results.CellResult]:
     """A results folder's cells, or a run directory (config.yaml and metrics.jsonl) as one cell."""
-    if (path / "config.yaml").is_file():
+    if (path / rundir.CONFIG_NAME).is_file():
         return [results.read_run_curves(path)]
     return results.load_results(path)
 
