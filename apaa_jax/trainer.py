@@ -56,8 +56,8 @@ class TrainerState:
 class TrainerStateWithReservoir(TrainerState):
     """A ``TrainerState`` with each seed's ``apaa_jax.reservoir.Reservoir`` (``buffer_bias``), the pairs
     the buffer-state bias rolls out from. A subclass, not a field of ``TrainerState``, so that a run
-    without it keeps the tree that checkpoints written before the reservoir existed hold (as
-    ``envs.PooledEnvState`` keeps the env state's)."""
+    without it has ``TrainerState``'s own tree, the one a checkpoint of a run without ``buffer_bias`` holds
+    (as ``envs.PooledEnvState`` does for the env state)."""
 
     reservoir: reservoir.Reservoir
 
