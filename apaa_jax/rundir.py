@@ -151,7 +151,8 @@ def write_config(run_dir: Path | str, cfg: TrainConfig) -> None:
     a kill mid-write must not leave a resume without its config, and a failed write leaves no temporary file
     (``atomic_write``; its OSError names ``config.yaml``)."""
     config = config_to_dict(dataclasses.replace(cfg, run_dir=str(run_dir), resume=""))
-    atomic_write.write_text(Path(run_dir) / CONFIG_NAME, yaml.safe_dump(config, sort_keys=False))
+    with atomic_write.via_temporary(Path(run_dir) / CONFIG_NAME) as tmp, tmp.open("w") as fh:
+        yaml.safe_dump(config, fh, sort_keys=False)
 
 
 # --------------------------------------------------------------------------- metrics.jsonl
