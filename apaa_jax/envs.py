@@ -33,7 +33,8 @@ from flax import struct
 from apaa_jax.physics import PHYSICS, use_physics, warp_missing
 from apaa_jax.types import Transition
 
-__all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "register_env", "unregister_env", "env_names", "mjx_env_names",
+# ENV_NAMES and MJX_ENV_NAMES come from the module's __getattr__, which the linter does not follow.
+__all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "register_env", "unregister_env", "env_names", "mjx_env_names",  # noqa: F822
            "env_spec", "EnvState", "PooledEnvState", "StepInfo", "VectorEnv", "make_env", "set_ls_iterations",
            "ls_iterations_error", "physics_error", "select_envs", "strongly_typed", "Pendulum"]
 
@@ -221,8 +222,8 @@ class EnvState:
 @struct.dataclass
 class PooledEnvState(EnvState):
     """An ``EnvState`` with its env's start pool (``VectorEnv(start_pool=M)``): M initial simulator
-    states. A subclass, not a field of ``EnvState``, so that a state without a pool keeps the tree
-    that checkpoints written before the pool existed hold."""
+    states. A subclass, not a field of ``EnvState``, so that a state without a pool has ``EnvState``'s
+    own tree, the one a checkpoint of a run without ``start_pool`` holds."""
 
     starts: Any
 

@@ -5,8 +5,8 @@ folder (e.g. ``results/<grid name>/``):
 
 * ``<env>-<algo>.json``: ``env``, ``algo``, ``seeds`` (the seed of each row), ``env_steps``
   ``[E]``, ``eval_return``, ``value_bias`` and ``value_bias_soft`` ``[seeds][E]`` (null = no step
-  qualified for the bias, docs/algorithm.md#value-bias; all null in files from before the soft one was
-  logged), ``metrics`` (every per-seed metric of the algorithm's update, ``{name: [seeds][E]}``, the
+  qualified for the bias, docs/algorithm.md#value-bias; ``value_bias_soft`` all null where the run's
+  metrics rows hold none), ``metrics`` (every per-seed metric of the algorithm's update, ``{name: [seeds][E]}``, the
   epoch means of ``metrics.jsonl``'s ``per_seed``), ``buffer_bias`` (the buffer-state value bias of runs
   that measured it, each of its figures ``{name: [seeds][E]}``: ``q``, ``return``, ``bias`` ...;
   docs/algorithm.md#value-bias; absent or empty otherwise), ``wall_s`` ``[E]`` (wall-clock seconds of
@@ -37,12 +37,12 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from apaa_jax import rundir
+from apaa_jax import atomic_write, rundir
 
-__all__ = ["CellResult", "FORMAT", "read_run", "load_run", "final_env_steps", "export_run", "write_cell",
+__all__ = ["CellResult", "FORMAT", "read_run_curves", "final_env_steps", "export_run", "write_cell",
            "read_cell", "load_results", "cell_path", "write_csv", "package_versions", "git_info",
            "synthetic_cells", "write_synthetic_results", "newest_grid", "find_results", "overview", "device_name",
-           "order_key", "write_text_atomic", "DEFAULT_RESULTS_ROOT"]
+           "order_key", "DEFAULT_RESULTS_ROOT"]
 
 FORMAT = 1
 KIND = "apaa_jax.cell"
@@ -114,9 +114,10 @@ def _nested_per_seed(rows: Sequence[Mapping[str, Any]], key: str, num_seeds: int
     return {name: _per_seed(nested, name, num_seeds) for name in names}
 
 
-def read_run(run_dir: Path | str) -> CellResult:
-    """A run directory's ``config.yaml`` and ``metrics.jsonl`` as a ``CellResult`` (no versions yet);
-    ConfigError (a ValueError) if it holds no config.yaml."""
+def read_run_curves(run_dir: Path | str) -> CellResult:
+    """A run directory's ``config.yaml`` and ``metrics.jsonl`` (a torn last line left out) as a ``CellResult``:
+    its curves, no versions yet. ConfigError (a ValueError) if it holds no config.yaml. Reads no checkpoint
+    (``apaa_jax.evaluate.load_trained_agents`` loads the trained agents)."""
     from apaa_jax.config import config_from_dict
 
     config = rundir.read_config(run_dir, key="run_dir")
@@ -134,9 +135,6 @@ def read_run(run_dir: Path | str) -> CellResult:
         buffer_bias=_nested_per_seed(rows, "buffer_bias", cfg.num_seeds))
 
 
-load_run = read_run  # the name a run directory's reader also goes by (a torn last line is left out)
-
-
 def portable_config(config: dict[str, Any]) -> dict[str, Any]:
     """``config`` as a results file keeps it: the run directory (and a resumed one) by its name
     alone, since where it lay is the machine's, not the result's."""
@@ -146,7 +144,7 @@ def portable_config(config: dict[str, Any]) -> dict[str, Any]:
 def export_run(run_dir: Path | str, results_dir: Path | str, *, grid: str = "", device: str = "") -> CellResult:
     """Read a run directory and write its results (JSON and CSV) into ``results_dir``, stamped with
     the package versions and the git commit of this code."""
-    cell = read_run(run_dir)
+    cell = read_run_curves(run_dir)
     cell = dataclasses.replace(cell, config=portable_config(cell.config), versions=package_versions(),
                                git=git_info(Path(__file__).parent), device=device, grid=grid)
     write_cell(cell, results_dir)
@@ -167,14 +165,6 @@ def _matrix(a: np.ndarray) -> list[list[float | None]]:
 
 def cell_path(results_dir: Path | str, env: str, algo: str, suffix: str = ".json") -> Path:
     return Path(results_dir) / f"{env}-{algo}{suffix}"
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename: never half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _json_lines(data: Mapping[str, Any]) -> str:
@@ -198,7 +188,7 @@ def write_cell(cell: CellResult, results_dir: Path | str) -> Path:
         config=cell.config, versions=cell.versions, git=cell.git, device=cell.device, synthetic=cell.synthetic,
         exported_at=time.strftime("%Y-%m-%d %H:%M:%S"))
     path = cell_path(results_dir, cell.env, cell.algo)
-    write_text_atomic(path, _json_lines(data))
+    atomic_write.write_text(path, _json_lines(data))
     rows = [dict(env=cell.env, algo=cell.algo, seed=seed, env_steps=int(step), eval_return=cell.eval_return[i, j],
                  value_bias=cell.value_bias[i, j], value_bias_soft=cell.value_bias_soft[i, j])
             for i, seed in enumerate(cell.seeds) for j, step in enumerate(cell.env_steps)]
@@ -301,7 +291,7 @@ def write_csv(path: Path | str, rows: Sequence[Mapping[str, Any]], columns: Sequ
     writer.writerow(columns)
     for row in rows:
         writer.writerow([_csv_value(row.get(c)) for c in columns])
-    write_text_atomic(Path(path), buf.getvalue())
+    atomic_write.write_text(path, buf.getvalue())
     return Path(path)
 
 

@@ -275,7 +275,7 @@ def test_the_run_memory_check_counts_the_reservoir_and_its_rollouts():
 
 
 def test_the_rows_reach_the_results_files_and_fig5_in_the_papers_form(run, tmp_path):
-    cell = results.read_run(run.run_dir)
+    cell = results.read_run_curves(run.run_dir)
     assert {"q", "q1", "q2", "return", "bias", "bias_std", "bias_soft", "return_sampled", "bias_sampled",
             "bias_sampled_std", "bias_sampled_soft", "states"} == set(cell.buffer_bias)
     np.testing.assert_array_equal(cell.buffer_bias["q"][:, -1], run.rows[-1]["buffer_bias"]["q"])
