@@ -30,6 +30,7 @@ from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.config import TrainConfig
 from apaa_jax.envs import make_env
 from apaa_jax.errors import ConfigError
+from apaa_jax.private_apis import jit_cache_size
 from apaa_jax.trainer import (Trainer, TrainerState, act_fn, advance_fn, build_trainer, epoch_fn, init_fn, jit_epoch,
                               store, summarise)
 
@@ -70,7 +71,7 @@ class Cohort:
     @property
     def trace_counts(self) -> dict[str, int]:
         """The programs jax holds for ``run_epoch`` (as ``Trainer.trace_counts``)."""
-        return {"run_epoch": self.programs["run_epoch"][0]._cache_size()}
+        return {"run_epoch": jit_cache_size(self.programs["run_epoch"][0])}
 
     def compile_ahead(self, ahead: CompileAhead, *names: str, prefix: str = "") -> None:
         """Start compiling ``names`` (of ``init`` and ``run_epoch``; each member's evaluation is its

@@ -34,8 +34,9 @@ from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.config import TrainConfig
 from apaa_jax.distributed import is_primary
 from apaa_jax.errors import ConfigError, NonFiniteError
+from apaa_jax.memory import USABLE_FRACTION, check_run_memory
 from apaa_jax.sharding import local_seeds
-from apaa_jax.trainer import Trainer, TrainerState, build_trainer, check_run_memory
+from apaa_jax.trainer import Trainer, TrainerState, build_trainer
 
 __all__ = ["train", "train_cohort", "TrainResult", "NonFiniteError"]
 
@@ -198,7 +199,7 @@ def _train(cfgs: Sequence[TrainConfig], run_dirs: Sequence[Path | str | None], b
     # 2. build
     cohort = build()
     for member in cohort.members:  # each its share of the device
-        check_run_memory(member, fraction=0.8 / len(cohort.members))
+        check_run_memory(member, fraction=USABLE_FRACTION / len(cohort.members))
     # 3. restore or init: every run checked (reads only), then locked, written and filled in
     runs = [_Run(cfg, member, write=write, start=launched) for cfg, member in zip(planned, cohort.members)]
     if len({r.first_epoch for r in runs}) > 1:

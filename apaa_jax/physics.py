@@ -31,6 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from apaa_jax.private_apis import WARP_IMPL_FIELD, mjx_normalize, set_brax_pipeline, warp_impl, with_warp_impl
+
 __all__ = ["PHYSICS", "WarpPipeline", "warp_missing", "use_physics"]
 
 PHYSICS = ("jax", "warp")
@@ -52,13 +54,13 @@ def use_physics(env: Any, physics: str) -> None:
     """Run the Brax MJX env ``env`` on ``physics`` (one of ``PHYSICS``, as ``apaa_jax.envs.physics_error``
     allows it): ``warp`` puts a ``WarpPipeline`` in place of its pipeline; ``jax`` leaves Brax's own."""
     if physics == "warp":
-        env._pipeline = WarpPipeline()
+        set_brax_pipeline(env, WarpPipeline())
 
 
 def _option_key(sys) -> tuple:
     """The solver options of ``sys`` as hashable Python values (the cache key of its Warp model)."""
     return tuple((f.name, np.asarray(getattr(sys.opt, f.name)).tobytes())
-                 for f in dataclasses.fields(sys.opt) if f.name != "_impl")
+                 for f in dataclasses.fields(sys.opt) if f.name != WARP_IMPL_FIELD)
 
 
 def _mj_model(sys):
@@ -66,7 +68,7 @@ def _mj_model(sys):
     ``sys.opt``, ``set_ls_iterations`` its line search; the MjModel keeps the XML's)."""
     mj = copy.copy(sys.mj_model)
     for f in dataclasses.fields(sys.opt):
-        if f.name == "_impl" or not hasattr(mj.opt, f.name):
+        if f.name == WARP_IMPL_FIELD or not hasattr(mj.opt, f.name):
             continue
         value = np.asarray(getattr(sys.opt, f.name))
         if value.ndim:
@@ -78,13 +80,12 @@ def _mj_model(sys):
 
 def _normalized_quaternions(mj, qpos: jax.Array) -> jax.Array:
     """``qpos`` with the quaternion of each free and ball joint of ``mj`` normalised, as MJX's JAX
-    kinematics (``mujoco.mjx._src.smooth.kinematics``) stores it."""
+    kinematics stores it (``private_apis.mjx_normalize``)."""
     from mujoco import mjtJoint
-    from mujoco.mjx._src import math
     for kind, adr in zip(mj.jnt_type, mj.jnt_qposadr):
         start = adr + 3 if kind == mjtJoint.mjJNT_FREE else adr if kind == mjtJoint.mjJNT_BALL else None
         if start is not None:
-            qpos = qpos.at[start:start + 4].set(math.normalize(qpos[start:start + 4]))
+            qpos = qpos.at[start:start + 4].set(mjx_normalize(qpos[start:start + 4]))
     return qpos
 
 
@@ -94,8 +95,8 @@ def _quiet_solver_limits(m):
     every step reaches it (its other overflow warnings, e.g. of contacts, are kept)."""
     from mujoco.mjx import warp as mjx_warp
     limits = mjx_warp.mjwp_types.OverflowType.ITERATIONS | mjx_warp.mjwp_types.OverflowType.LS_ITERATIONS
-    opt = m.opt._impl
-    return m.replace(opt=m.opt.replace(_impl=opt.replace(warn_overflow=int(opt.warn_overflow) & ~int(limits))))
+    opt = warp_impl(m.opt)
+    return m.replace(opt=with_warp_impl(m.opt, opt.replace(warn_overflow=int(opt.warn_overflow) & ~int(limits))))
 
 
 class WarpPipeline:
@@ -193,28 +194,31 @@ def _shared_fields() -> frozenset[str]:
 
 
 def _carried(data):
-    """``data`` as the state carries it: its Warp fields (``_impl``) a dict of the per-world ones only.
+    """``data`` as the state carries it: its Warp fields (``private_apis.warp_impl``) a dict of the
+    per-world ones only.
 
     A plain dict, not MJX's ``DataWarp``: ``vmap`` maps a ``DataWarp`` by rules of its own (its shared
     fields unmapped), where every other transform of the carried state maps all of its leaves."""
     shared = _shared_fields()
-    impl = data._impl
-    return data.replace(_impl={f.name: getattr(impl, f.name) for f in dataclasses.fields(impl) if f.name not in shared})
+    impl = warp_impl(data)
+    per_world = {f.name: getattr(impl, f.name) for f in dataclasses.fields(impl) if f.name not in shared}
+    return with_warp_impl(data, per_world)
 
 
 def _full(data, template, worlds: int):
     """The carried ``data`` of ``worlds`` worlds (an explicit leading axis) as MJX's Warp data, with a
     fresh contact buffer: the one-world ``template``'s, tiled ``worlds`` times."""
-    per_world = template._impl.naconmax
+    template_impl = warp_impl(template)
+    per_world = template_impl.naconmax
 
     def tiled(name, x):  # the contact rows (of length 0 where unused) tiled; the counters as they are
         return jnp.tile(x, (worlds,) + (1,) * (x.ndim - 1)) if name.startswith("contact__") else jnp.asarray(x)
 
-    shared = {name: tiled(name, getattr(template._impl, name)) for name in _shared_fields()
-              if isinstance(getattr(template._impl, name), (jax.Array, np.ndarray))}
-    impl = template._impl.replace(**data._impl, **shared, naconmax=per_world * worlds,
-                                  naccdmax=template._impl.naccdmax * worlds, nworld=worlds)
-    return data.replace(_impl=impl)
+    shared = {name: tiled(name, getattr(template_impl, name)) for name in _shared_fields()
+              if isinstance(getattr(template_impl, name), (jax.Array, np.ndarray))}
+    impl = template_impl.replace(**warp_impl(data), **shared, naconmax=per_world * worlds,
+                                 naccdmax=template_impl.naccdmax * worlds, nworld=worlds)
+    return with_warp_impl(data, impl)
 
 
 # --------------------------------------------------------------------------- brax's state

@@ -51,24 +51,15 @@ def init_buffer(capacity: int, obs_size: int, action_size: int) -> ReplayBuffer:
     return ReplayBuffer(data=data, insert_index=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
 
 
-def add(buffer: ReplayBuffer, batch: Transition, where: jax.Array | bool = True) -> ReplayBuffer:
-    """Write a batch of transitions (leading axis N ≤ capacity) at the ring's insert index.
-
-    ``where`` (a traced bool) makes the write conditional without a ``cond``: if false the slots
-    are rewritten with what they hold and the index and size stay, so the buffer is unchanged."""
+def add(buffer: ReplayBuffer, batch: Transition) -> ReplayBuffer:
+    """Write a batch of transitions (leading axis N ≤ capacity) at the ring's insert index."""
     n = batch.reward.shape[0]
     capacity = buffer.capacity
     if n > capacity:
         raise ValueError(f"cannot add {n} transitions to a buffer of capacity {capacity}")
     slots = (buffer.insert_index + jnp.arange(n, dtype=jnp.int32)) % capacity
 
-    def write(store, x):
-        x = x.astype(store.dtype)
-        return store.at[slots].set(x if where is True else jnp.where(where, x, store[slots]))
-
-    data = jax.tree.map(write, buffer.data, batch)
-    if where is not True:
-        n = jnp.where(where, n, 0)
+    data = jax.tree.map(lambda store, x: store.at[slots].set(x.astype(store.dtype)), buffer.data, batch)
     return ReplayBuffer(
         data=data,
         insert_index=(buffer.insert_index + n) % capacity,

@@ -3,12 +3,13 @@
 Each builder takes the config, the env and the registered agent and returns a pure function
 that ``jax.jit`` traces: ``init_fn`` (agents, empty buffers, fresh episodes), ``act_fn`` and
 ``store`` (the collection: act, then add the env step's transitions, and with ``buffer_bias`` offer
-its states to the reservoir), ``learn_fn`` and
-``advance_fn`` (the updates once warm-up is over), ``iteration_fn`` (one vectorised env step
-with its updates), ``epoch_fn`` (a ``lax.scan`` of ``iterations_per_epoch`` iterations, then
+its states to the reservoir), ``learn_fn`` and ``advance_fn`` (the updates once warm-up is over,
+``warmup_over``; then ``end_iteration``), ``iteration_fn`` (one vectorised env step with its
+updates), ``epoch_fn`` (a ``lax.scan`` of ``iterations_per_epoch`` iterations, then
 ``summarise``), ``evaluate_fn`` (rollouts of the policy mean) and ``buffer_bias_fn`` (rollouts from
-the reservoir's states, the paper's Fig. 5). The seed axis is vmapped
-inside each. ``build_trainer`` jits them for one run into a frozen ``Trainer``;
+the reservoir's states, the paper's Fig. 5); the value-bias statistics of those rollouts are
+``apaa_jax.value_bias``'s. The seed axis is vmapped inside each. ``build_trainer`` jits them for
+one run into a frozen ``Trainer`` (what its run holds in memory: ``apaa_jax.memory``);
 ``apaa_jax.cohort`` and ``experiments/bench_train.py`` compose other epochs from the same
 builders. The Python loop in ``apaa_jax.loop`` only evaluates, logs and checkpoints between
 epochs; both programs compile once per run (the carried state is type-stable and donated,
@@ -18,8 +19,6 @@ so the buffers are updated in place).
 from __future__ import annotations
 
 import dataclasses
-import math
-import os
 from typing import Any, Callable
 
 import jax
@@ -28,17 +27,18 @@ import numpy as np
 from flax import struct
 
 from apaa_jax import replay, reservoir, sharding
+from apaa_jax.private_apis import jit_cache_size
 from apaa_jax.compile_ahead import CompileAhead
 from apaa_jax.agents import Agent, AgentState, get_agent
 from apaa_jax.agents.common import observe, record_observations
 from apaa_jax.config import TrainConfig
 from apaa_jax.envs import EnvState, VectorEnv, make_env, strongly_typed
-from apaa_jax.errors import ConfigError
+from apaa_jax.value_bias import buffer_value_bias, discount_horizon, masked_mean, value_bias
 
 __all__ = ["TrainerState", "TrainerStateWithReservoir", "Trainer", "build_trainer", "init_fn", "sample_fn",
-           "draw_batch_fn", "learn_fn", "act_fn", "store", "advance_fn", "iteration_fn", "summarise", "epoch_fn", "jit_epoch", "evaluate_fn",
-           "eval_keys_fn", "policy_mean", "check_run_memory", "run_memory", "seed_keys", "returns_to_go",
-           "value_bias", "buffer_value_bias", "buffer_rollout_fn", "buffer_bias_fn"]
+           "draw_batch_fn", "learn_fn", "act_fn", "store", "warmup_over", "skipped_metrics_fn", "end_iteration",
+           "advance_fn", "iteration_fn", "summarise", "epoch_fn", "jit_epoch", "evaluate_fn", "eval_keys_fn",
+           "policy_mean", "seed_keys", "rollout_policies", "buffer_rollout_fn", "buffer_bias_fn"]
 
 
 @struct.dataclass
@@ -73,171 +73,6 @@ BUFFER_BIAS_STREAM = 0xB1A5
 def seed_keys(seed: int, num_seeds: int) -> jax.Array:
     """Seed index i uses PRNGKey(seed + i): a seed's run is the same alone or among others."""
     return jax.vmap(jax.random.PRNGKey)(jnp.arange(seed, seed + num_seeds, dtype=jnp.uint32))
-
-
-def _device_memory_bytes() -> int | None:
-    stats = jax.local_devices()[0].memory_stats() or {}
-    if "bytes_limit" in stats:
-        return int(stats["bytes_limit"])
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError):
-        return None
-
-
-# Copies of the env states an epoch holds at once: the carried one, the step's new one and what it
-# is built from (its observations, transitions and contacts); likewise for evaluation's rollout.
-ENV_COPIES = 3
-# Networks a gradient iteration runs forward and backward on its batch (actor, critics, targets), twice.
-LEARNER_NETWORKS = 12
-
-
-def _nbytes(tree: Any) -> int:
-    return sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree))
-
-
-def run_memory(trainer: "Trainer") -> dict[str, int]:
-    """Bytes per device of what a run of ``trainer`` holds, by the key that sizes each part: every
-    carried array (``abstract_state``, from ``jax.eval_shape`` of ``init``: nothing is allocated),
-    the epoch's working copies of the env states, and evaluation's env states and rollout records."""
-    cfg, state, devices = trainer.cfg, trainer.abstract_state, trainer.num_devices
-    n = cfg.eval_episodes
-    eval_env = jax.eval_shape(lambda k: trainer.env.reset(jax.vmap(lambda x: jax.random.split(x, n))(k), pool=False),
-                              trainer.abstract_eval_keys)
-    records = trainer.env.episode_length * cfg.num_seeds * n * 4 * 4  # reward, q, alive, terminal per step
-    # a network's activations (before and after each nonlinearity, float32) for one row of its input
-    row = 2 * 4 * sum(cfg.agent.hidden_sizes)
-    parts = {
-        "buffer_size": _nbytes(state.buffer),
-        # acting runs the policy over every env at once
-        "num_envs": _nbytes(state.env) * ENV_COPIES + _nbytes(state.key) + cfg.num_seeds * cfg.num_envs * row,
-        "agent.hidden_sizes": _nbytes(state.agent),
-        # a gradient iteration: actor and critics forward and backward on the batch (a few networks' worth)
-        "batch_size": cfg.num_seeds * cfg.batch_size * row * LEARNER_NETWORKS,
-        "eval_episodes": _nbytes(eval_env) * ENV_COPIES + records + 2 * cfg.num_seeds * n * row,  # policy and Q
-    }
-    if cfg.buffer_bias:  # the reservoir, and its rollouts' env states and records (``buffer_rollout_fn``)
-        starts = cfg.num_seeds * cfg.buffer_bias_states * len(_rollout_policies(trainer.agent))
-        env_bytes = _nbytes(state.env) // (cfg.num_seeds * cfg.num_envs)
-        steps = _discount_horizon(cfg.agent.discount)
-        parts["buffer_bias_states"] = (_nbytes(state.reservoir) + starts * env_bytes * ENV_COPIES
-                                       + steps * starts * 6 * 4 + 2 * starts * row)  # 6: records, returns
-    return {key: -(-need // devices) for key, need in parts.items()}
-
-
-_PART_NAMES = {"buffer_size": "replay buffers", "num_envs": "env states and acting", "agent.hidden_sizes": "agents",
-               "batch_size": "learner", "eval_episodes": "evaluation", "buffer_bias_states": "buffer-state bias"}
-
-
-def check_run_memory(trainer: "Trainer", fraction: float = 0.8) -> int:
-    """Bytes per device the run needs (``run_memory``); ConfigError naming the key of the largest
-    part and the largest value of it that fits, if they exceed ``fraction`` of one device."""
-    parts = run_memory(trainer)
-    need, have = sum(parts.values()), _device_memory_bytes()
-    if have is None or need <= fraction * have:
-        return need
-    key = max(parts, key=parts.get)
-    cfg = trainer.cfg
-    if key == "buffer_size":  # the usual case: its own knobs, seeds and transitions, named
-        seeds = -(-cfg.num_seeds // trainer.num_devices)
-        size = replay.transition_bytes(trainer.obs_size, trainer.env.action_size)
-        raise ConfigError(
-            f"buffer_size: replay buffers need {parts[key] / 2**30:.1f} GiB per device ({seeds} seeds x "
-            f"{cfg.buffer_size:,} transitions x {size} B; the run {need / 2**30:.1f} GiB in all) but a device has "
-            f"{have / 2**30:.1f} GiB; lower buffer_size or num_seeds, or spread the seeds over more devices "
-            f"(num_envs={cfg.num_envs} fills them faster)")
-    value = cfg.agent.hidden_sizes if key == "agent.hidden_sizes" else getattr(cfg, key)
-    room = fraction * have - (need - parts[key])
-    allowed = (f"at most about {int(value * room / parts[key]):,}" if room > 0 and not isinstance(value, tuple)
-               else "smaller")
-    listed = ", ".join(f"{_PART_NAMES[k]} {v / 2**30:.1f}" for k, v in parts.items())
-    raise ConfigError(f"{key}: the run needs {need / 2**30:.1f} GiB per device ({listed} GiB) but a device has "
-                      f"{have / 2**30:.1f} GiB; {key}={value if not isinstance(value, tuple) else ','.join(map(str, value))} "
-                      f"is too large: allowed {allowed} with the other settings")
-
-
-def returns_to_go(reward: jax.Array, terminal: jax.Array, alive: jax.Array, bonus: jax.Array,
-                  gamma: float) -> tuple[jax.Array, jax.Array]:
-    """The discounted return-to-go G_t and the soft one G^soft_t of rollouts, along the leading (time) axis.
-
-    G_t = alive_t·(r_t + γ(1 − terminal_t)·G_{t+1}) and G^soft_t = alive_t·(r_t + γ(1 − terminal_t)·V_{t+1}),
-    V_t = alive_t·(bonus_t + G^soft_t): the soft return adds the entropy term ``bonus`` of every later
-    state, as a soft Q(s_t, a_t) does (docs/algorithm.md#value-bias). All arrays are [T, ...] floats, 0/1
-    for ``terminal`` and ``alive``; zero ``bonus`` gives G^soft = G.
-    """
-    def step(carry, r):
-        g_next, soft_value_next = carry
-        reward, terminal, alive, bonus = r
-        g = alive * (reward + gamma * (1.0 - terminal) * g_next)
-        g_soft = alive * (reward + gamma * (1.0 - terminal) * soft_value_next)
-        return (g, alive * (bonus + g_soft)), (g, g_soft)
-
-    zeros = jnp.zeros_like(reward[0])
-    _, (g, g_soft) = jax.lax.scan(step, (zeros, zeros), (reward, terminal, alive, bonus), reverse=True)
-    return g, g_soft
-
-
-def _discount_horizon(discount: float, tolerance: float = 1e-2) -> int:
-    """Steps h after which γ^h < tolerance: the truncated tail of a return-to-go is negligible."""
-    if discount <= 0.0:
-        return 1
-    if discount >= 1.0:
-        return 2**30
-    return math.ceil(math.log(tolerance) / math.log(discount))
-
-
-def value_bias(q: jax.Array, reward: jax.Array, terminal: jax.Array, alive: jax.Array, bonus: jax.Array,
-               gamma: float) -> dict[str, jax.Array]:
-    """The value bias of rollouts (docs/algorithm.md#value-bias): per seed, the mean and spread of
-    Q(s_t, a_t) − G_t, and the mean of Q(s_t, a_t) − G^soft_t (``returns_to_go``), over the steps whose
-    discounted return-to-go G_t is exact up to γ^h < 1e-2: the episode terminated, or at least h steps
-    remained before the time limit (the rollouts' length T). NaN where no step qualifies.
-
-    Arrays are [T, S, N] (time, seeds, episodes): ``q`` the critic's value of the action taken,
-    ``reward`` zero once the episode is over, ``terminal`` and ``alive`` booleans, ``bonus`` the
-    entropy term of each state (zeros: the soft bias is the hard one). Returns ``value_bias``,
-    ``value_bias_std`` and ``value_bias_soft``, each [S].
-    """
-    length = reward.shape[0]
-    g, g_soft = returns_to_go(reward, terminal.astype(jnp.float32), alive.astype(jnp.float32), bonus, gamma)
-    terminated = jnp.any(terminal, axis=0)  # [S, N]
-    steps_left = length - jnp.arange(length)[:, None, None]
-    valid = alive & (terminated[None] | (steps_left >= _discount_horizon(gamma)))
-    bias, spread, soft_bias = _bias_statistics(q, g, g_soft, valid, (0, 2))
-    return dict(value_bias=bias, value_bias_std=spread, value_bias_soft=soft_bias)
-
-
-def _masked_mean(x: jax.Array, valid: jax.Array, axis) -> jax.Array:
-    """The mean of ``x`` over ``axis`` where ``valid``; NaN where nothing is."""
-    count = jnp.sum(valid, axis=axis)
-    mean = jnp.sum(jnp.where(valid, x, 0.0), axis=axis) / jnp.maximum(count, 1)
-    return jnp.where(count > 0, mean, jnp.nan)
-
-
-def _bias_statistics(q: jax.Array, g: jax.Array, g_soft: jax.Array, valid: jax.Array, axis
-                     ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """The mean and spread of Q − G, and the mean of Q − G^soft, over ``axis`` where ``valid``; NaN where
-    nothing is."""
-    bias = _masked_mean(q - g, valid, axis)
-    centred = q - g - jnp.expand_dims(bias, axis)
-    spread = jnp.sqrt(jnp.maximum(_masked_mean(centred ** 2, valid, axis), 0.0))
-    return bias, spread, _masked_mean(q - g_soft, valid, axis)
-
-
-def buffer_value_bias(q: jax.Array, reward: jax.Array, terminal: jax.Array, alive: jax.Array, bonus: jax.Array,
-                      held: jax.Array, gamma: float) -> dict[str, jax.Array]:
-    """The value bias of rollouts from stored (state, action) pairs (docs/algorithm.md#value-bias): per
-    seed, the mean discounted return G_0 of the rollouts, the mean and spread of Q(s, a) − G_0 and the
-    mean of Q(s, a) − G^soft_0 (``returns_to_go``), over the pairs ``held``. NaN where none is.
-
-    ``q`` [S, K] is the learner's value of each pair, ``held`` [S, K] which pairs there are; the
-    rollout arrays are [T, S, K] as ``value_bias`` takes them, step 0 the pair's own action, T the
-    truncation horizon. Returns ``return``, ``bias``, ``bias_std`` and ``bias_soft``, each [S].
-    """
-    g, g_soft = returns_to_go(reward, terminal.astype(jnp.float32), alive.astype(jnp.float32), bonus, gamma)
-    bias, spread, soft_bias = _bias_statistics(q, g[0], g_soft[0], held, 1)
-    return dict(bias=bias, bias_std=spread, bias_soft=soft_bias, **{"return": _masked_mean(g[0], held, 1)})
-
 
 
 # --------------------------------------------------------------------------- init
@@ -352,16 +187,15 @@ def store(state: TrainerState, transition) -> TrainerState:
     return state.replace(reservoir=held)
 
 
-def advance_fn(cfg: TrainConfig, agent: Agent, gate: Callable = jax.lax.cond) -> Callable:
-    """``advance(state, agents, env_state, info, keys) -> (state, outputs)``: an iteration's
-    learning, once its transitions are in ``state.buffer`` (or left out of it: then it learns from
-    the buffer as it is): once warm-up is over, ``updates_per_step`` gradient iterations
-    (``learn_fn``), else the agents as they are; then the new env states, keys and counters.
+def warmup_over(cfg: TrainConfig, state: TrainerState) -> jax.Array:
+    """Whether the iteration that starts from ``state`` learns: the env steps after it reach
+    ``warmup_steps``."""
+    return state.env_steps + cfg.num_envs >= cfg.warmup_steps
 
-    ``gate(learning, learn, skip)`` picks the branch: ``lax.cond`` runs no update during warm-up (on
-    a GPU the host reads the predicate: ``experiments/bench_train.py --parts conds`` times it
-    against computing both and selecting)."""
-    learn = learn_fn(cfg, agent)
+
+def skipped_metrics_fn(cfg: TrainConfig, agent: Agent) -> Callable:
+    """``skipped_metrics(state) -> metrics``: zeros shaped as ``learn_fn``'s metrics, an iteration's
+    during warm-up (the shapes from ``jax.eval_shape``: no update runs)."""
     sample = sample_fn(cfg)
 
     def skipped_metrics(state: TrainerState) -> dict[str, Any]:
@@ -369,33 +203,54 @@ def advance_fn(cfg: TrainConfig, agent: Agent, gate: Callable = jax.lax.cond) ->
         _, metrics = jax.eval_shape(jax.vmap(agent.update), state.agent, batch, state.key)
         return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metrics)
 
+    return skipped_metrics
+
+
+def end_iteration(cfg: TrainConfig, state: TrainerState, agents: AgentState, metrics: dict[str, Any],
+                  env_state: EnvState, info, next_key: jax.Array) -> tuple[TrainerState, dict[str, Any]]:
+    """``(state, outputs)`` at the end of an iteration: ``state`` with the learned ``agents``, the new
+    env states, key and env-step counter; the outputs ``summarise`` reduces (the update's
+    ``metrics``, whether it learned, the finished episodes and their returns)."""
+    finished = jnp.logical_or(info.terminal, info.truncated)
+    out = dict(
+        metrics=metrics,
+        learning=warmup_over(cfg, state),
+        episodes=jnp.sum(finished, axis=1),
+        episode_return_sum=jnp.sum(jnp.where(finished, info.episode_return, 0.0), axis=1),
+    )
+    return state.replace(agent=agents, env=env_state, key=next_key, env_steps=state.env_steps + cfg.num_envs), out
+
+
+def advance_fn(cfg: TrainConfig, agent: Agent) -> Callable:
+    """``advance(state, agents, env_state, info, keys) -> (state, outputs)``: an iteration's
+    learning, once its transitions are in ``state.buffer`` (or left out of it: then it learns from
+    the buffer as it is): once warm-up is over (``warmup_over``), ``updates_per_step`` gradient
+    iterations (``learn_fn``), else the agents as they are and zero metrics (``skipped_metrics_fn``);
+    then ``end_iteration``.
+
+    A ``lax.cond`` picks the branch, so no update runs during warm-up (on a GPU the host reads the
+    predicate: ``experiments/bench_train.py --parts conds`` times it against computing both and
+    selecting, an advance it composes from the same pieces)."""
+    learn, skipped_metrics = learn_fn(cfg, agent), skipped_metrics_fn(cfg, agent)
+
     def advance(state: TrainerState, agents: AgentState, env_state: EnvState, info, keys):
         k_next, k_update = keys
-        env_steps = state.env_steps + cfg.num_envs
-        learning = env_steps >= cfg.warmup_steps
         skipped = skipped_metrics(state)
-        agents, metrics = gate(learning, lambda: learn(agents, state.buffer, k_update), lambda: (agents, skipped))
-        finished = jnp.logical_or(info.terminal, info.truncated)
-        out = dict(
-            metrics=metrics,
-            learning=learning,
-            episodes=jnp.sum(finished, axis=1),
-            episode_return_sum=jnp.sum(jnp.where(finished, info.episode_return, 0.0), axis=1),
-        )
-        return state.replace(agent=agents, env=env_state, key=k_next, env_steps=env_steps), out
+        agents, metrics = jax.lax.cond(warmup_over(cfg, state), lambda: learn(agents, state.buffer, k_update),
+                                       lambda: (agents, skipped))
+        return end_iteration(cfg, state, agents, metrics, env_state, info, k_next)
 
     return advance
 
 
-def iteration_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent, *, step: Callable | None = None,
-                 gate: Callable = jax.lax.cond) -> Callable:
+def iteration_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent) -> Callable:
     """``iteration(state, _) -> (state, outputs)``, one scanned step of the epoch: ``act_fn``, the
-    env step (``step(env_state, action)``, ``env.step`` unless given), ``store``, ``advance_fn``."""
-    act, advance, step = act_fn(cfg, env, agent), advance_fn(cfg, agent, gate), step or env.step
+    env step (``env.step``), ``store``, ``advance_fn``."""
+    act, advance = act_fn(cfg, env, agent), advance_fn(cfg, agent)
 
     def iteration(state: TrainerState, _):
         agents, action, keys = act(state)
-        env_state, transition, info = step(state.env, action)
+        env_state, transition, info = env.step(state.env, action)
         return advance(store(state, transition), agents, env_state, info, keys)
 
     return iteration
@@ -452,7 +307,7 @@ def evaluate_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent) -> Callable:
     all in parallel.
 
     Returns per-seed mean undiscounted returns [S], every episode's return [S, N], and the hard
-    and soft value bias of the rollouts (``value_bias``), the soft return adding the algorithm's
+    and soft value bias of the rollouts (``value_bias.value_bias``), the soft return adding the algorithm's
     entropy term (``entropy_bonus``, one sample per state, keys apart from the rollout's; zero for
     an algorithm without one).
     """
@@ -487,14 +342,14 @@ def evaluate_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent) -> Callable:
     return evaluate
 
 
-def _rollout_policies(agent: Agent) -> tuple[str, ...]:
+def rollout_policies(agent: Agent) -> tuple[str, ...]:
     """The policies the buffer-state bias rolls out: the mean, and for a learner with ``sample_action`` a sample."""
     return ("mean", "sampled") if callable(getattr(agent, "sample_action", None)) else ("mean",)
 
 
 def buffer_rollout_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent) -> Callable:
     """``rollout(agents, starts, first_action, key) -> records``: from every start, one rollout per
-    policy of ``_rollout_policies``, all side by side.
+    policy of ``rollout_policies``, all side by side.
 
     ``starts`` are simulator states [S, K, ...] (``env.sim``), ``first_action`` [S, K, A] the action
     each rollout takes first; after it each follows the current policy: its mean (``policy_mean``)
@@ -509,8 +364,8 @@ def buffer_rollout_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent) -> Callabl
     each step's state, drawn with the step's key: for the sampled policy −w(s)·log π(a|s) of the very
     action it takes, for the mean one of a draw of its own.
     """
-    horizon = _discount_horizon(cfg.agent.discount)
-    policies = _rollout_policies(agent)
+    horizon = discount_horizon(cfg.agent.discount)
+    policies = rollout_policies(agent)
     sample_action, entropy_bonus = getattr(agent, "sample_action", None), getattr(agent, "entropy_bonus", None)
 
     def rollout(agents: AgentState, starts: Any, first_action: jax.Array, key: jax.Array) -> dict[str, jax.Array]:
@@ -557,7 +412,7 @@ def buffer_bias_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent, spec: reservo
     """``buffer_bias(agents, reservoirs, key) -> dict``: the buffer-state value bias, the paper's Fig. 5
     (docs/algorithm.md#value-bias), from every seed's reservoir of (state, action) pairs (``spec`` its
     states' ``reservoir.Packing``): the learner's Q(s, a) (``q_value``) against the discounted return
-    G_0 of ``buffer_rollout_fn``'s rollouts from (s, a) (``buffer_value_bias``).
+    G_0 of ``buffer_rollout_fn``'s rollouts from (s, a) (``value_bias.buffer_value_bias``).
 
     Returns per seed [S]: ``states`` (the pairs held),
     ``q`` (their mean Q), ``q1`` and ``q2`` (each critic's mean, for a learner with two:
@@ -565,7 +420,7 @@ def buffer_bias_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent, spec: reservo
     and the same with ``_sampled`` after ``return`` and ``bias`` for a sample of the policy, where
     the learner has one (``sample_action``).
     """
-    rollout, policies = buffer_rollout_fn(cfg, env, agent), _rollout_policies(agent)
+    rollout, policies = buffer_rollout_fn(cfg, env, agent), rollout_policies(agent)
     critic_q_values = getattr(agent, "critic_q_values", None)
 
     def buffer_bias(agents: AgentState, reservoirs: reservoir.Reservoir, key: jax.Array) -> dict[str, jax.Array]:
@@ -573,11 +428,11 @@ def buffer_bias_fn(cfg: TrainConfig, env: VectorEnv, agent: Agent, spec: reservo
         held = jax.vmap(reservoir.held)(reservoirs)
         k = held.shape[1]
         q = jax.vmap(lambda a, o, u: agent.q_value(a, observe(a, o), u))(agents, starts.obs, action)
-        out = dict(states=jnp.sum(held, axis=1), q=_masked_mean(q, held, 1))
+        out = dict(states=jnp.sum(held, axis=1), q=masked_mean(q, held, 1))
         if critic_q_values is not None:
             each = jax.vmap(lambda a, o, u: critic_q_values(a, observe(a, o), u))(agents, starts.obs, action)
             if len(each) == 2:
-                out.update(q1=_masked_mean(each[0], held, 1), q2=_masked_mean(each[1], held, 1))
+                out.update(q1=masked_mean(each[0], held, 1), q2=masked_mean(each[1], held, 1))
         records = rollout(agents, starts, action, jax.vmap(lambda x: jax.random.fold_in(x, BUFFER_BIAS_STREAM))(key))
         for i, policy in enumerate(policies):
             part = {name: x[:, :, i * k:(i + 1) * k] for name, x in records.items()}
@@ -671,7 +526,7 @@ class Trainer:
         """The programs jax holds for ``run_epoch``, ``evaluate`` (and ``buffer_bias``, where the run has
         it), each its jitted function's cache entries: one per distinct argument signature, so a
         retrace adds one."""
-        return {name: getattr(self, name)._cache_size() for name in ("run_epoch", *self.evaluation_programs)}
+        return {name: jit_cache_size(getattr(self, name)) for name in ("run_epoch", *self.evaluation_programs)}
 
     @property
     def num_devices(self) -> int:

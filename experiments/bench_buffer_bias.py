@@ -20,7 +20,8 @@ import jax
 
 from apaa_jax import results
 from apaa_jax.config import build_config
-from apaa_jax.trainer import _discount_horizon, _rollout_policies, build_trainer
+from apaa_jax.trainer import build_trainer, rollout_policies
+from apaa_jax.value_bias import discount_horizon
 
 
 def _best(call, repeats: int) -> tuple[float, float]:
@@ -57,8 +58,8 @@ def bench(env: str, algo: str, states: int, seeds: int, num_envs: int, steps: in
         key = "with_reservoir" if on else "without_reservoir"
         row[f"epoch_first_s_{key}"], row[f"epoch_s_{key}"] = round(first, 3), round(best, 4)
     state = holder["state"]
-    row["horizon"] = _discount_horizon(cfg.agent.discount)
-    row["rollouts_per_state"] = len(_rollout_policies(trainer.agent))  # the policy mean, and a sample if stochastic
+    row["horizon"] = discount_horizon(cfg.agent.discount)
+    row["rollouts_per_state"] = len(rollout_policies(trainer.agent))  # the policy mean, and a sample if stochastic
     keys = trainer.eval_keys(0)
     row["buffer_bias_first_s"], row["buffer_bias_s"] = _best(
         lambda: trainer.buffer_bias(state.agent, state.reservoir, keys), repeats)

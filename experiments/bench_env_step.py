@@ -38,6 +38,7 @@ import jax
 import numpy as np
 
 from apaa_jax.envs import make_env
+from apaa_jax.private_apis import brax_n_frames
 from apaa_jax.testing import random_rollout, step_deviations
 
 
@@ -75,7 +76,7 @@ def time_steps(name: str, num_envs: int, steps: int, ls_iterations: int, physics
     return dict(env=name, physics=physics, num_envs=num_envs, steps=steps, compile_and_first_s=round(first, 2),
                 ms_per_step=round(best / steps * 1e3, 3), env_steps_per_s=round(num_envs * steps / best),
                 solver_iterations=int(opt.iterations),
-                ls_iterations=int(opt.ls_iterations), n_frames=int(env.env._n_frames))
+                ls_iterations=int(opt.ls_iterations), n_frames=brax_n_frames(env.env))
 
 
 def deviation(name: str, num_envs: int, steps: int, ls_iterations: int) -> dict:

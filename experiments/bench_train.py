@@ -83,11 +83,13 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
+from apaa_jax import replay
 from apaa_jax.agents.common import tree_select
 from apaa_jax.config import build_config
 from apaa_jax.envs import select_envs
-from apaa_jax.trainer import (Trainer, act_fn, advance_fn, build_trainer, draw_batch_fn, epoch_fn, iteration_fn,
-                              jit_epoch, learn_fn, summarise)
+from apaa_jax.private_apis import jit_cache_size
+from apaa_jax.trainer import (Trainer, act_fn, build_trainer, draw_batch_fn, end_iteration, epoch_fn, jit_epoch,
+                              learn_fn, skipped_metrics_fn, store, summarise, warmup_over)
 
 sys.path.insert(0, os.path.dirname(__file__))
 from bench_update import bench_update  # noqa: E402
@@ -114,7 +116,7 @@ def time_epochs(cfg, epochs: int = 2, require_learning: bool = True, loop: "Trai
     ``run_epoch``; default ``build_trainer(cfg)``'s); env steps/s per seed."""
     loop = loop or build_trainer(cfg)
     state, summary, first, best = _timed(loop.run_epoch, loop.init(), epochs)
-    assert loop.run_epoch._cache_size() == 1, "the timed epoch was traced more than once"
+    assert jit_cache_size(loop.run_epoch) == 1, "the timed epoch was traced more than once"
     if require_learning:
         assert int(summary["learning_iterations"]) == cfg.iterations_per_epoch, "timed epochs must all learn"
     steps = cfg.steps_per_epoch
@@ -189,16 +191,25 @@ def part_fast(env: str, iterations: int, algo: str = "apaa") -> dict:
 @dataclasses.dataclass(frozen=True)
 class Loop:
     """A jitted epoch program and the jitted init it starts from: a ``Trainer``'s own, or one this
-    benchmark composes from the trainer's builders (``iteration_fn``, ``act_fn``, ``advance_fn``,
-    ``epoch_fn``, ``jit_epoch``)."""
+    benchmark composes from the trainer's builders (``act_fn``, ``store``, ``learn_fn``,
+    ``skipped_metrics_fn``, ``end_iteration``, ``epoch_fn``, ``jit_epoch``)."""
 
     init: Callable
     run_epoch: Callable
 
 
-def select(pred, on_true: Callable, on_false: Callable):
-    """``lax.cond``'s signature, computing both branches and selecting (a ``gate`` of ``advance_fn``)."""
-    return tree_select(pred, on_true(), on_false())
+def advance_by_select(cfg, agent) -> Callable:
+    """``trainer.advance_fn`` with its ``lax.cond`` on whether warm-up is over replaced by computing both
+    branches and selecting: the updates run on every step and are kept once warm-up is over."""
+    learn, skipped_metrics = learn_fn(cfg, agent), skipped_metrics_fn(cfg, agent)
+
+    def advance(state, agents, env_state, info, keys):
+        k_next, k_update = keys
+        agents, metrics = tree_select(warmup_over(cfg, state), learn(agents, state.buffer, k_update),
+                                      (agents, skipped_metrics(state)))
+        return end_iteration(cfg, state, agents, metrics, env_state, info, k_next)
+
+    return advance
 
 
 def step_resetting_by_select(env, env_state, action):
@@ -218,47 +229,54 @@ def select_instead_of_conds(trainer: Trainer) -> Loop:
     every step resets all envs and keeps the reset where an env is done, and learns and keeps the
     update once warm-up is over. The same results, other costs."""
     cfg, env = trainer.cfg, trainer.env
-    iteration = iteration_fn(cfg, env, trainer.agent, gate=select,
-                                      step=lambda env_state, action: step_resetting_by_select(env, env_state, action))
+    act, advance = act_fn(cfg, env, trainer.agent), advance_by_select(cfg, trainer.agent)
+
+    def iteration(state, _):  # ``trainer.iteration_fn``'s, with these selects
+        agents, action, keys = act(state)
+        env_state, transition, info = step_resetting_by_select(env, state.env, action)
+        return advance(store(state, transition), agents, env_state, info, keys)
+
     return _jit_epoch(trainer, epoch_fn(iteration, cfg.iterations_per_epoch))
 
 
 def overlap_collection(trainer: Trainer, on_stream: bool = True) -> Loop:
     """``trainer``'s epoch (selects for its conds, as ``select_instead_of_conds``) with the env step and the
     updates of an iteration independent, so that nothing orders them: each step's transitions are
-    stored at the start of the next step (``replay.add``'s ``where`` skips the first step of an
-    epoch, and the epoch's last are stored after its scan), so the updates of step t draw from the
-    transitions of the steps before t (replay one step behind) while step t's env step runs. With
+    stored at the start of the next step (the epoch's first step, which has none pending, runs
+    before the scan of the others, and the epoch's last are stored after it), so the updates of
+    step t draw from the transitions of the steps before t (replay one step behind) while step t's
+    env step runs. The reservoir (``buffer_bias``) is not fed. With
     ``on_stream`` the env step is a call on a second GPU stream (``jax.experimental.compute_on``),
     which is what lets XLA run the two at once; a CPU ignores the annotation. Storing a step late
     rather than learning before storing keeps the buffer's writes in place (learning from the
     buffer that the same step then writes makes XLA copy it)."""
     from jax.experimental import compute_on as streams
 
-    from apaa_jax import replay
-
     cfg = trainer.cfg
-    act, advance = act_fn(cfg, trainer.env, trainer.agent), advance_fn(cfg, trainer.agent, select)
+    act, advance = act_fn(cfg, trainer.env, trainer.agent), advance_by_select(cfg, trainer.agent)
     step = jax.jit(lambda env_state, action: step_resetting_by_select(trainer.env, env_state, action))
     if on_stream:
         on = getattr(streams, "compute_on2", streams.compute_on)  # jax >= 0.11: the function form took the name
         step = on(step, compute_type="gpu_stream:1", out_memory_spaces=jax.memory.Space.Device)
-    store = jax.vmap(replay.add, in_axes=(0, 0, None))
+    add = jax.vmap(replay.add)
 
-    def iteration(carry, _):
-        state, pending, stored_before = carry
-        state = state.replace(buffer=store(state.buffer, pending, stored_before))
+    def learn_before_storing(state):
+        """One step whose transitions are returned, not stored, with its outputs."""
         agent, action, keys = act(state)
         env_state, transition, info = step(state.env, action)
         state, out = advance(state, agent, env_state, info, keys)
-        return (state, transition, jnp.ones((), bool)), out
+        return state, transition, out
+
+    def iteration(carry, _):
+        state, pending = carry
+        state, transition, out = learn_before_storing(state.replace(buffer=add(state.buffer, pending)))
+        return (state, transition), out
 
     def run_epoch(state):
-        actions = jnp.zeros((cfg.num_seeds, cfg.num_envs, trainer.env.action_size))
-        nothing = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(step, state.env, actions)[1])
-        (state, last, _), out = jax.lax.scan(iteration, (state, nothing, jnp.zeros((), bool)), None,
-                                             length=cfg.iterations_per_epoch)
-        state = state.replace(buffer=store(state.buffer, last, True))
+        state, pending, first = learn_before_storing(state)
+        (state, last), out = jax.lax.scan(iteration, (state, pending), None, length=cfg.iterations_per_epoch - 1)
+        out = jax.tree.map(lambda x, xs: jnp.concatenate([x[None], xs]), first, out)
+        state = state.replace(buffer=add(state.buffer, last))
         return state, summarise(state, out)
 
     return _jit_epoch(trainer, run_epoch)

@@ -18,8 +18,9 @@ from apaa_jax.agents import apaa, ddpg
 from apaa_jax.config import ConfigError, build_config
 from apaa_jax.envs import make_env
 from apaa_jax.loop import train, train_cohort
-from apaa_jax.trainer import (TrainerState, TrainerStateWithReservoir, build_trainer, buffer_rollout_fn,
-                              buffer_value_bias, check_run_memory, run_memory)
+from apaa_jax.memory import check_run_memory, run_memory
+from apaa_jax.trainer import TrainerState, TrainerStateWithReservoir, build_trainer, buffer_rollout_fn
+from apaa_jax.value_bias import buffer_value_bias
 
 from conftest import TINY
 from test_checkpoint import assert_same_arrays

@@ -28,6 +28,7 @@ import numpy as np
 import pytest
 
 from apaa_jax.physics import warp_missing
+from apaa_jax.private_apis import warp_impl
 
 pytestmark = pytest.mark.skipif(warp_missing() is not None, reason=f"{warp_missing()}")
 
@@ -67,7 +68,7 @@ def _compare(name: str, converged: bool, early_atol: float, obs_atol: float, rew
     assert ref.truncated.sum() > 0  # episodes reached the time limit and restarted within the rollout
     types = mjx_warp.mjwp_types.OverflowType
     lost = int(types.NEFC | types.BROADPHASE | types.NARROWPHASE)  # constraints or contacts dropped
-    assert not np.bitwise_or.reduce(final.sim.pipeline_state._impl["overflow"].ravel()) & lost
+    assert not np.bitwise_or.reduce(warp_impl(final.sim.pipeline_state)["overflow"].ravel()) & lost
 
 
 def test_hopper_steps_alike_on_both_implementations():

@@ -37,18 +37,6 @@ def test_a_batch_that_straddles_the_end_wraps_to_the_front():
     np.testing.assert_array_equal(buf.data.reward, [11.0, 12.0, 2.0, 10.0])
 
 
-def test_a_write_under_a_false_where_leaves_the_buffer_as_it_was():
-    add = jax.jit(replay.add)
-    buf = add(replay.init_buffer(4, 2, 1), numbered(0, 3))
-    skipped = add(buf, numbered(10, 3), jnp.asarray(False))
-    for a, b in zip(jax.tree.leaves(buf), jax.tree.leaves(skipped)):
-        np.testing.assert_array_equal(a, b)
-    written = add(buf, numbered(10, 3), jnp.asarray(True))
-    for a, b in zip(jax.tree.leaves(replay.add(buf, numbered(10, 3))), jax.tree.leaves(written)):
-        np.testing.assert_array_equal(a, b)
-    assert int(written.size) == 4 and int(written.insert_index) == 2
-
-
 def test_sampling_draws_only_stored_transitions():
     buf = replay.add(replay.init_buffer(100, 2, 1), numbered(1, 7))
     batch = replay.sample(buf, jax.random.PRNGKey(0), 1000)

@@ -21,7 +21,9 @@ from apaa_jax.agents.common import observe
 from apaa_jax.config import ConfigError, build_config, config_from_dict
 from apaa_jax.envs import Pendulum, VectorEnv
 from apaa_jax.loop import NonFiniteError, train
-from apaa_jax.trainer import build_trainer, check_run_memory, iteration_fn, learn_fn, sample_fn, returns_to_go, run_memory, value_bias
+from apaa_jax.memory import check_run_memory, run_memory
+from apaa_jax.trainer import build_trainer, iteration_fn, learn_fn, sample_fn
+from apaa_jax.value_bias import returns_to_go, value_bias
 
 
 @pytest.fixture(scope="module")

@@ -38,6 +38,7 @@ from mujoco.mjx.warp import types as warp_types
 
 from apaa_jax import physics
 from apaa_jax.envs import VectorEnv, make_env
+from apaa_jax.private_apis import brax_n_frames, brax_pipeline, warp_impl
 from apaa_jax.testing import random_rollout
 
 SEEDS, ENVS, STEPS, EPISODE = 2, 2, 8, 4
@@ -175,7 +176,7 @@ def test_the_adapter_steps_as_mjxs_jax_pipeline_in_one_call_of_all_its_worlds(fa
     for name in ("jax", "warp"):
         envs[name] = env = tiny_task(name)
         rollouts[name] = jax.device_get(random_rollout(env, (SEEDS, ENVS), STEPS, jax.random.PRNGKey(0)))
-    assert isinstance(env.env._pipeline, physics.WarpPipeline) and fake_warp.module.config.log_level == 30
+    assert isinstance(brax_pipeline(env.env), physics.WarpPipeline) and fake_warp.module.config.log_level == 30
     (reset_jax, ref, _), (reset_warp, got, final) = rollouts["jax"], rollouts["warp"]
     quaternions = np.linalg.norm(reset_warp[..., 3:7], axis=-1)
     np.testing.assert_allclose(quaternions, 1.0, rtol=1e-6)  # normalised, as MJX's JAX kinematics stores them
@@ -193,10 +194,10 @@ def test_the_adapter_steps_as_mjxs_jax_pipeline_in_one_call_of_all_its_worlds(fa
     # buffer of the rows of all its worlds
     resets = 1 + int(np.sum(np.any((got.terminal + got.truncated) > 0, axis=(1, 2))))
     one_call = (worlds, CONTACTS_PER_WORLD * worlds, CONTACTS_PER_WORLD * worlds, quiet)
-    assert collections.Counter(fake_warp.calls) == {("step", *one_call): STEPS * env.env._n_frames,
+    assert collections.Counter(fake_warp.calls) == {("step", *one_call): STEPS * brax_n_frames(env.env),
                                                    ("forward", *one_call): resets}
     carried = final.sim.pipeline_state
-    assert carried.contact is None and set(carried._impl) == {"jax_impl", "overflow"}  # no contact rows carried
+    assert carried.contact is None and set(warp_impl(carried)) == {"jax_impl", "overflow"}  # no contact rows carried
     assert carried.q.shape[:2] == (SEEDS, ENVS)
 
 
@@ -206,7 +207,7 @@ def test_one_warp_model_per_distinct_solver_options_taking_the_systems_options(f
     once per distinct options."""
     assert physics.warp_missing() is None  # the fake passes for an installed warp-lang
     env = make_env("hopper", physics="warp", ls_iterations=3)
-    pipeline, sys = env.env._pipeline, env.env.sys
+    pipeline, sys = brax_pipeline(env.env), env.env.sys
     assert isinstance(pipeline, physics.WarpPipeline)
     assert sys.mj_model.opt.ls_iterations != 3  # the XML's, which the Warp model must not take
     pipeline.model(sys)
