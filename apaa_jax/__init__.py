@@ -81,7 +81,7 @@ _quiet_third_party()
 
 from apaa_jax import losses, networks
 from apaa_jax.agents import ALGORITHMS, AgentState, get_agent
-from apaa_jax.config import AgentConfig, TrainConfig, build_config
+from apaa_jax.config import LearnerConfig, TrainConfig, build_config
 from apaa_jax.envs import ENV_NAMES, make_env
 from apaa_jax.errors import ConfigError
 from apaa_jax.types import Transition
@@ -92,7 +92,7 @@ __all__ = [
     "ALGORITHMS",
     "AgentState",
     "get_agent",
-    "AgentConfig",
+    "LearnerConfig",
     "TrainConfig",
     "ConfigError",
     "build_config",

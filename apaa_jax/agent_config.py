@@ -1,17 +1,33 @@
-"""The learner's hyperparameters, ``AgentConfig``, and ``field``, the typed field every config key is made of.
+"""``field``, the typed field every config key is made of, and the config pieces the learners share.
 
-Every learner in ``apaa_jax.agents`` takes an ``AgentConfig``; ``apaa_jax.config.TrainConfig``
-holds one as its ``agent`` section and builds, validates and serialises it with the rest of the
-run's keys. This module imports nothing of the package, so the learners need not import the
-config module (which looks the learners up by name).
+Each algorithm owns its config: a frozen dataclass whose fields are exactly the agent keys
+(``agent.X``) its learner reads, with their defaults, docs and ranges (``apaa.ApaaConfig``,
+``ddpg.DdpgConfig``, ``ddpg.Td3Config``, ``sac.SacConfig``, ``sac.SacTConfig``,
+``sac.BracConfig``). Those are built by inheritance from the pieces here:
+
+- ``LearnerConfig``: what every learner built on ``apaa_jax.agents.common`` reads (its networks,
+  Adam, the targets, the exploration noise, ``observe``) and what the loop reads (γ of its n-step
+  sampling). Every algorithm's config is a subclass of it.
+- ``GaussianPolicyConfig``: the Gaussian policy head (``common.gaussian_policy``, ``common.gaussian_act``).
+- ``CriticHeadConfig``: the critics' head, scalar or categorical (``common.critic_network`` with
+  ``common.critic_atoms`` and the other critic functions of ``common``).
+- ``EntropyConfig``: the temperature α of an entropy term.
+
+The run's config (``apaa_jax.config.TrainConfig``) holds the algorithm's config as its ``agent``
+section; a key another algorithm's config has is not the run's (``apaa_jax.config``'s rule). All
+are frozen and hashable: a learner's state carries its config as static data under ``jit``. This
+module imports nothing of the package, so the learners need not import the config module (which
+looks the learners up by name).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, Sequence
 
-__all__ = ["AgentConfig", "field"]
+__all__ = ["field", "field_with_default", "LearnerConfig", "GaussianPolicyConfig", "CriticHeadConfig",
+           "EntropyConfig"]
 
 
 def field(default: Any, doc: str, *, low: float | None = None, high: float | None = None,
@@ -28,9 +44,19 @@ def field(default: Any, doc: str, *, low: float | None = None, high: float | Non
     return dataclasses.field(default=default, metadata=metadata)
 
 
+def field_with_default(base: type, name: str, default: Any):
+    """Field ``name`` of config class ``base`` with another default, its doc and range kept: how a
+    subclass gives an inherited key a value of its own (DDPG's target actor, ``ddpg.DdpgConfig``).
+    The field keeps its place among the fields."""
+    inherited = next((f for f in dataclasses.fields(base) if f.name == name), None)
+    if inherited is None:
+        raise TypeError(f"{base.__name__} has no field {name!r}")
+    return dataclasses.field(default=default, metadata=inherited.metadata)
+
+
 @dataclasses.dataclass(frozen=True)
-class AgentConfig:
-    """Learner hyperparameters (paper Table 1; docs/algorithm.md)."""
+class LearnerConfig:
+    """The keys every learner reads (paper Table 1; docs/algorithm.md): the base of every algorithm's config."""
 
     hidden_sizes: tuple[int, ...] = field((256, 256), "hidden layer sizes of every network (paper: 256, 256)")
     actor_lr: float = field(3e-4, "LR_a, Adam learning rate of the actor (policy, Λ and Γ heads)", low=0.0, low_open=True)
@@ -40,17 +66,31 @@ class AgentConfig:
     tau_actor: float = field(1.0, "τ_a, Polyak rate of the target actor; 1 = the target actor is the actor (paper's "
                                   "Table 1); DDPG and TD3 default to 0.005 (their canonical target actor)",
                              low=0.0, high=1.0, low_open=True)
-    alpha: float = field(0.1, "α, the fixed temperature (APAA, SAC, BRAC; SAC-t's initial value)", low=0.0)
-    beta: float = field(0.9995, "β, rise rate of the asymptotic variable k_t = 1 − β^t", low=0.0, high=1.0,
-                        low_open=True, high_open=True)
     exploration_noise_std: float = field(0.2, "scale of the Gaussian noise added to actions when collecting "
                                               "(paper's 'var 0.2' read as the scale)", low=0.0)
+    critic_layer_norm: bool = field(False, "LayerNorm after each hidden layer of the critics (off in the paper)")
+    normalize_observations: bool = field(False, "standardise observations by the running mean and variance of all "
+                                                "collected ones, per seed (off in the paper; Brax SAC's option)")
+    compute_dtype: str = field("float32", "dtype of the networks' matmuls and activations: bfloat16 = mixed "
+                                          "precision (parameters, optimiser state, losses and targets stay float32)",
+                               choices=("float32", "bfloat16"))
+
+
+@dataclasses.dataclass(frozen=True)
+class GaussianPolicyConfig(LearnerConfig):
+    """The keys of the Gaussian policy head (docs/algorithm.md#the-policy-head)."""
+
     min_scale: float = field(1e-4, "floor added to the policy scale σ_θ(s) so log π stays finite",
                              low=0.0, low_open=True)
     squash: bool = field(True, "tanh-squash the Gaussian policy (SAC's head); false = the paper's literal head (tanh "
                                "mean, σ unbounded), whose σ runs away on the MJX tasks")
-    critic_loss: str = field("joint", "APAA critic loss: 'joint' regresses the pairwise Q (Eq. 9-10), "
-                                      "'independent' regresses Q1 and Q2 each", choices=("joint", "independent"))
+
+
+@dataclasses.dataclass(frozen=True)
+class CriticHeadConfig(LearnerConfig):
+    """The keys of the critics' head (docs/algorithm.md#the-distributional-critic); ``support_error``
+    checks the c51 support."""
+
     critic: str = field("mse", "the critics' head: 'mse' regresses a scalar Q on the target (squared error); 'c51' "
                                "learns a categorical distribution on num_atoms atoms over [v_min, v_max], Q its mean "
                                "(cross entropy against the projected target; "
@@ -58,15 +98,17 @@ class AgentConfig:
     num_atoms: int = field(101, "c51: atoms of the critics' fixed support", low=2)
     v_min: float = field(-1000.0, "c51: the support's lowest atom (below v_max); a target below it counts as it")
     v_max: float = field(1000.0, "c51: the support's highest atom; a target above it counts as it")
-    critic_layer_norm: bool = field(False, "LayerNorm after each hidden layer of the critics (off in the paper)")
-    normalize_observations: bool = field(False, "standardise observations by the running mean and variance of all "
-                                                "collected ones, per seed (off in the paper; Brax SAC's option)")
-    target_noise: float = field(0.2, "TD3 target policy smoothing noise scale", low=0.0)
-    target_noise_clip: float = field(0.5, "TD3 clip of the target smoothing noise", low=0.0)
-    policy_delay: int = field(2, "TD3 actor and target update delay, in iterations", low=1)
-    target_entropy: float = field(0.5, "SAC-t target entropy H̄ (paper: 0.5)")
-    alpha_lr: float = field(3e-4, "SAC-t Adam learning rate of log α", low=0.0, low_open=True)
-    kl_weight: float = field(0.1, "BRAC α_d, weight of KL(π_θ ‖ π_θ_old) in the actor loss", low=0.0)
-    compute_dtype: str = field("float32", "dtype of the networks' matmuls and activations: bfloat16 = mixed "
-                                          "precision (parameters, optimiser state, losses and targets stay float32)",
-                               choices=("float32", "bfloat16"))
+
+    def support_error(self) -> str | None:
+        """Why [v_min, v_max] is no c51 support (one line naming the keys), or None."""
+        if math.isfinite(self.v_min) and math.isfinite(self.v_max) and self.v_min < self.v_max:
+            return None
+        return (f"agent.v_min, agent.v_max: finite, with v_min < v_max (the c51 support); "
+                f"got {self.v_min:g} and {self.v_max:g}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EntropyConfig(LearnerConfig):
+    """The temperature of an entropy term (APAA and the SAC family)."""
+
+    alpha: float = field(0.1, "α, the fixed temperature (APAA, SAC, BRAC; SAC-t's initial value)", low=0.0)

@@ -1,22 +1,21 @@
 """The typed configuration: every number of the paper's Table 1 and every choice of docs/algorithm.md is a field.
 
-``TrainConfig`` holds the run (env, seeds, budget, loop shape); its ``agent`` field, an
-``AgentConfig`` (``apaa_jax.agent_config``), holds the learner's hyperparameters. Both are
-frozen dataclasses, so a jitted function can close over them. Each field carries a one-line
+``TrainConfig`` holds the run (env, seeds, budget, loop shape); its ``agent`` field, the config
+class of the run's algorithm (its registration's ``config``, a ``LearnerConfig`` subclass:
+``apaa_jax.agent_config``), holds the learner's hyperparameters. Both are frozen dataclasses, so a jitted function can close over them. Each field carries a one-line
 ``doc`` and the range it allows in its metadata; ``validate`` checks them all and raises
 ``ConfigError`` with a message that names the key.
 
-Configs are built as: dataclass defaults < the algorithm's own values (its registration's
-``defaults``) < preset file (``preset=NAME``, a YAML file in ``apaa_jax/presets/``: its
+Configs are built as: dataclass defaults (the algorithm's config class's own) < preset file (``preset=NAME``, a YAML file in ``apaa_jax/presets/``: its
 ``defaults``, then its optional sections for the algorithm (``algos``), for the env (``envs``) and
 for the algorithm on that env (``envs.<env>.algos``)) < shared overrides < ``key=value`` overrides.
 
-Each algorithm reads some of the agent keys (its registration's ``keys``,
-``apaa_jax.agents.base.Algorithm``); a run's config holds those, and ``--help algo=NAME`` lists
-them. The others keep their field values and are not written to config.yaml: a preset, a shared
-override (a grid's ``--set``, which spans algorithms) or a saved config.yaml may set any
-algorithm's keys and each run takes those its algorithm reads, while a ``key=value`` override of
-a key the algorithm does not read is refused (it would change nothing).
+The agent keys are the fields of the algorithms' config classes; each algorithm reads the fields
+of its own (``apaa_jax.agents.base.Algorithm.config``), a run's config holds those, config.yaml
+saves them and ``--help algo=NAME`` lists them. A preset, a shared override (a grid's ``--set``,
+which spans algorithms) or a saved config.yaml may set any registered algorithm's keys and each
+run takes those of its own class, while a ``key=value`` override of a key its class lacks is
+refused (it would change nothing).
 """
 
 from __future__ import annotations
@@ -31,12 +30,12 @@ from typing import Any, Mapping, Sequence
 import yaml
 
 from apaa_jax import agents, envs  # their registries are read at each call: a test may extend them
-from apaa_jax.agent_config import AgentConfig, field
+from apaa_jax.agent_config import CriticHeadConfig, LearnerConfig, field
 from apaa_jax.errors import ConfigError
 from apaa_jax.physics import PHYSICS
 
 __all__ = [
-    "AgentConfig",
+    "LearnerConfig",
     "TrainConfig",
     "ConfigError",
     "build_config",
@@ -103,7 +102,8 @@ class TrainConfig:
                                           "but resuming inexact (the buffers restart empty)")
     resume: str = field("", "run directory to continue from its newest valid checkpoint ('' = a new run); "
                             "only total_steps and output keys may change")
-    agent: AgentConfig = dataclasses.field(default_factory=AgentConfig, metadata=dict(doc="learner hyperparameters"))
+    agent: LearnerConfig = dataclasses.field(default_factory=lambda: agents.algorithm(TrainConfig.algo).config(),
+                                             metadata=dict(doc="learner hyperparameters: the algorithm's config"))
 
     @property
     def iterations_per_epoch(self) -> int:
@@ -123,48 +123,53 @@ class TrainConfig:
 # --------------------------------------------------------------------------- parsing
 
 
-def _leaf_fields(cls, prefix: str = ""):
-    """(dotted key, field, owning class) for every leaf field, nested sections flattened."""
-    for f in dataclasses.fields(cls):
-        if dataclasses.is_dataclass(_field_type(cls, f)):
-            yield from _leaf_fields(_field_type(cls, f), prefix + f.name + ".")
-        else:
-            yield prefix + f.name, f, cls
+def _agent_fields() -> dict[str, tuple[dataclasses.Field, type[LearnerConfig]]]:
+    """Every agent key of the registered algorithms' config classes, each once, in the order of
+    registration and fields: its field and the first class holding it."""
+    out: dict[str, tuple[dataclasses.Field, type[LearnerConfig]]] = {}
+    for name in agents.ALGORITHMS:
+        agent_class = agents.algorithm(name).config
+        for f in dataclasses.fields(agent_class):
+            out.setdefault(f.name, (f, agent_class))
+    return out
 
 
-def _config_fields(agent_class: type[AgentConfig] = AgentConfig):
-    """``_leaf_fields(TrainConfig)`` for a config whose agent section is an ``agent_class``."""
-    yield from ((key, f, owner) for key, f, owner in _leaf_fields(TrainConfig) if not key.startswith("agent."))
-    yield from (("agent." + f.name, f, agent_class) for f in dataclasses.fields(agent_class))
+def _config_fields(agent_class: type[LearnerConfig] | None = None):
+    """(dotted key, field, owning class) for every key of a config whose agent section is an
+    ``agent_class``: the run's keys, then ``agent.`` and its fields; without one, every
+    registered algorithm's agent keys (``_agent_fields``)."""
+    yield from ((f.name, f, TrainConfig) for f in dataclasses.fields(TrainConfig) if f.name != "agent")
+    agent_fields = (_agent_fields().values() if agent_class is None
+                    else ((f, agent_class) for f in dataclasses.fields(agent_class)))
+    yield from (("agent." + f.name, f, owner) for f, owner in agent_fields)
 
 
-def _registered(algo: str):
-    """The registration of ``algo`` (``apaa_jax.agents.algorithm``), or None for an unknown name
-    (``validate`` refuses it with the list of algorithms)."""
-    return agents.algorithm(algo) if algo in agents.ALGORITHMS else None
+def _algorithm(algo: str):
+    """The registration of ``algo`` (``apaa_jax.agents.algorithm``); ConfigError naming the registered
+    algorithms if there is none (before any layer is applied: each algorithm has keys of its own)."""
+    if algo not in agents.ALGORITHMS:
+        raise ConfigError(f"algo: unknown algorithm {algo!r}; allowed: {', '.join(agents.ALGORITHMS)}")
+    return agents.algorithm(algo)
 
 
 def _fresh(algo: str) -> TrainConfig:
     """The bare config of a run of ``algo``: its agent section of the algorithm's config class."""
-    spec = _registered(algo)
-    return TrainConfig(algo=algo, agent=spec.config()) if spec else TrainConfig(algo=algo)
+    return TrainConfig(algo=algo, agent=_algorithm(algo).config())
 
 
 def _taken(flat: Mapping[str, Any], algo: str, *, strict: bool) -> dict[str, Any]:
-    """``flat`` without the agent keys ``algo`` does not read (a preset's, a shared override's or a
-    saved config's value of one is not taken); ``strict`` (a ``key=value`` override) refuses one
-    instead. A key that no registered algorithm has is left for ``_apply`` to refuse."""
-    spec = _registered(algo)
-    if spec is None:
-        return dict(flat)
-    known = {f.name for name in agents.ALGORITHMS for f in dataclasses.fields(agents.algorithm(name).config)}
+    """``flat`` without the agent keys of other algorithms' config classes that ``algo``'s lacks (a
+    preset's, a shared override's or a saved config's value of one is not taken); ``strict`` (a
+    ``key=value`` override) refuses one instead. A key that no registered algorithm has is left
+    for ``_apply`` to refuse."""
+    spec = _algorithm(algo)
+    known = _agent_fields()
     out = {}
     for key, value in flat.items():
         section, _, name = key.rpartition(".")
         if section == "agent" and name in known and name not in spec.keys:
             if strict:
-                own = [f.name for f in dataclasses.fields(spec.config) if f.name in spec.keys]
-                raise ConfigError(f"{key}: algo={algo} does not read it; its agent keys: {', '.join(own)}")
+                raise ConfigError(f"{key}: algo={algo} does not read it; its agent keys: {', '.join(spec.keys)}")
             continue
         out[key] = value
     return out
@@ -365,27 +370,20 @@ def _load_preset(name: str) -> dict[str, Any]:
     return data
 
 
-def _algorithm_defaults(algo: str) -> dict[str, Any]:
-    """The algorithm's own config values (``apaa_jax.agents.algorithm_defaults``); {} for an unknown
-    name, which ``validate`` then refuses with the list of algorithms."""
-    return agents.algorithm_defaults(algo) if algo in agents.ALGORITHMS else {}
-
-
 def _as_flat(overrides: Mapping[str, Any] | Sequence[str]) -> dict[str, Any]:
     return _flatten(overrides) if isinstance(overrides, Mapping) else parse_overrides(overrides, later_wins=True)
 
 
 def build_config(overrides: Mapping[str, Any] | Sequence[str] = (), *,
                  shared: Mapping[str, Any] | Sequence[str] = ()) -> TrainConfig:
-    """Defaults < the algorithm's own values < preset < the preset's section for the algorithm < its
-    section for the env < that env section's own section for the algorithm < ``shared`` <
-    ``overrides``; validated.
+    """Defaults < preset < the preset's section for the algorithm < its section for the env < that env
+    section's own section for the algorithm < ``shared`` < ``overrides``; validated.
 
     The preset is ``DEFAULT_PRESET`` unless the overrides name another; ``preset=none`` (or an
-    empty value) leaves the field values bare, as ``TrainConfig()`` has them with the algorithm's
-    own values (DDPG's and TD3's target actor, ``apaa_jax.agents.algorithm_defaults``) over them.
-    Agent keys the algorithm does not read are taken from none of the layers; an ``overrides`` key
-    of that kind is refused, a ``shared`` one (a setting of several runs of different algorithms,
+    empty value) leaves the field values bare: ``TrainConfig``'s, and the algorithm's config class's
+    (DDPG's and TD3's own target actor, ``apaa_jax.agents.ddpg.DdpgConfig``). Agent keys the
+    algorithm's class lacks are taken from none of the layers; an ``overrides`` key of that kind is
+    refused, a ``shared`` one (a setting of several runs of different algorithms,
     as a grid's ``--set``) is passed over as a preset's is.
 
     ``overrides`` and ``shared`` are mappings of dotted keys or lists of ``key=value`` strings; in a
@@ -399,7 +397,7 @@ def build_config(overrides: Mapping[str, Any] | Sequence[str] = (), *,
     def under(cfg: TrainConfig, layer: Mapping[str, Any] | None) -> TrainConfig:
         return _apply(cfg, _taken(_flatten(layer or {}), algo, strict=False))
 
-    cfg = under(_fresh(algo), _algorithm_defaults(algo))
+    cfg = _fresh(algo)
     preset = str(given.get("preset", DEFAULT_PRESET) or NO_PRESET)
     if preset != NO_PRESET:
         data = _load_preset(preset)
@@ -421,14 +419,11 @@ def validate(cfg: TrainConfig) -> None:
         _check_range(key, f, _value(cfg, key))
     if cfg.env not in envs.ENV_NAMES:
         raise ConfigError(f"env: unknown env {cfg.env!r}; allowed: {', '.join(envs.ENV_NAMES)}")
-    if cfg.algo not in agents.ALGORITHMS:
-        raise ConfigError(f"algo: unknown algorithm {cfg.algo!r}; allowed: {', '.join(agents.ALGORITHMS)}")
-    if not isinstance(cfg.agent, agent_class := agents.algorithm(cfg.algo).config):
-        raise ConfigError(f"agent: algo={cfg.algo} takes an {agent_class.__name__}; got an {type(cfg.agent).__name__} "
+    if type(cfg.agent) is not (agent_class := _algorithm(cfg.algo).config):
+        raise ConfigError(f"agent: algo={cfg.algo} takes a {agent_class.__name__}; got a {type(cfg.agent).__name__} "
                           f"(build the config with build_config)")
-    if not (math.isfinite(cfg.agent.v_min) and math.isfinite(cfg.agent.v_max) and cfg.agent.v_min < cfg.agent.v_max):
-        raise ConfigError(f"agent.v_min, agent.v_max: finite, with v_min < v_max (the c51 support); "
-                          f"got {cfg.agent.v_min:g} and {cfg.agent.v_max:g}")
+    if isinstance(cfg.agent, CriticHeadConfig) and (error := cfg.agent.support_error()):
+        raise ConfigError(error)
     if error := envs.ls_iterations_error(cfg.env, cfg.ls_iterations) or envs.physics_error(cfg.env, cfg.physics):
         raise ConfigError(error)
     _check_path("run_dir", cfg.run_dir)
@@ -460,22 +455,20 @@ def _value(cfg: TrainConfig, key: str) -> Any:
 
 
 def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
-    """A nested plain dict (tuples as lists) fit for YAML or JSON; of the agent keys, those the
-    algorithm reads."""
+    """A nested plain dict (tuples as lists) fit for YAML or JSON; its ``agent`` section the fields
+    of the algorithm's config."""
     def plain(v):
         return list(v) if isinstance(v, tuple) else v
-    spec = _registered(cfg.algo)
     d = {f.name: plain(getattr(cfg, f.name)) for f in dataclasses.fields(cfg) if f.name != "agent"}
-    d["agent"] = {f.name: plain(getattr(cfg.agent, f.name)) for f in dataclasses.fields(cfg.agent)
-                  if spec is None or f.name in spec.keys}
+    d["agent"] = {f.name: plain(getattr(cfg.agent, f.name)) for f in dataclasses.fields(cfg.agent)}
     return d
 
 
 def config_from_dict(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> TrainConfig:
     """Inverse of ``config_to_dict``, then ``overrides`` (dotted or nested keys) on top: every key
-    checked and coerced, no preset re-applied. ``data`` may hold agent keys its algorithm does not
-    read (a config.yaml written before the run's config held only its algorithm's keys): they are
-    passed over; ``overrides`` may not (``build_config``'s rule)."""
+    checked and coerced, no preset re-applied. ``data`` may hold other algorithms' agent keys (a
+    config.yaml written while every run's config held every algorithm's keys): they are passed over;
+    ``overrides`` may not (``build_config``'s rule)."""
     flat, asked = _flatten(data), _flatten(overrides or {})
     algo = str(asked.get("algo", flat.get("algo", TrainConfig.algo)))
     cfg = _apply(_apply(_fresh(algo), _taken(flat, algo, strict=False)), _taken(asked, algo, strict=True))
@@ -491,10 +484,12 @@ def _key_rows(algo: str | None = None, preset: str = DEFAULT_PRESET) -> list[tup
     """(key, type, bare value, the preset's value, doc) for every key, in field order.
 
     The preset's value is what its ``defaults`` set, followed by ``per task`` / ``per algorithm``
-    where its ``envs`` / ``algos`` sections (or an algorithm's own values) set the key too; empty
-    where it leaves the key bare. With ``algo``: the run's keys and the agent keys ``algo`` reads,
-    valued as ``algo`` gets them (its own values over the bare fields; the preset's ``algos``
-    section for it over its ``defaults``; ``per task`` where an env section sets the key for it).
+    where its ``envs`` / ``algos`` sections set the key too (or the algorithms' config classes give
+    it different defaults); empty where it leaves the key bare. Without ``algo`` the agent keys are
+    every registered algorithm's, their bare value the first class's. With ``algo``: the run's keys
+    and the fields of ``algo``'s config class, valued as ``algo`` gets them (its class's defaults;
+    the preset's ``algos`` section for it over its ``defaults``; ``per task`` where an env section
+    sets the key for it).
     """
     data = _load_preset(preset) if preset != NO_PRESET else {}
     spec = agents.algorithm(algo) if algo is not None else None
@@ -503,22 +498,26 @@ def _key_rows(algo: str | None = None, preset: str = DEFAULT_PRESET) -> list[tup
     per_task = {k for section in env_sections.values()
                 for k in _flatten({k: v for k, v in (section or {}).items() if k != "algos"})}
     if spec is None:
-        bare, fields = TrainConfig(), list(_leaf_fields(TrainConfig))
+        fields = list(_config_fields())
+        values = {key: f.default for key, f, _ in fields}
         per_algo = {k for section in (data.get("algos") or {}).values() for k in _flatten(section or {})}
         per_algo |= {k for section in env_sections.values() for algo_section in
                      ((section or {}).get("algos") or {}).values() for k in _flatten(algo_section or {})}
-        per_algo |= {k for name in agents.ALGORITHMS for k in _flatten(agents.algorithm_defaults(name))}
+        own_defaults: dict[str, set] = {}
+        for name in agents.ALGORITHMS:
+            for f in dataclasses.fields(agents.algorithm(name).config):
+                own_defaults.setdefault("agent." + f.name, set()).add(f.default)
+        per_algo |= {key for key, defaults in own_defaults.items() if len(defaults) > 1}
     else:
-        bare = _apply(_fresh(algo), _taken(_flatten(spec.defaults), algo, strict=False))
-        fields = [(k, f, owner) for k, f, owner in _config_fields(spec.config)
-                  if not k.startswith("agent.") or k[len("agent."):] in spec.keys]
+        fields, bare = list(_config_fields(spec.config)), _fresh(algo)
+        values = {key: _value(bare, key) for key, _, _ in fields}
         in_defaults |= _flatten((data.get("algos") or {}).get(algo) or {})
         per_task |= {k for section in env_sections.values()
                      for k in _flatten(((section or {}).get("algos") or {}).get(algo) or {})}
         per_algo = set()
     rows = []
     for key, f, owner in fields:
-        value = _value(bare, key)
+        value = values[key]
         preset_value = ", ".join(part for part in (_table_value(in_defaults[key]) if key in in_defaults else "",
                                                    "per task" if key in per_task else "",
                                                    "per algorithm" if key in per_algo else "") if part)

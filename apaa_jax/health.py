@@ -7,6 +7,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from apaa_jax.agent_config import GaussianPolicyConfig
 from apaa_jax.config import TrainConfig
 from apaa_jax.errors import NonFiniteError
 
@@ -43,7 +44,8 @@ def diverging_scale_warning(cfg: TrainConfig, summary: Mapping[str, np.ndarray],
     big = np.asarray(scale) > DIVERGING_SCALE
     if not big.any():
         return None
-    fix = ("agent.squash=true (the tanh-squashed head) bounds it" if not cfg.agent.squash
+    literal_head = isinstance(cfg.agent, GaussianPolicyConfig) and not cfg.agent.squash
+    fix = ("agent.squash=true (the tanh-squashed head) bounds it" if literal_head
            else "lower agent.alpha or the learning rates")
     return (f"warning: policy scale σ reached {float(np.max(scale)):.3g} in seed(s) {_seed_list(big)} by env step "
             f"{env_steps:,} (actions are in [-1, 1]): the policy is diverging; {fix}")

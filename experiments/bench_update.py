@@ -14,16 +14,17 @@ import time
 
 import jax
 
-from apaa_jax.agents import get_agent
-from apaa_jax.config import AgentConfig
+from apaa_jax.agent_config import LearnerConfig
+from apaa_jax.agents import algorithm, get_agent
 from apaa_jax.testing import random_transitions
 
 
 def bench_update(seeds: int, updates: int, obs_size: int = 244, action_size: int = 17, batch: int = 256,
-                 algo: str = "apaa", config: AgentConfig | None = None, repeats: int = 3) -> dict:
-    """Sequential updates/s and seed-updates/s of ``updates`` scanned updates over ``seeds`` seeds."""
+                 algo: str = "apaa", config: LearnerConfig | None = None, repeats: int = 3) -> dict:
+    """Sequential updates/s and seed-updates/s of ``updates`` scanned updates over ``seeds`` seeds;
+    ``config`` defaults to the algorithm's config class's defaults."""
     agent = get_agent(algo)
-    config = config or AgentConfig()
+    config = config or algorithm(algo).config()
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     state = jax.vmap(lambda k: agent.init(k, obs_size, action_size, config))(keys)
     batches = jax.vmap(lambda k: random_transitions(k, batch, obs_size, action_size, terminal_rate=0.0))(keys)

@@ -2,10 +2,10 @@
 
 DDPG whose actor loss adds c·mean‖μ(s)‖², c = ``agent.action_penalty``: the actor pays for large
 actions. It is an ``apaa_jax.agents.Agent`` (the four functions below), built from the package's
-public pieces, with one config key of its own (``PenaltyConfig``) and one metric of its own
-(``action_penalty``, the batch mean ‖μ(s)‖²). tests/test_registry.py registers it:
+public pieces, with its config (``PenaltyConfig``: the learner keys and one key of its own) and one
+metric of its own (``action_penalty``, the batch mean ‖μ(s)‖²). tests/test_registry.py registers it:
 
-    register(Algorithm("penalised_ddpg", penalised_ddpg, KEYS, config=PenaltyConfig, label="DDPG + penalty"))
+    register(Algorithm("penalised_ddpg", penalised_ddpg, config=PenaltyConfig, label="DDPG + penalty"))
 """
 
 from __future__ import annotations
@@ -16,22 +16,18 @@ import jax
 import jax.numpy as jnp
 
 from apaa_jax import losses
-from apaa_jax.agent_config import AgentConfig, field
-from apaa_jax.agents.common import (LEARNER_KEYS, AgentState, advance, apply_adam, critic_network, explore, init_state,
+from apaa_jax.agent_config import LearnerConfig, field
+from apaa_jax.agents.common import (AgentState, advance, apply_adam, critic_network, explore, init_state,
                                     target_actor)
 from apaa_jax.networks import DeterministicPolicy, compute_dtype
 from apaa_jax.types import Transition
 
 
 @dataclasses.dataclass(frozen=True)
-class PenaltyConfig(AgentConfig):
-    """The learner keys and the toy's own."""
+class PenaltyConfig(LearnerConfig):
+    """What the toy reads: what every learner built on agents.common reads, and its own key."""
 
     action_penalty: float = field(0.1, "c, weight of the action penalty c·mean‖μ(s)‖² in the actor loss", low=0.0)
-
-
-# What it reads: what every learner built on agents.common reads, and its own key.
-KEYS = LEARNER_KEYS | {"action_penalty"}
 
 
 def _nets(config: PenaltyConfig, action_size: int):

@@ -9,13 +9,13 @@ import optax
 import pytest
 
 from apaa_jax.agents import apaa
+from apaa_jax.agents.apaa import ApaaConfig
 from apaa_jax.agents.common import adam, target_actor
-from apaa_jax.config import AgentConfig
 from apaa_jax.networks import APAAActor
 from apaa_jax.testing import first_adam_moment, gaussian_sample_by_hand, random_transitions
 
 OBS, ACT, B = 5, 2, 32
-CFG = AgentConfig(hidden_sizes=(32, 32))
+CFG = ApaaConfig(hidden_sizes=(32, 32))
 UPDATE = jax.jit(apaa.update)  # one compile per config (a static field of the state)
 
 

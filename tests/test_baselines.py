@@ -11,18 +11,17 @@ import pytest
 from conftest import LEARN, LEARNED_RETURN, median_final_return
 
 from apaa_jax import losses
-from apaa_jax.agents import get_agent
+from apaa_jax.agents import algorithm, get_agent
 from apaa_jax.agents.common import gaussian_policy, sample_gaussian
 from apaa_jax.agents.sac import SAC_T as sac_t
-from apaa_jax.config import AgentConfig
 from apaa_jax.networks import Critic, DeterministicPolicy, TwinCritic
 from apaa_jax.testing import first_adam_moment, gaussian_sample_by_hand, random_transitions
 
 OBS, ACT, B = 5, 2, 32
-# τ_a < 1 keeps a separate target actor, so the tests see its updates. Every test that can uses
-# this one config: each other config is another compile of every function it touches.
-CFG = AgentConfig(hidden_sizes=(32, 32), tau_actor=0.5)
 ALGOS = ("ddpg", "td3", "sac", "sac_t", "brac")
+# Each algorithm's config with τ_a < 1, which keeps a separate target actor, so the tests see its updates.
+# Every test that can uses these configs: each other config is another compile of every function it touches.
+CFG = {name: algorithm(name).config(hidden_sizes=(32, 32), tau_actor=0.5) for name in ("apaa", *ALGOS)}
 SAC_KEYS = {"critic_loss", "actor_loss", "q", "critic_gap", "logp", "policy_scale", "alpha"}
 METRIC_KEYS = {
     "ddpg": {"critic_loss", "actor_loss", "q"},
@@ -61,10 +60,11 @@ def jitted(name, fn):
     return jax.jit(getattr(get_agent(name), fn), static_argnums=static)
 
 
-def init(name, cfg=CFG, seed=0):
-    """``init`` under CFG, then given ``cfg``: the variants tested here (target_noise, kl_weight, squash)
-    have CFG's parameter shapes, and compiling init again (threefry on CPU) costs seconds per config."""
-    state = jitted(name, "init")(jax.random.PRNGKey(seed), OBS, ACT, CFG)
+def init(name, cfg=None, seed=0):
+    """``init`` under CFG[name], then given ``cfg`` (if any): the variants tested here (target_noise, kl_weight,
+    squash) have CFG's parameter shapes, and compiling init again (threefry on CPU) costs seconds per config."""
+    cfg = CFG[name] if cfg is None else cfg
+    state = jitted(name, "init")(jax.random.PRNGKey(seed), OBS, ACT, CFG[name])
     shapes = jax.eval_shape(lambda k: get_agent(name).init(k, OBS, ACT, cfg), jax.random.PRNGKey(seed))
     assert jax.tree.map(lambda x: (x.shape, x.dtype), shapes) == \
         jax.tree.map(lambda x: (x.shape, x.dtype), state.replace(config=cfg))
@@ -85,9 +85,9 @@ def test_update_is_finite_changes_critics_and_keeps_metric_keys(name):
     assert int(new.steps) == 1
     # targets: ω' ← τ_c·ω + (1 − τ_c)·ω', θ' ← τ_a·θ + (1 − τ_a)·θ' (TD3 too: its first iteration updates)
     polyak = lambda online, target, tau: jax.tree.map(lambda o, t: tau * o + (1 - tau) * t, online, target)  # noqa
-    leaves_close(new.target_critic_params, polyak(new.critic_params, state.target_critic_params, CFG.tau_critic),
+    leaves_close(new.target_critic_params, polyak(new.critic_params, state.target_critic_params, CFG[name].tau_critic),
                  rtol=1e-6, atol=1e-7)
-    leaves_close(new.target_actor_params, polyak(new.actor_params, state.target_actor_params, CFG.tau_actor),
+    leaves_close(new.target_actor_params, polyak(new.actor_params, state.target_actor_params, CFG[name].tau_actor),
                  rtol=1e-6, atol=1e-7)
     assert any_differs(state.critic_params, new.critic_params)
     assert any_differs(state.actor_params, new.actor_params)  # the first iteration updates the actor (TD3 too)
@@ -107,10 +107,10 @@ def test_vmap_over_three_seeds_equals_separate_calls(name):
     agent, seeds = get_agent(name), 3
     keys = jax.random.split(jax.random.PRNGKey(7), seeds)
     steps = jnp.arange(seeds, dtype=jnp.int32)  # per-seed counters: TD3's delay must follow each seed's own
-    singles = [jitted(name, "init")(k, OBS, ACT, CFG).replace(steps=t) for k, t in zip(keys, steps)]
+    singles = [jitted(name, "init")(k, OBS, ACT, CFG[name]).replace(steps=t) for k, t in zip(keys, steps)]
     states = jax.tree.map(lambda *x: jnp.stack(x), *singles)
     # init traces under vmap too (it is not compiled: stacking the single inits above is what it returns)
-    vmapped_init = jax.eval_shape(jax.vmap(lambda k: agent.init(k, OBS, ACT, CFG)), keys)
+    vmapped_init = jax.eval_shape(jax.vmap(lambda k: agent.init(k, OBS, ACT, CFG[name])), keys)
     assert jax.tree.map(lambda x: (x.shape, x.dtype), vmapped_init) == \
         jax.tree.map(lambda x: (x.shape, x.dtype), states.replace(steps=jnp.zeros(seeds, jnp.int32)))
     batches = jax.vmap(random_batch)(jax.random.split(jax.random.PRNGKey(8), seeds))
@@ -133,7 +133,7 @@ def test_vmap_over_three_seeds_equals_separate_calls(name):
 def test_an_n_step_batch_bootstraps_with_gamma_to_its_horizon(name):
     """A batch of 3-step transitions (``horizon`` 3) updates as a one-step batch under γ³ does."""
     batch = random_batch(jax.random.PRNGKey(1))
-    n_step, one_step = init(name), init(name, dataclasses.replace(CFG, discount=CFG.discount ** 3))
+    n_step, one_step = init(name), init(name, dataclasses.replace(CFG[name], discount=CFG[name].discount ** 3))
     key = jax.random.PRNGKey(2)
     new, metrics = jitted(name, "update")(n_step, batch.replace(horizon=jnp.full((B,), 3.0)), key)
     ref, ref_metrics = jitted(name, "update")(one_step, batch, key)
@@ -169,13 +169,13 @@ def _adam_first_moment_matches(opt_state, grads):
 def test_ddpg_has_one_critic_and_its_gradients_compose_the_losses():
     state, batch = init("ddpg"), random_batch(jax.random.PRNGKey(1))
     new, _ = update("ddpg", state)
-    critic, policy = Critic(CFG.hidden_sizes), DeterministicPolicy(CFG.hidden_sizes, ACT)
+    critic, policy = Critic(CFG["ddpg"].hidden_sizes), DeterministicPolicy(CFG["ddpg"].hidden_sizes, ACT)
     assert jax.tree.structure(state.critic_params) == jax.tree.structure(
         jax.eval_shape(critic.init, jax.random.PRNGKey(0), batch.obs, batch.action))
 
     @jax.jit
     def reference_grads(state, new):
-        y = losses.ddpg_target(batch.reward, CFG.discount * (1 - batch.terminal),
+        y = losses.ddpg_target(batch.reward, CFG["ddpg"].discount * (1 - batch.terminal),
                                critic.apply(state.target_critic_params, batch.next_obs,
                                             policy.apply(state.target_actor_params, batch.next_obs)))
         g_critic = jax.grad(lambda p: losses.td_critic_loss(critic.apply(p, batch.obs, batch.action), y))(
@@ -190,7 +190,7 @@ def test_ddpg_has_one_critic_and_its_gradients_compose_the_losses():
 
 
 def test_td3_actor_and_targets_update_every_second_iteration_critics_every_iteration():
-    cfg = CFG  # τ_a = 0.5: a separate target actor, so its updates are visible
+    cfg = CFG["td3"]  # τ_a = 0.5: a separate target actor, so its updates are visible
     state = init("td3", cfg)
     actor_losses = []
     for i in range(4):
@@ -211,16 +211,16 @@ def test_td3_actor_and_targets_update_every_second_iteration_critics_every_itera
 def test_td3_target_uses_the_smoothed_action():
     """With no smoothing noise TD3's critic target is the clipped double-Q target at μ'(s') itself."""
     batch = random_batch(jax.random.PRNGKey(1))
-    assert CFG.target_noise > 0
-    state = init("td3", dataclasses.replace(CFG, target_noise=0.0))
+    assert CFG["td3"].target_noise > 0
+    state = init("td3", dataclasses.replace(CFG["td3"], target_noise=0.0))
     quiet = update("td3", state)[0].critic_opt_state
     mu_noisy = update("td3", init("td3"))[0].critic_opt_state[0].mu
-    critic, policy = TwinCritic(CFG.hidden_sizes), DeterministicPolicy(CFG.hidden_sizes, ACT)
+    critic, policy = TwinCritic(CFG["td3"].hidden_sizes), DeterministicPolicy(CFG["td3"].hidden_sizes, ACT)
 
     @jax.jit
     def reference_grads(state):
         a_next = policy.apply(state.target_actor_params, batch.next_obs)
-        y = losses.td3_target(batch.reward, CFG.discount * (1 - batch.terminal),
+        y = losses.td3_target(batch.reward, CFG["td3"].discount * (1 - batch.terminal),
                               *critic.apply(state.target_critic_params, batch.next_obs, a_next))
         return jax.grad(lambda p: losses.twin_critic_loss(*critic.apply(p, batch.obs, batch.action), y))(
             state.critic_params)
@@ -235,30 +235,30 @@ def test_td3_target_uses_the_smoothed_action():
 def test_sac_actor_gradient_composes_the_losses():
     state, batch, key = init("sac"), random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2)
     new, metrics = update("sac", state)
-    policy, critic = gaussian_policy(CFG, ACT), TwinCritic(CFG.hidden_sizes)
+    policy, critic = gaussian_policy(CFG["sac"], ACT), TwinCritic(CFG["sac"].hidden_sizes)
     _, key_actor = jax.random.split(key)
 
     @jax.jit
     def reference_grads(state, new):
         def objective(params):
-            action, logp = sample_gaussian(*policy.apply(params, batch.obs), key_actor, CFG.squash)
+            action, logp = sample_gaussian(*policy.apply(params, batch.obs), key_actor, CFG["sac"].squash)
             q = jnp.minimum(*critic.apply(new.critic_params, batch.obs, action))  # the critics just updated
-            return losses.sac_actor_loss(q, logp, jnp.float32(CFG.alpha))
+            return losses.sac_actor_loss(q, logp, jnp.float32(CFG["sac"].alpha))
         return jax.grad(objective)(state.actor_params)
 
     _adam_first_moment_matches(new.actor_opt_state, reference_grads(state, new))
-    np.testing.assert_allclose(metrics["alpha"], CFG.alpha)
+    np.testing.assert_allclose(metrics["alpha"], CFG["sac"].alpha)
 
 
 def _sac_t_log_alpha_step(scale_bias):
     """One SAC-t iteration from a policy whose scale is softplus(``scale_bias``) + min_scale everywhere,
     with the paper's literal (unsquashed) head, for which H̄ = 0.5 was chosen."""
-    state = init("sac_t", dataclasses.replace(CFG, squash=False))
+    state = init("sac_t", dataclasses.replace(CFG["sac_t"], squash=False))
     heads = state.actor_params["params"]["mean_scale_heads"]  # member 1 is the scale head
     heads = dict(kernel=heads["kernel"].at[1].set(0.0), bias=heads["bias"].at[1].set(scale_bias))
     state = state.replace(actor_params={"params": {**state.actor_params["params"], "mean_scale_heads": heads}})
     new, metrics = update("sac_t", state)
-    np.testing.assert_allclose(metrics["alpha"], CFG.alpha, rtol=1e-6)  # the α this iteration used: the initial one
+    np.testing.assert_allclose(metrics["alpha"], CFG["sac_t"].alpha, rtol=1e-6)  # the α this iteration used: the initial one
     entropy = -float(metrics["logp"])  # the one-sample entropy estimate the temperature step sees
     return float(new.extra_params["log_alpha"] - state.extra_params["log_alpha"]), entropy
 
@@ -266,27 +266,27 @@ def _sac_t_log_alpha_step(scale_bias):
 def test_sac_t_log_alpha_rises_when_entropy_is_below_target_and_falls_when_above():
     """The paper's target entropy H̄ = 0.5 against a narrow policy (σ ≈ 1.5e-4, entropy about −15 nats
     over 2 dims) and a broad one (σ ≈ 5, about +6 nats)."""
-    assert CFG.target_entropy == 0.5
+    assert CFG["sac_t"].target_entropy == 0.5
     up, entropy = _sac_t_log_alpha_step(scale_bias=-10.0)
-    assert entropy < CFG.target_entropy
-    np.testing.assert_allclose(up, CFG.alpha_lr, rtol=1e-3)  # Adam's first step: ±lr
+    assert entropy < CFG["sac_t"].target_entropy
+    np.testing.assert_allclose(up, CFG["sac_t"].alpha_lr, rtol=1e-3)  # Adam's first step: ±lr
     down, entropy = _sac_t_log_alpha_step(scale_bias=5.0)
-    assert entropy > CFG.target_entropy
-    np.testing.assert_allclose(down, -CFG.alpha_lr, rtol=1e-3)
+    assert entropy > CFG["sac_t"].target_entropy
+    np.testing.assert_allclose(down, -CFG["sac_t"].alpha_lr, rtol=1e-3)
 
 
 def test_sac_t_rejects_a_zero_initial_alpha():
     with pytest.raises(ValueError, match="alpha"):
-        sac_t.init(jax.random.PRNGKey(0), OBS, ACT, dataclasses.replace(CFG, alpha=0.0))
+        sac_t.init(jax.random.PRNGKey(0), OBS, ACT, dataclasses.replace(CFG["sac_t"], alpha=0.0))
 
 
 def test_brac_with_zero_kl_weight_equals_sac_exactly():
-    state_b = init("brac", dataclasses.replace(CFG, kl_weight=0.0))
+    state_b = init("brac", dataclasses.replace(CFG["brac"], kl_weight=0.0))
     state_s = init("sac")  # SAC has no kl_weight: its compiled update is shared with the other tests
     for i in range(3):
         state_b, metrics_b = update("brac", state_b, 10 + i, 20 + i)
         state_s, metrics_s = update("sac", state_s, 10 + i, 20 + i)
-        leaves_equal(jax.tree.leaves(state_b), jax.tree.leaves(state_s))  # the configs differ in kl_weight only
+        leaves_equal(jax.tree.leaves(state_b), jax.tree.leaves(state_s))  # BRAC's config is SAC's and kl_weight
         assert float(metrics_b.pop("kl")) == 0.0
         leaves_equal(metrics_b, metrics_s)
 
@@ -294,7 +294,7 @@ def test_brac_with_zero_kl_weight_equals_sac_exactly():
 def test_brac_kl_term_has_zero_gradient_at_theta_old():
     """θ_old is the actor the update starts from, so KL(π_θ ‖ π_θ_old) and its gradient are 0 there:
     with one gradient step per iteration the regulariser does not change BRAC's update (docs/algorithm.md#baselines)."""
-    policy = gaussian_policy(CFG, ACT)
+    policy = gaussian_policy(CFG["brac"], ACT)
     params = jax.jit(policy.init)(jax.random.PRNGKey(0), jnp.zeros((1, OBS)))
     obs = random_batch(jax.random.PRNGKey(1)).obs
 
@@ -320,10 +320,10 @@ def test_the_policy_head_option_is_the_sample_and_log_prob_it_names(name, squash
     Σ log(1 − tanh²u); the paper's literal head, a = μ + σε and the Gaussian's log π. The update's ``logp``
     metric and its actor gradient (Adam's first moment: the critics just updated evaluated at a) are those of
     the hand sample; BRAC's loss adds α_d·KL(π_θ ‖ π_θ_old), written out in closed form."""
-    cfg = dataclasses.replace(CFG, squash=squash)
+    cfg = dataclasses.replace(CFG[name], squash=squash)
     state, batch, key = init(name, cfg), random_batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2)
     new, metrics = update(name, state)
-    policy, critic = gaussian_policy(cfg, ACT), TwinCritic(CFG.hidden_sizes)
+    policy, critic = gaussian_policy(cfg, ACT), TwinCritic(CFG[name].hidden_sizes)
     _, key_actor = jax.random.split(key)
     kl_weight = cfg.kl_weight if name == "brac" else 0.0
 
@@ -350,7 +350,7 @@ def test_critic_layer_norm_normalises_every_hidden_layer_of_a_single_critic():
     each hidden layer normalised over its units before its ReLU (zero mean, unit variance per sample, LayerNorm's
     ε = 1e-6), then LayerNorm's scale and offset, recomputed with plain matmuls on observations of scale 100.
     The critic after an update gives the recomputed Q; the update's ``q`` metric is the normalised critic's."""
-    cfg = dataclasses.replace(CFG, critic_layer_norm=True)
+    cfg = dataclasses.replace(CFG["ddpg"], critic_layer_norm=True)
     batch = random_batch(jax.random.PRNGKey(1))
     batch = batch.replace(obs=100 * batch.obs)
     state = jitted("ddpg", "init")(jax.random.PRNGKey(0), OBS, ACT, cfg)  # its own shapes: LayerNorm's parameters
@@ -359,17 +359,17 @@ def test_critic_layer_norm_normalises_every_hidden_layer_of_a_single_critic():
     def critic_by_hand(params, layer_norm=True):
         layers = params["params"]["MLP_0"]
         x = np.concatenate([batch.obs, batch.action], axis=-1).astype(np.float64)
-        for i in range(len(CFG.hidden_sizes)):
+        for i in range(len(CFG["ddpg"].hidden_sizes)):
             z = x @ np.asarray(layers[f"Dense_{i}"]["kernel"], np.float64) + np.asarray(layers[f"Dense_{i}"]["bias"])
             if layer_norm:
                 z = (z - z.mean(axis=-1, keepdims=True)) / np.sqrt(z.var(axis=-1, keepdims=True) + 1e-6)
                 z = z * np.asarray(layers[f"LayerNorm_{i}"]["scale"]) + np.asarray(layers[f"LayerNorm_{i}"]["bias"])
             x = np.maximum(z, 0.0)
-        out = layers[f"Dense_{len(CFG.hidden_sizes)}"]
+        out = layers[f"Dense_{len(CFG["ddpg"].hidden_sizes)}"]
         return (x @ np.asarray(out["kernel"], np.float64) + np.asarray(out["bias"]))[:, 0]
 
     q = critic_by_hand(new.critic_params)
-    np.testing.assert_allclose(Critic(CFG.hidden_sizes, layer_norm=True).apply(new.critic_params, batch.obs, batch.action),
+    np.testing.assert_allclose(Critic(CFG["ddpg"].hidden_sizes, layer_norm=True).apply(new.critic_params, batch.obs, batch.action),
                                q, rtol=1e-4, atol=1e-5)
     assert np.abs(critic_by_hand(new.critic_params, layer_norm=False) - q).mean() > 1.0  # the normalisation matters
     np.testing.assert_allclose(metrics["q"], critic_by_hand(state.critic_params).mean(), rtol=1e-4, atol=1e-5)
@@ -397,7 +397,7 @@ def test_entropy_bonus_is_minus_the_temperature_times_log_pi_of_a_sample(name):
     state = init(name)
     state = state.replace(extra_params={"log_alpha": jnp.log(jnp.float32(0.3))}) if name == "sac_t" else state
     obs, key = random_batch(jax.random.PRNGKey(3)).obs, jax.random.PRNGKey(4)
-    _, logp = sample_gaussian(*gaussian_policy(CFG, ACT).apply(state.actor_params, obs), key, CFG.squash)
-    alpha = 0.3 if name == "sac_t" else CFG.alpha  # SAC-t's learned α, the others' fixed one
+    _, logp = sample_gaussian(*gaussian_policy(CFG[name], ACT).apply(state.actor_params, obs), key, CFG[name].squash)
+    alpha = 0.3 if name == "sac_t" else CFG[name].alpha  # SAC-t's learned α, the others' fixed one
     np.testing.assert_allclose(get_agent(name).entropy_bonus(state, obs, key), -alpha * logp, rtol=1e-5)
     assert not hasattr(get_agent("ddpg"), "entropy_bonus") and not hasattr(get_agent("td3"), "entropy_bonus")

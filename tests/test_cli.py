@@ -8,7 +8,8 @@ import jax
 import pytest
 import yaml
 
-from apaa_jax.config import AgentConfig, ConfigError, TrainConfig, _leaf_fields, available_presets, build_config
+from apaa_jax import agents
+from apaa_jax.config import ConfigError, TrainConfig, _config_fields, available_presets, build_config
 from apaa_jax.train import main
 
 BAD = [
@@ -92,14 +93,17 @@ def test_the_process_exit_code_is_2():
 
 def bare_defaults() -> dict[str, str]:
     """Every config key with its field's default as the help table prints it (a tuple comma-joined), in field
-    order, the agent section's keys where it sits: read off the dataclasses themselves."""
+    order, the agent section's keys where it sits (every registered algorithm's config's fields, each once, in the
+    order of registration, valued by the first config holding it): read off the dataclasses themselves."""
     def shown(value):
         return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
 
     keys = {}
     for f in dataclasses.fields(TrainConfig):
         if f.name == "agent":
-            keys.update({f"agent.{g.name}": shown(g.default) for g in dataclasses.fields(AgentConfig)})
+            for name in agents.ALGORITHMS:
+                for g in dataclasses.fields(agents.algorithm(name).config):
+                    keys.setdefault(f"agent.{g.name}", shown(g.default))
         else:
             keys[f.name] = shown(f.default)
     return keys
@@ -119,7 +123,7 @@ def test_help_lists_every_key_with_its_default(capsys):
     rows = {line.split()[0]: line for line in lines[header + 1:] if line.startswith("  ") and line.strip()}
     expected = bare_defaults()
     assert list(rows) == list(expected)
-    assert list(expected) == [key for key, _, _ in _leaf_fields(TrainConfig)]
+    assert list(expected) == [key for key, _, _ in _config_fields()]
     for key, default in expected.items():
         row = rows[key]
         assert row[bare_at:].split(" ")[0] == (default if key != "preset" else "none"), row  # '' for an empty default

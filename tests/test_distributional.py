@@ -12,10 +12,10 @@ from conftest import LEARN, LEARNED_RETURN, median_final_return
 from test_checkpoint import ARGS, assert_resumed_epoch_is_the_uninterrupted_one, assert_same_arrays
 
 from apaa_jax import losses
-from apaa_jax.agents import get_agent
+from apaa_jax.agents import algorithm, get_agent
 from apaa_jax.agents.apaa import _nets as apaa_nets
 from apaa_jax.agents.common import critic_values
-from apaa_jax.config import AgentConfig, ConfigError, build_config, describe_fields
+from apaa_jax.config import ConfigError, build_config, describe_fields
 from apaa_jax.testing import random_transitions
 
 Z = jnp.array([0.0, 1.0, 2.0, 3.0, 4.0])  # Δz = 1
@@ -129,21 +129,22 @@ def test_the_apaa_targets_mean_is_eq_8s_where_nothing_is_clipped():
 # --------------------------------------------------------------------------- the learners
 
 
-C51 = AgentConfig(hidden_sizes=(16, 16), critic="c51", num_atoms=11, v_min=-10.0, v_max=10.0)
+C51 = {name: algorithm(name).config(hidden_sizes=(16, 16), critic="c51", num_atoms=11, v_min=-10.0, v_max=10.0)
+       for name in ("apaa", "sac", "td3", "ddpg")}
 
 
 def test_apaa_q_value_is_the_mean_of_the_critics_mixture():
     agent = get_agent("apaa")
-    state = jax.jit(agent.init, static_argnums=(1, 2, 3))(jax.random.PRNGKey(0), 5, 2, C51)
+    state = jax.jit(agent.init, static_argnums=(1, 2, 3))(jax.random.PRNGKey(0), 5, 2, C51["apaa"])
     batch = random_transitions(jax.random.PRNGKey(1), 8, 5, 2)
-    actor, critic = apaa_nets(C51, 2)
+    actor, critic = apaa_nets(C51["apaa"], 2)
     logits1, logits2 = critic.apply(state.critic_params, batch.obs, batch.action)
     assert logits1.shape == (8, 11)
     gate = actor.apply(state.actor_params, batch.obs)[3]
     mixture = losses.pairwise_probs(jax.nn.softmax(logits1), jax.nn.softmax(logits2), gate)
     np.testing.assert_allclose(agent.q_value(state, batch.obs, batch.action),
                                losses.categorical_mean(mixture, jnp.linspace(-10.0, 10.0, 11)), rtol=1e-5, atol=1e-6)
-    q1, q2 = critic_values(C51, (logits1, logits2))
+    q1, q2 = critic_values(C51["apaa"], (logits1, logits2))
     np.testing.assert_allclose(agent.q_value(state, batch.obs, batch.action), losses.pairwise_q(q1, q2, gate),
                                rtol=1e-5, atol=1e-6)
 
@@ -152,7 +153,7 @@ def test_apaa_q_value_is_the_mean_of_the_critics_mixture():
 def test_a_truncation_bootstraps_and_a_termination_cuts(name):
     """Only ``terminal`` cuts the bootstrap: a batch marked truncated updates exactly as an unmarked one."""
     agent = get_agent(name)
-    state = jax.jit(agent.init, static_argnums=(1, 2, 3))(jax.random.PRNGKey(0), 5, 2, C51)
+    state = jax.jit(agent.init, static_argnums=(1, 2, 3))(jax.random.PRNGKey(0), 5, 2, C51[name])
     batch = random_transitions(jax.random.PRNGKey(1), 8, 5, 2, terminal_rate=0.0)
     update = jax.jit(agent.update)
     plain, metrics = update(state, batch, jax.random.PRNGKey(2))

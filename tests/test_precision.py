@@ -15,22 +15,23 @@ import pytest
 import yaml
 from conftest import LEARN, LEARNED_RETURN
 
-from apaa_jax.agents import ALGORITHMS, apaa, get_agent
-from apaa_jax.config import AgentConfig
+from apaa_jax.agent_config import LearnerConfig
+from apaa_jax.agents import ALGORITHMS, algorithm, apaa, get_agent
 from apaa_jax.networks import (MLP, APAAActor, Critic, DeterministicPolicy, EnsembleHead, EnsembleTrunk,
                                GaussianPolicy, TwinCritic, compute_dtype)
 from apaa_jax.testing import random_transitions
 
 OBS, ACT, B = 5, 2, 32
 # τ_a < 1 keeps a separate target actor and LayerNorm puts its parameters into the critics: more leaves to check.
-BF16 = AgentConfig(hidden_sizes=(32, 32), tau_actor=0.5, critic_layer_norm=True, compute_dtype="bfloat16")
+BF16 = {name: algorithm(name).config(hidden_sizes=(32, 32), tau_actor=0.5, critic_layer_norm=True,
+                                     compute_dtype="bfloat16") for name in ALGORITHMS}
 # bf16 keeps 8 significant bits (a relative rounding of 2^-9 ≈ 0.002 a cast); two layers of 32 stay well inside this.
 RTOL = 2e-2
 
 
 def test_compute_dtype_names():
     assert compute_dtype("float32") == jnp.float32 and compute_dtype("bfloat16") == jnp.bfloat16
-    assert AgentConfig().compute_dtype == "float32"
+    assert LearnerConfig().compute_dtype == "float32"
     with pytest.raises(ValueError, match="agent.compute_dtype"):
         compute_dtype("float16")
 
@@ -41,7 +42,7 @@ def test_compute_dtype_names():
 @functools.lru_cache(maxsize=None)
 def _init_and_update(name):
     agent = get_agent(name)
-    state = jax.jit(agent.init, static_argnums=(1, 2, 3))(jax.random.PRNGKey(0), OBS, ACT, BF16)
+    state = jax.jit(agent.init, static_argnums=(1, 2, 3))(jax.random.PRNGKey(0), OBS, ACT, BF16[name])
     batch = random_transitions(jax.random.PRNGKey(1), B, OBS, ACT)
     new, metrics = jax.jit(agent.update)(state, batch, jax.random.PRNGKey(2))
     return state, new, metrics
@@ -156,7 +157,7 @@ def test_every_hidden_layer_matmul_of_a_bf16_update_is_bf16_forward_and_backward
     """APAA's whole update, forward passes and gradients. The only float32 matmuls are the output
     layers' backward ones, each with the float32 cotangent of an output [members, B, out] as an operand
     (out: 1 for Q, Λ and Γ, ACT for the policy mean and scale; hidden 48 and ACT = 3 tell them apart)."""
-    cfg, act = dataclasses.replace(BF16, hidden_sizes=(48, 48)), 3
+    cfg, act = dataclasses.replace(BF16["apaa"], hidden_sizes=(48, 48)), 3
     state = jax.jit(apaa.init, static_argnums=(1, 2, 3))(jax.random.PRNGKey(0), OBS, act, cfg)
     batch = random_transitions(jax.random.PRNGKey(1), B, OBS, act)
     dots = _dots(jax.jit(apaa.update).lower(state, batch, jax.random.PRNGKey(2)).as_text())

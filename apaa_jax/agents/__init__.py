@@ -1,9 +1,10 @@
 """The learners and their registry: ``algo=NAME`` trains the ``Agent`` registered as NAME.
 
-Each line below registers one algorithm (``apaa_jax.agents.base.Algorithm``): its agent, the agent
-keys it reads, its own config values and its label and colour in the figures. A variant of a
-family is its family's update with options, not a module: TD3 is DDPG's (``ddpg.TD3``), SAC-t and
-BRAC are SAC's (``sac.SAC_T``, ``sac.BRAC``). The training loop looks an algorithm up here by name
+Each line below registers one algorithm (``apaa_jax.agents.base.Algorithm``): its agent, its config
+class (the agent keys it reads, with its defaults) and its label and colour in the figures. A variant
+of a family is its family's update with options, not a module, and its config a subclass of the
+family's: TD3 is DDPG's (``ddpg.TD3``, ``ddpg.Td3Config``), SAC-t and BRAC are SAC's (``sac.SAC_T``,
+``sac.BRAC``; ``sac.SacTConfig``, ``sac.BracConfig``). The training loop looks an algorithm up here by name
 and never asks which one it runs; ``register`` adds one from outside the package
 (docs/architecture.md#adding-an-algorithm). ``ALGORITHMS`` is the registered names, read at each
 access.
@@ -16,15 +17,15 @@ from apaa_jax.agents.base import Agent, Algorithm, algorithm, names, register, u
 from apaa_jax.agents.common import AgentState
 
 __all__ = ["ALGORITHMS", "Agent", "Algorithm", "AgentState", "register", "unregister", "algorithm", "names",
-           "get_agent", "algorithm_defaults"]
+           "get_agent"]
 
 # APAA in the strongest colour.
-register(Algorithm("apaa", apaa, apaa.KEYS, label="APAA", color="#d62728"))
-register(Algorithm("ddpg", ddpg, ddpg.KEYS, defaults=ddpg.CONFIG_DEFAULTS, label="DDPG", color="#9467bd"))
-register(Algorithm("td3", ddpg.TD3, ddpg.TD3_KEYS, defaults=ddpg.CONFIG_DEFAULTS, label="TD3", color="#2ca02c"))
-register(Algorithm("sac", sac, sac.KEYS, label="SAC", color="#17becf"))
-register(Algorithm("sac_t", sac.SAC_T, sac.SAC_T_KEYS, label="SAC-t", color="#1f77b4"))
-register(Algorithm("brac", sac.BRAC, sac.BRAC_KEYS, label="BRAC", color="#ff7f0e"))
+register(Algorithm("apaa", apaa, config=apaa.ApaaConfig, label="APAA", color="#d62728"))
+register(Algorithm("ddpg", ddpg, config=ddpg.DdpgConfig, label="DDPG", color="#9467bd"))
+register(Algorithm("td3", ddpg.TD3, config=ddpg.Td3Config, label="TD3", color="#2ca02c"))
+register(Algorithm("sac", sac, config=sac.SacConfig, label="SAC", color="#17becf"))
+register(Algorithm("sac_t", sac.SAC_T, config=sac.SacTConfig, label="SAC-t", color="#1f77b4"))
+register(Algorithm("brac", sac.BRAC, config=sac.BracConfig, label="BRAC", color="#ff7f0e"))
 
 
 def __getattr__(name: str):
@@ -36,8 +37,3 @@ def __getattr__(name: str):
 def get_agent(name: str) -> Agent:
     """The ``Agent`` registered as ``name`` (``init``, ``act``, ``update``, ``q_value``)."""
     return algorithm(name).agent
-
-
-def algorithm_defaults(name: str) -> dict:
-    """The config values algorithm ``name`` sets for itself (its registration's ``defaults``)."""
-    return dict(algorithm(name).defaults)

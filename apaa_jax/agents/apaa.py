@@ -16,30 +16,39 @@ uses the critics' means, so Eq. 14 (∂J/∂Γ = Q2 − Q1) holds unchanged
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import optax
 
 from apaa_jax import losses
-from apaa_jax.agent_config import AgentConfig
-from apaa_jax.agents.common import (CRITIC_KEYS, GAUSSIAN_KEYS, LEARNER_KEYS, AgentState, advance, gaussian_act, adam,
-                                    apply_adam, critic_atoms, critic_metrics, critic_network, critic_support,
-                                    critic_values, distributional, init_state, sample_gaussian, target_actor)
+from apaa_jax.agent_config import CriticHeadConfig, EntropyConfig, GaussianPolicyConfig, field
+from apaa_jax.agents.common import (AgentState, adam, advance, apply_adam, critic_atoms, critic_metrics, critic_network,
+                                    critic_support, critic_values, distributional, gaussian_act, init_state,
+                                    sample_gaussian, target_actor)
 from apaa_jax.networks import APAAActor, TwinCritic, compute_dtype
 from apaa_jax.types import Transition
 
-__all__ = ["init", "act", "update", "q_value", "entropy_bonus", "KEYS"]
-
-# The agent keys APAA reads (apaa_jax.agents.base.Algorithm.keys): α fixed, β of k_t, the critic loss.
-KEYS = LEARNER_KEYS | GAUSSIAN_KEYS | CRITIC_KEYS | {"alpha", "beta", "critic_loss"}
+__all__ = ["init", "act", "update", "q_value", "entropy_bonus", "ApaaConfig"]
 
 
-def _nets(config: AgentConfig, action_size: int) -> tuple[APAAActor, TwinCritic]:
+@dataclasses.dataclass(frozen=True)
+class ApaaConfig(EntropyConfig, CriticHeadConfig, GaussianPolicyConfig):
+    """APAA's agent keys: the learner's, the Gaussian head's, the critics' head's, α fixed, β of k_t, the critic loss."""
+
+    beta: float = field(0.9995, "β, rise rate of the asymptotic variable k_t = 1 − β^t", low=0.0, high=1.0,
+                        low_open=True, high_open=True)
+    critic_loss: str = field("joint", "APAA critic loss: 'joint' regresses the pairwise Q (Eq. 9-10), "
+                                      "'independent' regresses Q1 and Q2 each", choices=("joint", "independent"))
+
+
+def _nets(config: ApaaConfig, action_size: int) -> tuple[APAAActor, TwinCritic]:
     return (APAAActor(config.hidden_sizes, action_size, config.min_scale, config.squash,
                       compute_dtype(config.compute_dtype)), critic_network(config, atoms=critic_atoms(config)))
 
 
-def init(key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> AgentState:
+def init(key: jax.Array, obs_size: int, action_size: int, config: ApaaConfig) -> AgentState:
     """Fresh parameters, targets equal to the online networks, Adam states, t = 0."""
     actor, critic = _nets(config, action_size)
     return init_state(actor, critic, key, obs_size, action_size, config)

@@ -1,20 +1,21 @@
 """The algorithm interface: the ``Agent`` protocol every learner provides, and the registry of algorithms.
 
 An algorithm is an ``Agent`` (four functions the training loop traces under ``jit`` and ``vmap``)
-and its registration, an ``Algorithm``: its name, the agent keys it reads, its own config values,
-and how the figures show it. ``register(Algorithm(...))`` is the one line that makes
-``python -m apaa_jax.train algo=NAME`` train it; ``unregister(NAME)`` takes it back.
+and its registration, an ``Algorithm``: its name, its config class (whose fields are the agent
+keys it reads, with its defaults), and how the figures show it. ``register(Algorithm(...))`` is
+the one line that makes ``python -m apaa_jax.train algo=NAME`` train it; ``unregister(NAME)``
+takes it back.
 docs/architecture.md#adding-an-algorithm works one example through.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Mapping, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import jax
 
-from apaa_jax.agent_config import AgentConfig
+from apaa_jax.agent_config import LearnerConfig
 from apaa_jax.types import Transition
 
 __all__ = ["Agent", "Algorithm", "register", "unregister", "algorithm", "names"]
@@ -37,8 +38,9 @@ class Agent(Protocol):
     reads it (docs/algorithm.md#value-bias); without it the soft bias is the hard one.
     """
 
-    def init(self, key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> Any:
-        """A fresh state: parameters, targets, optimiser states, 0 iterations done."""
+    def init(self, key: jax.Array, obs_size: int, action_size: int, config: LearnerConfig) -> Any:
+        """A fresh state: parameters, targets, optimiser states, 0 iterations done; ``config`` an
+        instance of the algorithm's registered config class."""
 
     def act(self, state: Any, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
         """Actions in [-1, 1] for ``obs`` [N, obs_size]: the collecting policy, or the evaluated one if
@@ -54,47 +56,39 @@ class Agent(Protocol):
 
 @dataclasses.dataclass(frozen=True)
 class Algorithm:
-    """One registered algorithm: ``algo=name`` trains ``agent``.
+    """One registered algorithm: ``algo=name`` trains ``agent`` with a ``config``.
 
-    - ``keys``: the agent keys (``agent.X`` without the prefix) the learner and the loop read. The
-      run's config holds these (``--help algo=NAME`` lists them); a preset's or a shared setting's
-      value of another key is not taken, and a key=value override of one is refused.
-    - ``config``: the agent config class, ``AgentConfig`` or a subclass adding the algorithm's own keys.
-    - ``defaults``: the algorithm's own config values (a mapping of config keys, nested or dotted),
-      over the field defaults and under any preset (DDPG's and TD3's target actor).
+    - ``config``: the algorithm's agent config class, a frozen dataclass subclassing
+      ``LearnerConfig`` (``apaa_jax.agent_config``). Its fields are the agent keys (``agent.X``)
+      the learner reads, with the algorithm's own defaults (the class itself decorated
+      ``@dataclasses.dataclass(frozen=True)``, else its annotations would be no fields): the run's config holds an instance as
+      its ``agent`` section, ``--help algo=NAME`` lists the fields, config.yaml saves them; a
+      preset's or a shared setting's value of a key the class lacks is not taken, and a key=value
+      override of one is refused.
     - ``label`` and ``color``: its name and line colour in the figures (``apaa_jax.plots``); no colour
       = the next of a fallback cycle.
     """
 
     name: str
     agent: Agent
-    keys: frozenset[str]
-    config: type[AgentConfig] = AgentConfig
-    defaults: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    config: type[LearnerConfig]
     label: str = ""
     color: str | None = None
 
     def __post_init__(self):
-        object.__setattr__(self, "keys", frozenset(self.keys))
         object.__setattr__(self, "label", self.label or self.name)
         missing = [fn for fn in ("init", "act", "update", "q_value") if not callable(getattr(self.agent, fn, None))]
         if missing:
             raise TypeError(f"algorithm {self.name!r}: its agent lacks {', '.join(missing)} (see apaa_jax.agents.base.Agent)")
-        if not (isinstance(self.config, type) and issubclass(self.config, AgentConfig)):
-            raise TypeError(f"algorithm {self.name!r}: config must be AgentConfig or a subclass of it; got {self.config!r}")
-        fields = {f.name for f in dataclasses.fields(self.config)}
-        if unknown := sorted(self.keys - fields):
-            raise ValueError(f"algorithm {self.name!r}: keys {', '.join(unknown)} are not fields of "
-                             f"{self.config.__name__}")
-        if unread := sorted(k for k in _dotted(self.defaults) if k.startswith("agent.") and k[6:] not in self.keys):
-            raise ValueError(f"algorithm {self.name!r}: defaults set {', '.join(unread)}, which are not among its keys")
+        if not (isinstance(self.config, type) and issubclass(self.config, LearnerConfig)
+                and "__dataclass_params__" in vars(self.config) and self.config.__dataclass_params__.frozen):
+            raise TypeError(f"algorithm {self.name!r}: config must be a frozen dataclass subclassing LearnerConfig; "
+                            f"got {self.config!r}")
 
-
-def _dotted(mapping: Mapping[str, Any], prefix: str = "") -> list[str]:
-    out = []
-    for k, v in mapping.items():
-        out += _dotted(v, f"{prefix}{k}.") if isinstance(v, Mapping) else [prefix + str(k)]
-    return out
+    @property
+    def keys(self) -> tuple[str, ...]:
+        """The agent keys the algorithm reads: its config's fields, in their order."""
+        return tuple(f.name for f in dataclasses.fields(self.config))
 
 
 _REGISTRY: dict[str, Algorithm] = {}

@@ -10,24 +10,14 @@ import optax
 from flax import struct
 
 from apaa_jax import losses, normalization
-from apaa_jax.agent_config import AgentConfig
+from apaa_jax.agent_config import CriticHeadConfig, GaussianPolicyConfig, LearnerConfig
 from apaa_jax.networks import Critic, GaussianPolicy, TwinCritic, compute_dtype
 
-__all__ = ["LEARNER_KEYS", "GAUSSIAN_KEYS", "AgentState", "observe", "record_observations", "gaussian_act", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "critic_network", "apply_adam",
-           "tree_select", "advance", "target_actor", "CRITIC_KEYS", "distributional", "critic_atoms", "critic_support",
+__all__ = ["AgentState", "observe", "record_observations", "gaussian_act", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "critic_network", "apply_adam",
+           "tree_select", "advance", "target_actor", "distributional", "critic_atoms", "critic_support",
            "critic_values", "critic_target", "critic_regression", "critic_metrics"]
 
 Params = Any
-
-# The agent keys every learner built on this module reads (its networks, Adam, targets, exploration
-# noise, ``observe``) and the loop reads (γ of its n-step sampling); a registration names them among
-# its own (``apaa_jax.agents.base.Algorithm.keys``).
-LEARNER_KEYS = frozenset({"hidden_sizes", "actor_lr", "critic_lr", "discount", "tau_critic", "tau_actor",
-                          "exploration_noise_std", "critic_layer_norm", "normalize_observations", "compute_dtype"})
-# What the Gaussian policy head reads besides (``gaussian_policy``, ``gaussian_act``).
-GAUSSIAN_KEYS = frozenset({"min_scale", "squash"})
-# What the critics' head reads (``critic_network``, ``critic_values`` and the rest of this module's critic functions).
-CRITIC_KEYS = frozenset({"critic", "num_atoms", "v_min", "v_max"})
 
 
 @struct.dataclass
@@ -40,7 +30,8 @@ class AgentState:
     ``config.normalize_observations``). The algorithms see observations through ``observe``.
     ``target_actor_params`` is ``()`` when τ_a = 1 (the paper's choice): the target actor is
     then the actor itself, not a second copy carried through every update; read it with
-    ``target_actor``.
+    ``target_actor``. ``config`` is the algorithm's config (a ``LearnerConfig`` subclass: the
+    fields it reads), static under ``jit``.
     """
 
     actor_params: Params
@@ -53,12 +44,12 @@ class AgentState:
     extra_opt_state: optax.OptState
     steps: jax.Array
     obs_stats: normalization.RunningStats
-    config: AgentConfig = struct.field(pytree_node=False)
+    config: LearnerConfig = struct.field(pytree_node=False)
     obs_size: int = struct.field(pytree_node=False)
     action_size: int = struct.field(pytree_node=False)
 
 
-def init_state(actor, critic, key: jax.Array, obs_size: int, action_size: int, config: AgentConfig,
+def init_state(actor, critic, key: jax.Array, obs_size: int, action_size: int, config: LearnerConfig,
                extra_params: Params = None, extra_opt_state: optax.OptState = ()) -> AgentState:
     """Fresh ``actor`` and ``critic`` modules' parameters, targets equal to them, Adam states, 0 updates."""
     k_actor, k_critic = jax.random.split(key)
@@ -107,7 +98,7 @@ def polyak(target: Params, online: Params, tau: float) -> Params:
     return optax.incremental_update(online, target, tau)
 
 
-def _separate_target_actor(config: AgentConfig) -> bool:
+def _separate_target_actor(config: LearnerConfig) -> bool:
     return config.tau_actor < 1.0
 
 
@@ -119,7 +110,7 @@ def target_actor(state: AgentState) -> Params:
     return state.target_actor_params if _separate_target_actor(state.config) else state.actor_params
 
 
-def advance(state: AgentState, config: AgentConfig, *, actor_params: Params, critic_params: Params,
+def advance(state: AgentState, config: LearnerConfig, *, actor_params: Params, critic_params: Params,
             actor_opt_state: optax.OptState, critic_opt_state: optax.OptState, **extra) -> AgentState:
     """The state after one gradient iteration: the new online networks and optimiser states, both
     target networks moved toward them by Polyak averaging (Eq. 15, ``tau_actor`` / ``tau_critic``;
@@ -147,12 +138,12 @@ def tree_select(pred: jax.Array, on_true: Params, on_false: Params) -> Params:
     return jax.tree.map(lambda t, f: jnp.where(pred, t, f), on_true, on_false)
 
 
-def gaussian_policy(config: AgentConfig, action_size: int) -> GaussianPolicy:
+def gaussian_policy(config: GaussianPolicyConfig, action_size: int) -> GaussianPolicy:
     return GaussianPolicy(config.hidden_sizes, action_size, config.min_scale, config.squash,
                           compute_dtype(config.compute_dtype))
 
 
-def critic_network(config: AgentConfig, twin: bool = True, atoms: int = 0) -> Critic | TwinCritic:
+def critic_network(config: LearnerConfig, twin: bool = True, atoms: int = 0) -> Critic | TwinCritic:
     """The critics of ``config``: twins (Q1, Q2) or, unless ``twin``, one Q; each a scalar, or with
     ``atoms`` = K > 0 the logits of a distribution on K atoms (``critic_atoms``)."""
     return (TwinCritic if twin else Critic)(config.hidden_sizes, config.critic_layer_norm,
@@ -166,22 +157,22 @@ def critic_network(config: AgentConfig, twin: bool = True, atoms: int = 0) -> Cr
 # composes the same pieces with Γ (``losses.apaa_categorical_target``, ``losses.apaa_categorical_critic_loss``).
 
 
-def distributional(config: AgentConfig) -> bool:
+def distributional(config: CriticHeadConfig) -> bool:
     """Whether the critics are categorical (``critic=c51``)."""
     return config.critic == "c51"
 
 
-def critic_atoms(config: AgentConfig) -> int:
+def critic_atoms(config: CriticHeadConfig) -> int:
     """The ``atoms`` of ``critic_network`` for ``config``'s critics: ``num_atoms`` with c51, 0 (a scalar Q) with mse."""
     return config.num_atoms if distributional(config) else 0
 
 
-def critic_support(config: AgentConfig) -> jax.Array:
+def critic_support(config: CriticHeadConfig) -> jax.Array:
     """The c51 support z: ``num_atoms`` atoms evenly spaced from ``v_min`` to ``v_max`` [K]."""
     return jnp.linspace(config.v_min, config.v_max, config.num_atoms, dtype=jnp.float32)
 
 
-def critic_values(config: AgentConfig, outputs: tuple[jax.Array, ...]) -> tuple[jax.Array, ...]:
+def critic_values(config: CriticHeadConfig, outputs: tuple[jax.Array, ...]) -> tuple[jax.Array, ...]:
     """Each critic's Q(s, a) [...]: its output itself (mse), or its distribution's mean (c51)."""
     if not distributional(config):
         return tuple(outputs)
@@ -189,7 +180,7 @@ def critic_values(config: AgentConfig, outputs: tuple[jax.Array, ...]) -> tuple[
     return tuple(losses.categorical_mean(jax.nn.softmax(logits), support) for logits in outputs)
 
 
-def critic_target(config: AgentConfig, reward: jax.Array, discount: jax.Array, next_outputs: tuple[jax.Array, ...],
+def critic_target(config: CriticHeadConfig, reward: jax.Array, discount: jax.Array, next_outputs: tuple[jax.Array, ...],
                   bonus_next: jax.Array) -> jax.Array:
     """The c51 target [B, K] from the target critics' logits at (s', a'): one critic's projected target
     (``losses.categorical_target``) or, for twins, the one of smaller mean (``losses.categorical_twin_target``);
@@ -201,7 +192,7 @@ def critic_target(config: AgentConfig, reward: jax.Array, discount: jax.Array, n
     return losses.categorical_target(reward, discount, *probs, support, bonus_next)
 
 
-def critic_regression(config: AgentConfig, outputs: tuple[jax.Array, ...], target: jax.Array) -> jax.Array:
+def critic_regression(config: CriticHeadConfig, outputs: tuple[jax.Array, ...], target: jax.Array) -> jax.Array:
     """The critic loss of one or two critics on a shared target: squared error (mse: ``losses.td_critic_loss``,
     ``losses.twin_critic_loss``) or each critic's cross entropy against the projected target, summed (c51:
     ``losses.categorical_cross_entropy``)."""
@@ -212,7 +203,7 @@ def critic_regression(config: AgentConfig, outputs: tuple[jax.Array, ...], targe
     return ces[0] + ces[1] if len(ces) == 2 else ces[0]
 
 
-def critic_metrics(config: AgentConfig, outputs: tuple[jax.Array, ...]) -> dict[str, jax.Array]:
+def critic_metrics(config: CriticHeadConfig, outputs: tuple[jax.Array, ...]) -> dict[str, jax.Array]:
     """What the critics' head adds to an update's metrics: nothing (mse), or ``critic_entropy``, the mean
     entropy −Σ_j p_j·log p_j of the critics' distributions on the batch, in nats (c51; log K at most)."""
     if not distributional(config):
@@ -234,7 +225,7 @@ def sample_gaussian(mean: jax.Array, scale: jax.Array, key: jax.Array, squash: b
 
 
 def gaussian_act(mean: jax.Array, scale: jax.Array, key: jax.Array, deterministic: bool,
-                 config: AgentConfig) -> jax.Array:
+                 config: GaussianPolicyConfig) -> jax.Array:
     """The env action of a Gaussian policy: its mean (tanh of it if squashed) when ``deterministic``,
     else a sample plus exploration noise."""
     if deterministic:

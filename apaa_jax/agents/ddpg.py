@@ -8,7 +8,8 @@ updated), target update.
 
 ``DeterministicVariant`` names the three things TD3 (Fujimoto et al. 2018) adds; a variant is
 an ``Agent`` (``apaa_jax.agents.base``), and ``TD3``, this module's update with all three on, is
-registered as ``td3`` (``apaa_jax.agents``):
+registered as ``td3`` (``apaa_jax.agents``) with ``Td3Config``, DDPG's config (``DdpgConfig``) and
+TD3's three keys:
 
 - ``twin``: two critics (``TwinCritic``), the min of the target twins in the target
   (clipped double Q); the actor follows Q1. Off: one ``Critic``.
@@ -38,20 +39,37 @@ import jax
 import jax.numpy as jnp
 
 from apaa_jax import losses
-from apaa_jax.agent_config import AgentConfig
-from apaa_jax.agents.common import (CRITIC_KEYS, LEARNER_KEYS, AgentState, advance, apply_adam, critic_atoms,
+from apaa_jax.agent_config import CriticHeadConfig, field, field_with_default
+from apaa_jax.agents.common import (AgentState, advance, apply_adam, critic_atoms,
                                     critic_metrics, critic_network, critic_regression, critic_target, critic_values,
                                     distributional, explore, init_state, target_actor, tree_select)
 from apaa_jax.networks import DeterministicPolicy, compute_dtype
 from apaa_jax.types import Transition
 
-__all__ = ["init", "act", "update", "q_value", "DeterministicVariant", "DDPG", "TD3", "KEYS", "TD3_KEYS",
-           "family_init", "family_update", "family_q_value", "CONFIG_DEFAULTS"]
+__all__ = ["init", "act", "update", "q_value", "DeterministicVariant", "DDPG", "TD3", "DdpgConfig", "Td3Config",
+           "family_init", "family_update", "family_q_value"]
 
-# The canonical reading (Lillicrap et al.; Fujimoto et al.'s DDPG and TD3): a target actor μ' Polyak-averaged
-# at τ = 0.005, as the target critics are. ``agent.tau_actor=1`` is the APAA paper's Table 1 reading (τ_a = 1
-# for all algorithms: no target actor), which the ``paper`` preset keeps. TD3's moves every policy_delay-th iteration.
-CONFIG_DEFAULTS = {"agent": {"tau_actor": 0.005}}
+
+@dataclasses.dataclass(frozen=True)
+class DdpgConfig(CriticHeadConfig):
+    """DDPG's agent keys: the learner's and the critics' head's, with a target actor of its own.
+
+    ``tau_actor`` defaults to the canonical reading (Lillicrap et al.; Fujimoto et al.'s DDPG and TD3): a
+    target actor μ' Polyak-averaged at τ = 0.005, as the target critics are. ``agent.tau_actor=1`` is the
+    APAA paper's Table 1 reading (τ_a = 1 for all algorithms: no target actor), which the ``paper`` preset
+    keeps. TD3's target actor moves every policy_delay-th iteration.
+    """
+
+    tau_actor: float = field_with_default(CriticHeadConfig, "tau_actor", 0.005)
+
+
+@dataclasses.dataclass(frozen=True)
+class Td3Config(DdpgConfig):
+    """TD3's agent keys: DDPG's, the target smoothing noise and the policy delay."""
+
+    target_noise: float = field(0.2, "TD3 target policy smoothing noise scale", low=0.0)
+    target_noise_clip: float = field(0.5, "TD3 clip of the target smoothing noise", low=0.0)
+    policy_delay: int = field(2, "TD3 actor and target update delay, in iterations", low=1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,7 +80,7 @@ class DeterministicVariant:
     smooth_target: bool = False
     delay: bool = False
 
-    def init(self, key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> AgentState:
+    def init(self, key: jax.Array, obs_size: int, action_size: int, config: DdpgConfig) -> AgentState:
         return family_init(self, key, obs_size, action_size, config)
 
     def act(self, state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
@@ -78,16 +96,12 @@ class DeterministicVariant:
 DDPG = DeterministicVariant()
 TD3 = DeterministicVariant(twin=True, smooth_target=True, delay=True)
 
-# The agent keys each reads (apaa_jax.agents.base.Algorithm.keys).
-KEYS = LEARNER_KEYS | CRITIC_KEYS
-TD3_KEYS = KEYS | {"target_noise", "target_noise_clip", "policy_delay"}
 
-
-def _policy(config: AgentConfig, action_size: int) -> DeterministicPolicy:
+def _policy(config: DdpgConfig, action_size: int) -> DeterministicPolicy:
     return DeterministicPolicy(config.hidden_sizes, action_size, compute_dtype(config.compute_dtype))
 
 
-def _nets(variant: DeterministicVariant, config: AgentConfig, action_size: int) -> tuple[nn.Module, nn.Module]:
+def _nets(variant: DeterministicVariant, config: DdpgConfig, action_size: int) -> tuple[nn.Module, nn.Module]:
     return _policy(config, action_size), critic_network(config, variant.twin, critic_atoms(config))
 
 
@@ -103,7 +117,7 @@ def _value(qs: tuple[jax.Array, ...]) -> jax.Array:
 
 
 def family_init(variant: DeterministicVariant, key: jax.Array, obs_size: int, action_size: int,
-                config: AgentConfig) -> AgentState:
+                config: DdpgConfig) -> AgentState:
     """Fresh actor and critic(s), targets equal to the online networks, Adam states, 0 iterations done."""
     actor, critic = _nets(variant, config, action_size)
     return init_state(actor, critic, key, obs_size, action_size, config)
@@ -166,7 +180,7 @@ def family_update(variant: DeterministicVariant, state: AgentState, batch: Trans
     return new_state, dict(critic_loss=critic_loss, actor_loss=actor_loss, q=jnp.mean(q), **head_metrics)
 
 
-def init(key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> AgentState:
+def init(key: jax.Array, obs_size: int, action_size: int, config: DdpgConfig) -> AgentState:
     """DDPG: one critic, a deterministic actor."""
     return family_init(DDPG, key, obs_size, action_size, config)
 

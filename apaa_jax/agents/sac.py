@@ -14,7 +14,8 @@ any), target update.
 
 ``SacVariant`` holds the hooks by which a member of the family differs from SAC; each variant
 is an ``Agent`` (``apaa_jax.agents.base``), and ``SAC_T`` and ``BRAC`` are SAC with their hooks,
-registered as ``sac_t`` and ``brac`` (``apaa_jax.agents``):
+registered as ``sac_t`` and ``brac`` (``apaa_jax.agents``). ``SacConfig`` holds SAC's agent keys; a
+variant's config is a subclass of it adding the variant's own (``SacTConfig``, ``BracConfig``):
 
 - SAC-t (Haarnoja et al. 2018b, §5 "automating entropy adjustment"): α = exp(log α),
   log α ∈ ``extra_params["log_alpha"]``, starts at log ``config.alpha`` and takes one
@@ -49,21 +50,42 @@ import jax.numpy as jnp
 import optax
 
 from apaa_jax import losses
-from apaa_jax.agent_config import AgentConfig
-from apaa_jax.agents.common import (CRITIC_KEYS, GAUSSIAN_KEYS, LEARNER_KEYS, AgentState, adam, advance, apply_adam,
+from apaa_jax.agent_config import CriticHeadConfig, EntropyConfig, GaussianPolicyConfig, field
+from apaa_jax.agents.common import (AgentState, adam, advance, apply_adam,
                                     critic_atoms, critic_metrics, critic_network, critic_regression, critic_target,
                                     critic_values, distributional, gaussian_act, gaussian_policy, init_state,
                                     sample_gaussian, target_actor)
 from apaa_jax.types import Transition
 
-__all__ = ["init", "act", "update", "q_value", "entropy_bonus", "SacVariant", "SAC", "SAC_T", "BRAC", "KEYS",
-           "SAC_T_KEYS", "BRAC_KEYS", "family_init", "family_update", "family_entropy_bonus", "sac_actor_objective"]
+__all__ = ["init", "act", "update", "q_value", "entropy_bonus", "SacVariant", "SAC", "SAC_T", "BRAC", "SacConfig",
+           "SacTConfig", "BracConfig", "family_init", "family_update", "family_entropy_bonus", "sac_actor_objective"]
 
 Params = Any
 Metrics = dict[str, jax.Array]
 
 
-def _no_extra(config: AgentConfig) -> tuple[Params, optax.OptState]:
+@dataclasses.dataclass(frozen=True)
+class SacConfig(EntropyConfig, CriticHeadConfig, GaussianPolicyConfig):
+    """SAC's agent keys: the learner's, the Gaussian head's, the critics' head's and α. The base of
+    every member of the family's config: a variant's own keys go in a subclass (``SacTConfig``, ``BracConfig``)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SacTConfig(SacConfig):
+    """SAC-t's agent keys: SAC's (α the initial temperature), the target entropy and log α's learning rate."""
+
+    target_entropy: float = field(0.5, "SAC-t target entropy H̄ (paper: 0.5)")
+    alpha_lr: float = field(3e-4, "SAC-t Adam learning rate of log α", low=0.0, low_open=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class BracConfig(SacConfig):
+    """BRAC's agent keys: SAC's and the KL weight."""
+
+    kl_weight: float = field(0.1, "BRAC α_d, weight of KL(π_θ ‖ π_θ_old) in the actor loss", low=0.0)
+
+
+def _no_extra(config: SacConfig) -> tuple[Params, optax.OptState]:
     return {}, ()
 
 
@@ -72,7 +94,7 @@ def fixed_temperature(state: AgentState) -> jax.Array:
     return jnp.asarray(state.config.alpha, jnp.float32)
 
 
-def sac_actor_objective(config: AgentConfig, q: jax.Array, logp: jax.Array, alpha: jax.Array,
+def sac_actor_objective(config: SacConfig, q: jax.Array, logp: jax.Array, alpha: jax.Array,
                         policy: tuple[jax.Array, jax.Array], old_policy: tuple[jax.Array, jax.Array]
                         ) -> tuple[jax.Array, Metrics]:
     """SAC's actor loss (``losses.sac_actor_loss``); ``policy`` and ``old_policy`` (mean, scale) unused."""
@@ -98,12 +120,12 @@ class SacVariant:
     ``init`` and ``update`` are ``family_init`` and ``family_update`` with its hooks.
     """
 
-    init_extra: Callable[[AgentConfig], tuple[Params, optax.OptState]] = _no_extra
+    init_extra: Callable[[SacConfig], tuple[Params, optax.OptState]] = _no_extra
     temperature: Callable[[AgentState], jax.Array] = fixed_temperature
     actor_loss: Callable[..., tuple[jax.Array, Metrics]] = sac_actor_objective
     update_extra: Callable[[AgentState, jax.Array], tuple[Params, optax.OptState, Metrics]] = _keep_extra
 
-    def init(self, key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> AgentState:
+    def init(self, key: jax.Array, obs_size: int, action_size: int, config: SacConfig) -> AgentState:
         return family_init(self, key, obs_size, action_size, config)
 
     def act(self, state: AgentState, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
@@ -122,12 +144,12 @@ class SacVariant:
 SAC = SacVariant()
 
 
-def _nets(config: AgentConfig, action_size: int):
+def _nets(config: SacConfig, action_size: int):
     return gaussian_policy(config, action_size), critic_network(config, atoms=critic_atoms(config))
 
 
 def family_init(variant: SacVariant, key: jax.Array, obs_size: int, action_size: int,
-                config: AgentConfig) -> AgentState:
+                config: SacConfig) -> AgentState:
     """Fresh policy and twin critics, targets equal to the online networks, Adam states, the variant's extras."""
     extra_params, extra_opt_state = variant.init_extra(config)  # first: it may reject the config
     actor, critic = _nets(config, action_size)
@@ -215,7 +237,7 @@ def family_update(variant: SacVariant, state: AgentState, batch: Transition,
     return new_state, metrics
 
 
-def init(key: jax.Array, obs_size: int, action_size: int, config: AgentConfig) -> AgentState:
+def init(key: jax.Array, obs_size: int, action_size: int, config: SacConfig) -> AgentState:
     """SAC: Gaussian policy, twin critics, fixed α."""
     return family_init(SAC, key, obs_size, action_size, config)
 
@@ -233,7 +255,7 @@ def entropy_bonus(state: AgentState, obs: jax.Array, key: jax.Array) -> jax.Arra
 # --------------------------------------------------------------------------- SAC-t: a learned temperature
 
 
-def _init_log_alpha(config: AgentConfig) -> tuple[Params, optax.OptState]:
+def _init_log_alpha(config: SacTConfig) -> tuple[Params, optax.OptState]:
     if config.alpha <= 0.0:
         raise ValueError(f"agent.alpha: SAC-t learns log α from the initial α, which must be > 0; got {config.alpha}")
     params = {"log_alpha": jnp.asarray(math.log(config.alpha), jnp.float32)}
@@ -262,15 +284,10 @@ SAC_T = SacVariant(init_extra=_init_log_alpha, temperature=_learned_temperature,
 # --------------------------------------------------------------------------- BRAC: a KL policy regulariser
 
 
-def _regularised_actor_loss(config: AgentConfig, q, logp, alpha, policy, old_policy) -> tuple[jax.Array, Metrics]:
+def _regularised_actor_loss(config: BracConfig, q, logp, alpha, policy, old_policy) -> tuple[jax.Array, Metrics]:
     """``losses.brac_actor_loss`` with α_d = ``kl_weight`` and the closed-form KL(π_θ ‖ π_θ_old)."""
     kl = losses.gaussian_kl(*policy, *old_policy)
     return losses.brac_actor_loss(q, logp, alpha, kl, jnp.float32(config.kl_weight)), dict(kl=jnp.mean(kl))
 
 
 BRAC = SacVariant(actor_loss=_regularised_actor_loss)
-
-# The agent keys each reads (apaa_jax.agents.base.Algorithm.keys).
-KEYS = LEARNER_KEYS | GAUSSIAN_KEYS | CRITIC_KEYS | {"alpha"}
-SAC_T_KEYS = KEYS | {"target_entropy", "alpha_lr"}
-BRAC_KEYS = KEYS | {"kl_weight"}
