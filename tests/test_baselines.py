@@ -365,7 +365,7 @@ def test_critic_layer_norm_normalises_every_hidden_layer_of_a_single_critic():
                 z = (z - z.mean(axis=-1, keepdims=True)) / np.sqrt(z.var(axis=-1, keepdims=True) + 1e-6)
                 z = z * np.asarray(layers[f"LayerNorm_{i}"]["scale"]) + np.asarray(layers[f"LayerNorm_{i}"]["bias"])
             x = np.maximum(z, 0.0)
-        out = layers[f"Dense_{len(CFG["ddpg"].hidden_sizes)}"]
+        out = layers[f"Dense_{len(CFG['ddpg'].hidden_sizes)}"]
         return (x @ np.asarray(out["kernel"], np.float64) + np.asarray(out["bias"]))[:, 0]
 
     q = critic_by_hand(new.critic_params)
