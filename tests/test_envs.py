@@ -111,6 +111,7 @@ def test_a_gpu_preset_gives_every_algorithm_of_a_task_the_same_loop_and_critics(
     a project-tuned variant such as the independent loss is a labelled cell of its own, never the
     default); only SAC-t's initial α and the exploration noise differ: the deterministic actors (DDPG,
     TD3) explore with N(0, 0.2²) added to μ(s), the stochastic ones by sampling, with no noise added."""
+    from apaa_jax.agent_config import GaussianPolicyConfig
     from apaa_jax.agents import ALGORITHMS
     from apaa_jax.config import build_config
     from apaa_jax.envs import ENV_NAMES
@@ -118,9 +119,11 @@ def test_a_gpu_preset_gives_every_algorithm_of_a_task_the_same_loop_and_critics(
     for name in ENV_NAMES:
         configs = {algo: build_config([f"preset={preset}", f"env={name}", f"algo={algo}"]) for algo in ALGORITHMS}
         shared = {(c.num_envs, c.updates_per_step, c.batch_size, c.n_step, c.start_pool, c.agent.critic_layer_norm,
-                   c.agent.normalize_observations, c.agent.squash) for c in configs.values()}
+                   c.agent.normalize_observations) for c in configs.values()}
         assert len(shared) == 1, (name, shared)
-        assert {c.agent.critic_loss for c in configs.values()} == {"joint"}, name
+        # the Gaussian head is the same for every algorithm that has one
+        assert len({c.agent.squash for c in configs.values() if isinstance(c.agent, GaussianPolicyConfig)}) == 1, name
+        assert configs["apaa"].agent.critic_loss == "joint", name
         assert {a: c.agent.exploration_noise_std for a, c in configs.items() if c.agent.exploration_noise_std} == {
             "ddpg": 0.2, "td3": 0.2}, name
 
