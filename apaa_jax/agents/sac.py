@@ -75,7 +75,8 @@ class SacConfig(EntropyConfig, CriticHeadConfig, GaussianPolicyConfig):
 class SacTConfig(SacConfig):
     """SAC-t's agent keys: SAC's (α the initial temperature), the target entropy and log α's learning rate."""
 
-    target_entropy: float = field(0.5, "SAC-t target entropy H̄ (paper: 0.5)")
+    target_entropy: float = field(0.5, "SAC-t target entropy H̄ (paper: 0.5), of the whole action (log π summed over "
+                                       "its dimensions); auto = −|A|/2, from the task's action size (Brax SAC's)")
     alpha_lr: float = field(3e-4, "SAC-t Adam learning rate of log α", low=0.0, low_open=True)
 
 
