@@ -1,4 +1,20 @@
-"""apaa_jax: APAA and its baselines as a vectorised, on-device JAX trainer."""
+"""apaa_jax: APAA and its baselines as a vectorised, on-device JAX trainer.
+
+The package's folders are its layers, each importing only those below it:
+
+* ``core``: array types, the losses of the paper's equations, networks, observation normalisation, the
+  replay buffer and the reservoir (pure, traced); the exceptions; every use of a library's private API.
+* ``agents``: the learners, their configs and the algorithm registry (``agents.register``).
+* ``envs``: the tasks, their registry (``envs.register_env``) and the MJX physics adapter.
+* ``config``: the run's typed settings, presets, building and validating a config, the strict CLI.
+* ``training``: the device program: one run's jitted builders, cohorts, value-bias statistics, memory.
+* ``runs``: a run on disk and in a process: the loop's one pass, run directory, checkpoints, resume, logs.
+* ``analysis``: results of runs read into curves, statistics, figures, reports, the answer's protocol.
+
+The commands are ``python -m apaa_jax.train``, ``apaa_jax.evaluate`` and ``apaa_jax.render``. Here:
+``train``, ``load_policy``, the registries and config types, and ``stats``, ``results`` and ``plots``
+(imported when first used).
+"""
 
 
 def _quiet_third_party() -> None:
@@ -79,12 +95,13 @@ class _QuietLoader:
 
 _quiet_third_party()
 
-from apaa_jax import agents, envs, losses, networks
+from apaa_jax import agents, envs
+from apaa_jax.core import losses, networks
 from apaa_jax.agents import AgentState, get_agent
 from apaa_jax.config import LearnerConfig, TrainConfig, build_config
 from apaa_jax.envs import make_env
-from apaa_jax.errors import ConfigError
-from apaa_jax.types import Transition
+from apaa_jax.core.errors import ConfigError
+from apaa_jax.core.types import Transition
 
 __all__ = [
     "losses",
@@ -104,19 +121,28 @@ __all__ = [
 ]
 
 
+_ANALYSIS = {"stats": "apaa_jax.analysis.stats", "results": "apaa_jax.analysis.results",
+             "plots": "apaa_jax.analysis.plots"}
+
+
 def __getattr__(name: str):
     """``ALGORITHMS`` and ``ENV_NAMES``: the registered algorithms and tasks, read at each access (also after
-    a ``register`` or ``register_env`` from outside the package)."""
+    a ``register`` or ``register_env`` from outside the package); ``stats``, ``results`` and ``plots``
+    (``from apaa_jax import stats``), imported when first used: plots needs matplotlib, which training does not."""
     if name == "ALGORITHMS":
         return agents.ALGORITHMS
     if name == "ENV_NAMES":
         return envs.ENV_NAMES
+    if name in _ANALYSIS:
+        import importlib
+
+        return importlib.import_module(_ANALYSIS[name])
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def train(cfg, **kwargs):
-    """Train a config end to end (see ``apaa_jax.loop.train``)."""
-    from apaa_jax.loop import train as _train
+    """Train a config end to end (see ``apaa_jax.runs.loop.train``)."""
+    from apaa_jax.runs.loop import train as _train
 
     return _train(cfg, **kwargs)
 
@@ -126,3 +152,4 @@ def load_policy(path, seed: int = 0):
     from apaa_jax.evaluate import load_policy as _load_policy
 
     return _load_policy(path, seed)
+

@@ -20,12 +20,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from apaa_jax.agents import AgentState
-from apaa_jax.cli import arguments, asks_for_help, fail, int_argument
+from apaa_jax.config.cli import arguments, asks_for_help, fail, int_argument
 from apaa_jax.config import config_from_dict, parse_overrides
-from apaa_jax.errors import ConfigError
-from apaa_jax.resume import restore_newest
-from apaa_jax.rundir import read_config
-from apaa_jax.trainer import Trainer, build_trainer
+from apaa_jax.core.errors import ConfigError
+from apaa_jax.runs.resume import restore_newest
+from apaa_jax.runs.rundir import read_config
+from apaa_jax.training.trainer import Trainer, build_trainer
 
 __all__ = ["load_trained_agents", "load_policy", "run_dir_errors", "main"]
 
@@ -45,7 +45,7 @@ def run_dir_errors():
 
 def load_trained_agents(run_dir: Path | str, **changes: Any) -> tuple[Trainer, AgentState, dict[str, Any]]:
     """(trainer, agent states [S], checkpoint meta) of a run's newest valid checkpoint, the trainer built from its
-    config.yaml with ``changes`` (config keys) on top (``apaa_jax.results.read_run_curves`` reads its curves instead).
+    config.yaml with ``changes`` (config keys) on top (``apaa_jax.analysis.results.read_run_curves`` reads its curves instead).
     A run directory that cannot be loaded raises a ConfigError naming ``run_dir``."""
     # One local device by default: a run trained over several devices (or another machine's) loads anywhere.
     one_device = {"devices": [jax.local_devices()[0].id]}

@@ -33,10 +33,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from apaa_jax import atomic_write
-from apaa_jax.cli import arguments, asks_for_help, fail, int_argument
+from apaa_jax.runs import atomic_write
+from apaa_jax.config.cli import arguments, asks_for_help, fail, int_argument
 from apaa_jax.config import parse_overrides
-from apaa_jax.errors import ConfigError, RenderError
+from apaa_jax.core.errors import ConfigError, RenderError
 
 __all__ = ["Rollout", "RenderError", "FORMATS", "GL_BACKENDS", "choose_gl_backend", "backend_in_use", "gl_unavailable",
            "check_gl", "rollout", "html", "render_html", "render_mp4", "render", "main"]
@@ -205,7 +205,7 @@ def _open_renderer(model: Any, width: int, height: int) -> Any:
 def _load(run_dir: Path | str, seed: int):
     """``apaa_jax.evaluate.load_trained_agents`` of a run directory, its seed index checked first from config.yaml
     (cheap, before the env is built and the checkpoint restored); ConfigError naming the key."""
-    from apaa_jax.rundir import read_config
+    from apaa_jax.runs.rundir import read_config
     from apaa_jax.evaluate import load_trained_agents, run_dir_errors
 
     with run_dir_errors():
@@ -407,7 +407,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = _parse(argv)
         if args["out"].lower().endswith(".mp4"):
             choose_gl_backend()  # before brax imports MuJoCo
-        from apaa_jax.compile_cache import enable_persistent_cache
+        from apaa_jax.runs.compile_cache import enable_persistent_cache
 
         enable_persistent_cache()  # a second render of the run skips the rollout's compile
         episode = render(**args)

@@ -7,10 +7,10 @@ paper protocol) or ``preset=none`` names another.
 and the other keys given override it (only ``total_steps`` and output keys may change).
 Under ``JAX_COORDINATOR_ADDRESS``/``JAX_NUM_PROCESSES``/``JAX_PROCESS_ID`` (one process per
 host) it joins ``jax.distributed`` first and spreads the seeds over all hosts' devices.
-Compiled programs are cached on disk (``apaa_jax.compile_cache``), so a relaunch skips them.
+Compiled programs are cached on disk (``apaa_jax.runs.compile_cache``), so a relaunch skips them.
 Exit codes: 0 done, 2 bad configuration (nothing written), 3 a non-finite loss or parameter,
 74 a save failed (disk full or read-only; resume once it is fixed), 75 stopped by SIGTERM/SIGINT
-after a checkpoint, or at once by a later signal (resume to go on; ``apaa_jax.signals``). A key given
+after a checkpoint, or at once by a later signal (resume to go on; ``apaa_jax.runs.signals``). A key given
 twice is refused (exit 2). See docs/reliability.md.
 """
 
@@ -20,9 +20,9 @@ import sys
 from typing import Sequence
 
 from apaa_jax import agents, envs
-from apaa_jax.cli import HELP_WORDS, arguments, asks_for_help, fail
+from apaa_jax.config.cli import HELP_WORDS, arguments, asks_for_help, fail
 from apaa_jax.config import DEFAULT_PRESET, NO_PRESET, available_presets, build_config, describe_fields, parse_overrides
-from apaa_jax.errors import ConfigError, NonFiniteError
+from apaa_jax.core.errors import ConfigError, NonFiniteError
 
 USAGE = """usage: python -m apaa_jax.train [key=value ...]
 
@@ -74,7 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         overrides = parse_overrides(argv)
         if overrides.get("resume"):
-            from apaa_jax.resume import resume_config  # the run's config.yaml under the overrides
+            from apaa_jax.runs.resume import resume_config  # the run's config.yaml under the overrides
 
             cfg = resume_config(overrides)
         else:
@@ -82,11 +82,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as err:
         return fail(err, 2)
 
-    from apaa_jax.compile_cache import enable_persistent_cache  # imported after validation: jax is slow
-    from apaa_jax.distributed import initialize_from_env
-    from apaa_jax.logger import run_summary
-    from apaa_jax.loop import train
-    from apaa_jax.signals import EXIT_INTERRUPTED, graceful_stop, signal_name, stop_requested
+    from apaa_jax.runs.compile_cache import enable_persistent_cache  # imported after validation: jax is slow
+    from apaa_jax.runs.distributed import initialize_from_env
+    from apaa_jax.runs.logger import run_summary
+    from apaa_jax.runs.loop import train
+    from apaa_jax.runs.signals import EXIT_INTERRUPTED, graceful_stop, signal_name, stop_requested
 
     try:
         with graceful_stop():
@@ -98,7 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except NonFiniteError as err:
         return fail(err, 3)
     except OSError as err:
-        from apaa_jax.faults import EXIT_DISK, as_disk_error
+        from apaa_jax.runs.faults import EXIT_DISK, as_disk_error
 
         disk = as_disk_error(err, cfg.resume or cfg.run_dir)
         if disk is None:

@@ -1,12 +1,12 @@
 """Does APAA beat SAC? Per task a pilot picks the default regime on SAC-t, then five algorithms × 10
-seeds train on it; every step fits a GPU command of a few minutes (``apaa_jax.answer`` says how).
+seeds train on it; every step fits a GPU command of a few minutes (``apaa_jax.analysis.answer`` says how).
 
     python experiments/answer.py --status
     python experiments/answer.py --next --time-limit 540 [--out DIR] [--work DIR]
     python experiments/answer.py --report
     python experiments/answer.py --untrained TASK
 
-``--next`` runs the first task not done (in ``apaa_jax.answer.TASKS``' order): its pilot if none is
+``--next`` runs the first task not done (in ``apaa_jax.analysis.answer.TASKS``' order): its pilot if none is
 committed (each regime a fresh process given ``--budget-s`` from its launch; a regime already run with
 the same budget, seeds and ``--set``, on this card, is kept, so a pilot may span commands), else the next command
 of its grid (a cohort of every cell, continued from the checkpoints a previous ``--next`` left in
@@ -39,16 +39,17 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from apaa_jax import answer, plots, results, signals
+from apaa_jax.analysis import answer, plots, results
+from apaa_jax.runs import signals
 from apaa_jax.agents import ALGORITHMS
-from apaa_jax.cli import OneLineParser
+from apaa_jax.config.cli import OneLineParser
 from apaa_jax.config import ConfigError, build_config, parse_overrides
 
 EXIT_DONE, EXIT_CONFIG, EXIT_FAILED, EXIT_UNFINISHED = 0, 2, 3, 75
 PILOT_GRACE_S = 90.0  # past its budget a pilot regime still saves, exports and exits; killed after this
 SAVE_MARGIN_S = 45.0  # kept free below --time-limit for the grid's checkpoint save and export
 MIN_GRID_CALL_S = 120.0  # a grid command is not started with less time than this left
-UNBOUNDED_STEPS = 1 << 30  # the grid's total_steps: its stop rule ends it (apaa_jax.answer)
+UNBOUNDED_STEPS = 1 << 30  # the grid's total_steps: its stop rule ends it (apaa_jax.analysis.answer)
 OWN_KEYS = ("env", "algo", "preset", "num_seeds", "run_dir", "resume", "overwrite")
 
 
@@ -150,7 +151,7 @@ def grid_configs(args: argparse.Namespace, task: str, preset: str):
 def pilot_child(args: argparse.Namespace) -> int:
     """One regime of a pilot, in a fresh process launched at ``args.launched``: its cohort trained
     until ``--budget-s`` from that launch, each cell exported with its evaluations' times from launch."""
-    from apaa_jax.loop import train_cohort
+    from apaa_jax.runs.loop import train_cohort
 
     task, regime = args.pilot_child, args.regime
     if args.same_card and results.device_name() != args.same_card:
@@ -254,9 +255,9 @@ def run_grid_command(args: argparse.Namespace, task: str, preset: str, deadline:
     """One command of ``task``'s grid: every cell as one cohort, continued from the checkpoints of the
     previous command if ``--work`` holds them, until SAC-t flattens or the time is up; then the cells'
     results and ``task.json``."""
-    from apaa_jax.checkpoint import has_checkpoint
-    from apaa_jax.loop import NonFiniteError, train_cohort
-    from apaa_jax.resume import runs_in_dirs
+    from apaa_jax.runs.checkpoint import has_checkpoint
+    from apaa_jax.runs.loop import NonFiniteError, train_cohort
+    from apaa_jax.runs.resume import runs_in_dirs
 
     folder = answer.answer_folder(args.work / "results", task)
     state = answer.read_json(folder / "task.json") or {}
@@ -287,7 +288,7 @@ def run_grid_command(args: argparse.Namespace, task: str, preset: str, deadline:
         elif args.stop_after_epochs is not None and len(epochs) >= args.stop_after_epochs:
             signals.request_stop()
 
-    from apaa_jax.compile_cache import enable_persistent_cache
+    from apaa_jax.runs.compile_cache import enable_persistent_cache
 
     enable_persistent_cache()  # the next command on this machine loads the cohort's programs instead of compiling them
     print(f"[{task}] grid: {','.join(args.algos)} x {args.seeds} seeds on {preset}, command {len(calls) + 1} of "
@@ -366,7 +367,7 @@ def untrained(args: argparse.Namespace) -> int:
     """``--untrained TASK``: the eval return of each grid cell's initial policies, into its task.json."""
     import jax
 
-    from apaa_jax.trainer import build_trainer
+    from apaa_jax.training.trainer import build_trainer
 
     task = args.untrained
     roots = [args.work / "results", args.results_root]

@@ -18,10 +18,10 @@ import time
 
 import jax
 
-from apaa_jax import results
+from apaa_jax.analysis import results
 from apaa_jax.config import build_config
-from apaa_jax.trainer import build_trainer, rollout_policies
-from apaa_jax.value_bias import discount_horizon
+from apaa_jax.training.trainer import build_trainer, rollout_policies
+from apaa_jax.training.value_bias import discount_horizon
 
 
 def _best(call, repeats: int) -> tuple[float, float]:

@@ -21,10 +21,10 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from apaa_jax import resume, rundir
-from apaa_jax.checkpoint import Checkpoints
+from apaa_jax.runs import resume, rundir
+from apaa_jax.runs.checkpoint import Checkpoints
 from apaa_jax.config import build_config
-from apaa_jax.trainer import build_trainer
+from apaa_jax.training.trainer import build_trainer
 
 
 def _dir_bytes(path: Path) -> int:

@@ -21,7 +21,7 @@ entry) and of the reward is reported over all steps and envs. A cap the line sea
 reaches gives 0.
 
 Every row is timed for each ``--physics`` (jax, MJX's own implementation; warp, MuJoCo Warp:
-``apaa_jax.physics``) at each ``--num-envs``, with its env steps per second. With both physics,
+``apaa_jax.envs.physics``) at each ``--num-envs``, with its env steps per second. With both physics,
 the JSON's ``drift`` rows give, per task and cap, how far the two part along random rollouts:
 both step ``--drift-envs`` envs from the same resets with the same actions for ``--drift-steps``
 steps (auto-reset at the task's own time limit), and each step's largest absolute difference of
@@ -38,8 +38,8 @@ import jax
 import numpy as np
 
 from apaa_jax.envs import make_env
-from apaa_jax.private_apis import brax_n_frames
-from apaa_jax.testing import random_rollout, step_deviations
+from apaa_jax.core.private_apis import brax_n_frames
+from apaa_jax.core.testing import random_rollout, step_deviations
 
 
 def _best_time(fn, *, repeats: int = 3) -> tuple[float, float]:

@@ -15,7 +15,7 @@ Parts (run all by default, in one process, same card):
            buffers (60 seeds x 1M humanoid transitions would not fit 80 GB; the buffer size
            does not change the step time).
   cohort   the paper protocol's cells of one env for ``--cohort-algos`` (default APAA and SAC),
-           each alone and then all in one cohort (``apaa_jax.cohort.build_cohort``) (one env batch, one update
+           each alone and then all in one cohort (``apaa_jax.training.cohort.build_cohort``) (one env batch, one update
            per algorithm): env steps/s per seed of each, and the cohort's speed-up over running
            the cells one after the other.
   profile  where a vectorised step of the ``fast`` loop goes, for each of ``--fast-algos``
@@ -53,7 +53,7 @@ Parts (run all by default, in one process, same card):
            update, fast settings with 8,192 warm-up steps (Brax SAC's min replay), with an
            empty and then a filled persistent compilation cache (what the CLI uses); for each
            of ``--startup-modes``: ``serial`` compiles init, runs it, then compiles the epoch;
-           ``ahead`` launches as the CLI does (``apaa_jax.compile_ahead``: init, the epoch and
+           ``ahead`` launches as the CLI does (``apaa_jax.training.compile_ahead``: init, the epoch and
            the evaluation compiled at once on worker threads).
 
 ``--set key=value ...`` overrides the fast settings in every part that uses them (fast, profile, compile,
@@ -83,12 +83,12 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from apaa_jax import replay
+from apaa_jax.core import replay
 from apaa_jax.agents.common import tree_select
 from apaa_jax.config import build_config
 from apaa_jax.envs import select_envs
-from apaa_jax.private_apis import jit_cache_size
-from apaa_jax.trainer import (Trainer, act_fn, build_trainer, draw_batch_fn, end_iteration, epoch_fn, jit_epoch,
+from apaa_jax.core.private_apis import jit_cache_size
+from apaa_jax.training.trainer import (Trainer, act_fn, build_trainer, draw_batch_fn, end_iteration, epoch_fn, jit_epoch,
                               learn_fn, skipped_metrics_fn, store, summarise, warmup_over)
 
 sys.path.insert(0, os.path.dirname(__file__))
@@ -148,7 +148,7 @@ def _paper_cell(env: str, algo: str, iterations: int):
 
 def part_cohort(env: str, iterations: int, algos: list[str]):
     """Each cell alone, then all cells as one cohort; the cohort's epoch against the sum of theirs."""
-    from apaa_jax.cohort import build_cohort
+    from apaa_jax.training.cohort import build_cohort
 
     cfgs = [_paper_cell(env, algo, iterations) for algo in algos]
     rows = []
@@ -448,14 +448,14 @@ def startup_child(env: str, launched: float, ahead: bool) -> None:
     last of which learns, then one evaluation; then a second epoch, all learning (its seconds).
 
     Serially (init compiled and run, then the epoch compiled and run, then the evaluation), or
-    with ``ahead`` as ``loop.train`` launches (``apaa_jax.compile_ahead``): init and the epoch
+    with ``ahead`` as ``loop.train`` launches (``apaa_jax.training.compile_ahead``): init and the epoch
     compiled at once on worker threads, init run when its compile is done, the epoch once both
     are, and the evaluation traced and compiled while the device runs that epoch. The first
     update's time is when the device finishes that epoch (``_ReadyTimer``), not when the host,
     busy tracing the evaluation, next looks (``evaluation_traced_by_s``, from the epoch's call).
     """
-    from apaa_jax.compile_ahead import CompileAhead
-    from apaa_jax.compile_cache import enable_persistent_cache
+    from apaa_jax.training.compile_ahead import CompileAhead
+    from apaa_jax.runs.compile_cache import enable_persistent_cache
 
     enable_persistent_cache()
     phases = dict(imports_s=time.time() - launched)

@@ -14,9 +14,9 @@ import time
 
 import jax
 
-from apaa_jax.agent_config import LearnerConfig
+from apaa_jax.agents.agent_config import LearnerConfig
 from apaa_jax.agents import algorithm, get_agent
-from apaa_jax.testing import random_transitions
+from apaa_jax.core.testing import random_transitions
 
 
 def bench_update(seeds: int, updates: int, obs_size: int = 244, action_size: int = 17, batch: int = 256,

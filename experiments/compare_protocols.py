@@ -7,7 +7,7 @@
 Each ``--protocol LABEL=RESULTS_DIR`` is a results folder written by experiments/run_grid.py. Every
 cell of ``--reference`` and ``--baseline`` on ``--env`` is cut at ``--at`` env steps per seed (by
 default the largest env step at which every one of them has an evaluation) and the table of
-``apaa_jax.stats.protocol_table`` is written as ``protocols_<env>.md`` and ``.json`` into ``--out``
+``apaa_jax.analysis.stats.protocol_table`` is written as ``protocols_<env>.md`` and ``.json`` into ``--out``
 (default: the first protocol's folder). docs/results.md#method says how the statistics are made.
 Exit codes: 0 written, 2 bad input (a folder without the cells, a bad option).
 """
@@ -20,8 +20,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from apaa_jax import plots, results, stats
-from apaa_jax.cli import OneLineParser, add_statistics_options, check_statistics_options
+from apaa_jax.analysis import plots, results, stats
+from apaa_jax.config.cli import OneLineParser, add_statistics_options, check_statistics_options
 
 
 def _protocol(text: str) -> tuple[str, Path]:

@@ -5,14 +5,14 @@
         --variant apaa-lr6e-4 algo=apaa agent.actor_lr=6e-4 agent.critic_lr=6e-4 \\
         --variant sac_t-brax algo=sac_t agent.target_entropy=-17 agent.exploration_noise_std=0
 
-The variants are the members of one cohort (``apaa_jax.loop.train_cohort``): their envs take one
+The variants are the members of one cohort (``apaa_jax.runs.loop.train_cohort``): their envs take one
 vectorised step and each variant its own updates, so all reach the same env steps in the same
 call and the comparison is per env step, not per second (each runs at about 1/n of its speed
 alone; on the MJX tasks a variant's run is its run alone only up to float rounding, which
 a chaotic task grows, so the same variant in a cohort of another size is like another seed:
-``apaa_jax.cohort``). Each variant is a normal run directory ``RUNS_ROOT/NAME/<label>/`` (resumable: the same
+``apaa_jax.training.cohort``). Each variant is a normal run directory ``RUNS_ROOT/NAME/<label>/`` (resumable: the same
 command continues them) and is exported to ``RESULTS_ROOT/NAME/<label>/<env>-<algo>.json``
-(``apaa_jax.results``, so ``experiments/plot.py`` reads one folder per variant). At the end a
+(``apaa_jax.analysis.results``, so ``experiments/plot.py`` reads one folder per variant). At the end a
 table prints each variant's mean eval return at every evaluation and ``summary.json`` records it
 with the overrides and the device.
 
@@ -30,8 +30,9 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from apaa_jax import results, rundir
-from apaa_jax.cli import OneLineParser, fail
+from apaa_jax.analysis import results
+from apaa_jax.runs import rundir
+from apaa_jax.config.cli import OneLineParser, fail
 from apaa_jax.config import ConfigError, build_config, parse_overrides
 
 LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
@@ -97,9 +98,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfgs = variant_configs(args)
     except ConfigError as err:
         return fail(err, 2)
-    from apaa_jax.checkpoint import has_checkpoint
-    from apaa_jax.loop import NonFiniteError, train_cohort
-    from apaa_jax.resume import check_same_config, runs_in_dirs
+    from apaa_jax.runs.checkpoint import has_checkpoint
+    from apaa_jax.runs.loop import NonFiniteError, train_cohort
+    from apaa_jax.runs.resume import check_same_config, runs_in_dirs
 
     labels = [v[0] for v in args.variant]
     run_dirs = [args.runs_root / args.name / label for label in labels]

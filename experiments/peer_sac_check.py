@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from apaa_jax.rundir import read_metrics
+from apaa_jax.runs.rundir import read_metrics
 
 HERE = Path(__file__).parent
 

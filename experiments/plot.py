@@ -22,8 +22,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from apaa_jax import plots, results
-from apaa_jax.cli import OneLineParser, add_statistics_options, check_statistics_options
+from apaa_jax.analysis import plots, results
+from apaa_jax.config.cli import OneLineParser, add_statistics_options, check_statistics_options
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:

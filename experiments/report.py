@@ -9,7 +9,7 @@ render from it (CPU, seconds):
 Each ``--source PROTOCOL=PATH`` (a results folder written by experiments/run_grid.py, or a run directory,
 by its path from the repository root) replaces the summary's list of sources; given none, the summary's
 own list is used. APAA is compared with each baseline within one source, at the env steps both reached
-(``apaa_jax.report.comparison_rows``; docs/results.md#method says how). Exit codes: 0 written (with
+(``apaa_jax.analysis.report.comparison_rows``; docs/results.md#method says how). Exit codes: 0 written (with
 ``--check``: nothing would change), 1 ``--check`` found a difference, 2 bad input (nothing written).
 """
 
@@ -20,8 +20,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from apaa_jax import report
-from apaa_jax.cli import OneLineParser
+from apaa_jax.analysis import report
+from apaa_jax.config.cli import OneLineParser
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -4,7 +4,7 @@
         --set total_steps=50000 --name paper-2026-12 [--time-limit 500] [--parallel 2]
 
 Each cell (env, algo) trains in ``RUNS_ROOT/NAME/<env>-<algo>/`` (a normal run directory) and is
-exported to ``RESULTS_ROOT/NAME/<env>-<algo>.json`` and ``.csv`` (``apaa_jax.results``) after it
+exported to ``RESULTS_ROOT/NAME/<env>-<algo>.json`` and ``.csv`` (``apaa_jax.analysis.results``) after it
 ends, also when it stops early. Every cell is resumable, so rerunning the same command continues
 an interrupted grid where it was:
 
@@ -30,7 +30,7 @@ the workers to those GPUs round robin, each worker seeing only its own (``CUDA_V
 and sharing it with the ceil(K / #GPUs) workers on it; without it every worker sees every GPU
 and spreads its seeds over all of them (``devices``), which needs a multiple of their number.
 ``--cohort`` trains the unfinished cells of each env together in one program
-(``apaa_jax.loop.train_cohort``): their envs take one vectorised step per iteration and each cell
+(``apaa_jax.runs.loop.train_cohort``): their envs take one vectorised step per iteration and each cell
 its own updates, so at 1 env per seed, where the MJX step is most of an iteration, a cell costs
 about its update instead of a whole iteration. Each cell's run directory, results and resume are
 as without it. Cells of one env are grouped only if all are new or all continue a checkpoint
@@ -59,9 +59,10 @@ import traceback
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
-from apaa_jax import atomic_write, results, rundir, signals
+from apaa_jax.analysis import results
+from apaa_jax.runs import atomic_write, rundir, signals
 from apaa_jax.agents import ALGORITHMS
-from apaa_jax.cli import OneLineParser
+from apaa_jax.config.cli import OneLineParser
 from apaa_jax.config import ConfigError, TrainConfig, build_config, parse_overrides
 
 EXIT_DONE, EXIT_CONFIG, EXIT_FAILED, EXIT_UNFINISHED, EXIT_INTERRUPTED = 0, 2, 3, 75, 75
@@ -105,7 +106,7 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
                    help="run only these cells of the grid (repeatable)")
     p.add_argument("--status", action="store_true", help="print every cell's state and exit")
     p.add_argument("--cohort", action="store_true",
-                   help="train the cells of each env together, one env step for all (apaa_jax.cohort)")
+                   help="train the cells of each env together, one env step for all (apaa_jax.training.cohort)")
     # A worker's deadline: its parent's, as a time.time().
     p.add_argument("--deadline", type=float, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -176,7 +177,7 @@ def cell_state(cell: Cell) -> str:
     rows = rundir.read_metrics(cell.run_dir)
     if rows and rows[-1]["env_steps"] >= results.final_env_steps(cell.cfg):
         return "done"
-    from apaa_jax.checkpoint import has_checkpoint
+    from apaa_jax.runs.checkpoint import has_checkpoint
 
     return "started" if has_checkpoint(cell.run_dir) else "new"
 
@@ -215,8 +216,8 @@ def run_cell(cell: Cell, time_left: float | None, *, grid: str, device: str,
              on_first_epoch: Callable[[float], None] | None = None) -> str:
     """Train (or continue) one cell in this process and export it; returns ``done``, ``unfinished``
     or ``failed: ...``."""
-    from apaa_jax.loop import NonFiniteError, train
-    from apaa_jax.resume import runs_in_dirs
+    from apaa_jax.runs.loop import NonFiniteError, train
+    from apaa_jax.runs.resume import runs_in_dirs
 
     state = cell_state(cell)
     if state == "done":
@@ -240,8 +241,8 @@ def run_cohort(cells: Sequence[Cell], time_left: float | None, *, grid: str, dev
                on_first_epoch: Callable[[float], None] | None = None) -> dict[str, str]:
     """Train (or continue) the cells of one env together and export them; each cell's status as
     ``run_cell`` gives it. The cells must all be new or all started."""
-    from apaa_jax.loop import NonFiniteError, train_cohort
-    from apaa_jax.resume import runs_in_dirs
+    from apaa_jax.runs.loop import NonFiniteError, train_cohort
+    from apaa_jax.runs.resume import runs_in_dirs
 
     started = cell_state(cells[0]) == "started"
     cfgs, run_dirs = runs_in_dirs([c.cfg for c in cells], [c.run_dir for c in cells], resume=started)
@@ -409,7 +410,7 @@ _WORKERS: set[subprocess.Popen] = set()
 def _pass_on(signum: int, first: bool) -> None:
     """A signal's request to this process, for the running --parallel workers too: the first one
     passed on (each worker stops after its epoch with a checkpoint), a later one (not of the first
-    one's burst: ``apaa_jax.signals``) ending them at once with SIGKILL (a signal passed on again could
+    one's burst: ``apaa_jax.runs.signals``) ending them at once with SIGKILL (a signal passed on again could
     fall within a worker's own window), each keeping its newest complete checkpoint."""
     for proc in list(_WORKERS):
         try:
@@ -483,7 +484,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cells = plan(args)
         states = {c.name: cell_state(c) for c in cells}
-        from apaa_jax.resume import check_same_config
+        from apaa_jax.runs.resume import check_same_config
 
         for c in cells:  # a done or started cell's run must have been made with a config that computes the same
             if states[c.name] != "new":

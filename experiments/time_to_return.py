@@ -4,7 +4,7 @@ Each run is a fresh subprocess given ``--budget-s`` seconds from its launch (imp
 build and compiles included); every evaluation is recorded as (wall seconds, env steps,
 return; for ours also the metrics row's learner figures: value bias, Γ, Λ, losses, α), and
 the table gives, per threshold, the first wall time at which the evaluation return reached it.
-Ours run through ``apaa_jax.loop.train(..., time_limit_s=)`` (``--preset``, by default the library's
+Ours run through ``apaa_jax.runs.loop.train(..., time_limit_s=)`` (``--preset``, by default the library's
 default, one seed);
 Brax's through its own ``train`` functions with the settings of its notebooks (SAC:
 ``experiments/peer_brax_sac.py``'s; PPO: the humanoid settings of Brax's training notebook),
@@ -25,7 +25,7 @@ reached it, its range, and how many seeds reached it (``seed_summary``), printed
 
 The JSON holds every run's points, the card and the package versions (read in the runs' own
 processes, so that this parent never takes the GPU); ``--plot ttr.json`` draws it as
-``ttr.png`` (return against wall-clock, ``apaa_jax.plots.time_to_return_figure``), on a CPU.
+``ttr.png`` (return against wall-clock, ``apaa_jax.analysis.plots.time_to_return_figure``), on a CPU.
 Runs of one task measured in several calls are drawn together from their files, with no merged
 copy: ``--plot a.json b.json --envs hopper --png ttr_hopper.png`` (``--envs`` keeps those tasks).
 """
@@ -65,7 +65,7 @@ def our_config(env: str, overrides: list[str], algo: str = "apaa", preset: str =
 
 def our_point(row: dict, wall_s: float) -> dict:
     """One evaluation of our runs as a point: wall-clock from launch, env steps, the mean eval return,
-    and under ``learner`` the metrics row's other scalars (``apaa_jax.loop``; means over seeds): value
+    and under ``learner`` the metrics row's other scalars (``apaa_jax.runs.loop``; means over seeds): value
     bias, losses, Q, Γ (``gate``), Λ (``lam``), k_t, log π, σ, SAC-t's α, env steps/s. The runs write no
     run directory (``write=False``), so these are what says why a curve rose or fell."""
     learner = {key: value for key, value in row.items()
@@ -75,7 +75,7 @@ def our_point(row: dict, wall_s: float) -> dict:
 
 def ours(env: str, algo: str, budget_s: float, launched: float, overrides: list[str], preset: str = "",
          seed: int = 0) -> list[dict]:
-    from apaa_jax.loop import train
+    from apaa_jax.runs.loop import train
 
     cfg = our_config(env, [f"seed={seed}", *overrides], algo, preset)
     points = []
@@ -143,7 +143,7 @@ def child(args) -> None:
     launched = args.launched
     import jax
 
-    from apaa_jax.results import package_versions
+    from apaa_jax.analysis.results import package_versions
 
     # First, so that a run killed at its deadline still names its card and versions.
     print("INFO " + json.dumps(dict(device=jax.devices()[0].device_kind, versions=package_versions())), flush=True)
@@ -303,7 +303,7 @@ def plot_results(paths: list[Path], envs: list[str] | None) -> list[dict]:
 
 def plot(paths: list[Path], thresholds: list[float], envs: list[str] | None = None, png: Path | None = None) -> Path:
     """The results of ``paths`` on ``envs`` as a PNG: ``png``, or beside the first file."""
-    from apaa_jax.plots import time_to_return_figure
+    from apaa_jax.analysis.plots import time_to_return_figure
 
     out = png or paths[0].with_suffix(".png")
     time_to_return_figure(plot_results(paths, envs), thresholds).savefig(out, dpi=130)

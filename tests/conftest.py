@@ -114,7 +114,7 @@ class TinyRun:
     """A finished tiny training run, and its trainer's trace counts when training ended
     (later calls into the trainer, from other tests, may trace again)."""
 
-    result: object  # apaa_jax.loop.TrainResult
+    result: object  # apaa_jax.runs.loop.TrainResult
     trace_counts: dict
 
 
@@ -128,7 +128,7 @@ def train_tiny_task(env: str, run_dir, **overrides) -> TinyRun:
     (Clearing before every test would recompile every small program the tests share: slower.)
     """
     from apaa_jax.config import build_config
-    from apaa_jax.loop import train
+    from apaa_jax.runs.loop import train
 
     jax.clear_caches()
     result = train(build_config({"env": env, **TINY_TASK, **overrides}), run_dir=run_dir, progress=False)

@@ -15,7 +15,7 @@ import dataclasses
 
 import jax.numpy as jnp
 
-from apaa_jax.agent_config import field
+from apaa_jax.agents.agent_config import field
 from apaa_jax.agents.sac import SacConfig, SacVariant, sac_actor_objective
 
 

@@ -15,12 +15,12 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from apaa_jax import losses
-from apaa_jax.agent_config import LearnerConfig, field
+from apaa_jax.core import losses
+from apaa_jax.agents.agent_config import LearnerConfig, field
 from apaa_jax.agents.common import (AgentState, advance, apply_adam, critic_network, explore, init_state,
                                     target_actor)
-from apaa_jax.networks import DeterministicPolicy, compute_dtype
-from apaa_jax.types import Transition
+from apaa_jax.core.networks import DeterministicPolicy, compute_dtype
+from apaa_jax.core.types import Transition
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The answer's protocol (apaa_jax.answer) and its command (experiments/answer.py): the pilot's score and
+"""The answer's protocol (apaa_jax.analysis.answer) and its command (experiments/answer.py): the pilot's score and
 winner, the grid's stop rule worked by hand, and the whole tiny protocol end to end on pendulum --
 pilot, a grid continued over two commands equal to one uninterrupted grid, status, report, bad input."""
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from apaa_jax import answer, results
+from apaa_jax.analysis import answer, results
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "experiments" / "answer.py"

@@ -11,8 +11,8 @@ import pytest
 from apaa_jax.agents import apaa
 from apaa_jax.agents.apaa import ApaaConfig
 from apaa_jax.agents.common import adam, target_actor
-from apaa_jax.networks import APAAActor
-from apaa_jax.testing import first_adam_moment, gaussian_sample_by_hand, random_transitions
+from apaa_jax.core.networks import APAAActor
+from apaa_jax.core.testing import first_adam_moment, gaussian_sample_by_hand, random_transitions
 
 OBS, ACT, B = 5, 2, 32
 CFG = ApaaConfig(hidden_sizes=(32, 32))
@@ -300,7 +300,7 @@ def test_critic_layer_norm_normalises_every_hidden_layer_of_each_critic():
 
 @pytest.mark.parametrize("squash", [True, False], ids=["squashed", "literal"])
 def test_the_policy_head_option_is_the_sample_and_log_prob_it_names(squash, one_update):
-    """``agent.squash`` against the sample written out by hand (``apaa_jax.testing.gaussian_sample_by_hand``):
+    """``agent.squash`` against the sample written out by hand (``apaa_jax.core.testing.gaussian_sample_by_hand``):
     the squashed head's a = tanh(μ + σε) lies in (−1, 1) and its log π subtracts Σ log(1 − tanh²u); the
     literal head's a = μ + σε (μ the tanh of its MLP) leaves [−1, 1] and its log π is the Gaussian's. Seen in
     the update (its ``logp`` metric, and the actor's gradient through the critics at a, Eq. 11-12), in the
@@ -338,7 +338,7 @@ def test_the_policy_head_option_is_the_sample_and_log_prob_it_names(squash, one_
 
 def test_actor_gradient_equals_autodiff_of_the_composed_objective():
     """The vjp-shared actor step must give exactly the gradient of −J (Eq. 11) in the parameters."""
-    from apaa_jax import losses
+    from apaa_jax.core import losses
     from apaa_jax.agents.common import sample_gaussian
 
     state = apaa.init(jax.random.PRNGKey(0), OBS, ACT, CFG)

@@ -1,4 +1,4 @@
-"""apaa_jax.atomic_write: a write that fails at the OS (a full disk at the write, at the rename) leaves the
+"""apaa_jax.runs.atomic_write: a write that fails at the OS (a full disk at the write, at the rename) leaves the
 old file as it was and no temporary file, and its error names the file being written."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from apaa_jax import atomic_write
+from apaa_jax.runs import atomic_write
 
 REAL_OPEN = io.open
 

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from conftest import LEARN, LEARNED_RETURN, median_final_return
 
-from apaa_jax import losses
+from apaa_jax.core import losses
 from apaa_jax.agents import algorithm, get_agent
 from apaa_jax.agents.common import gaussian_policy, sample_gaussian
 from apaa_jax.agents.sac import SAC_T as sac_t
-from apaa_jax.networks import Critic, DeterministicPolicy, TwinCritic
-from apaa_jax.testing import first_adam_moment, gaussian_sample_by_hand, random_transitions
+from apaa_jax.core.networks import Critic, DeterministicPolicy, TwinCritic
+from apaa_jax.core.testing import first_adam_moment, gaussian_sample_by_hand, random_transitions
 
 OBS, ACT, B = 5, 2, 32
 ALGOS = ("ddpg", "td3", "sac", "sac_t", "brac")
@@ -316,7 +316,7 @@ def test_brac_kl_term_has_zero_gradient_at_theta_old():
 @pytest.mark.parametrize("name", ("sac", "brac"))
 def test_the_policy_head_option_is_the_sample_and_log_prob_it_names(name, squash):
     """``agent.squash`` in the SAC family, against the sample written out by hand
-    (``apaa_jax.testing.gaussian_sample_by_hand``): squashed, a = tanh(μ + σε) and log π subtracts
+    (``apaa_jax.core.testing.gaussian_sample_by_hand``): squashed, a = tanh(μ + σε) and log π subtracts
     Σ log(1 − tanh²u); the paper's literal head, a = μ + σε and the Gaussian's log π. The update's ``logp``
     metric and its actor gradient (Adam's first moment: the critics just updated evaluated at a) are those of
     the hand sample; BRAC's loss adds α_d·KL(π_θ ‖ π_θ_old), written out in closed form."""
@@ -385,7 +385,7 @@ def test_learns_pendulum(name):
     returns beats LEARNED_RETURN = -600, which neither a random policy's evaluation (about -1,220; the best of
     64 about -1,010) nor a constant torque's (at best about -960) reaches. conftest lists each seed's figure."""
     from apaa_jax.config import build_config
-    from apaa_jax.loop import train
+    from apaa_jax.runs.loop import train
 
     result = train(build_config(dict(LEARN, algo=name)), write=False, progress=False)
     returns = [[round(x) for x in row["eval_return"]] for row in result.rows]

@@ -56,7 +56,7 @@ def test_the_loop_with_selects_for_its_conds_gives_the_conds_results(bench):
     # what the ``conds`` part times must be the same computation: reset and learn both ways and
     # select, against the loop's conds; 8-step episodes reset within the epoch, warm-up ends in it
     from apaa_jax.config import build_config
-    from apaa_jax.trainer import build_trainer
+    from apaa_jax.training.trainer import build_trainer
 
     cfg = build_config(dict(preset="none", env="pendulum", algo="apaa", num_seeds=2, num_envs=3, episode_length=8,
                             warmup_steps=12, eval_every=36, updates_per_step=2, batch_size=8, buffer_size=64,
@@ -79,7 +79,7 @@ def test_the_overlapped_loop_learns_from_the_steps_before_and_stores_every_trans
     # that step's transitions, which end up stored all the same; the reference does exactly that
     # one step at a time (learn without storing, then store), with the selects loop's selects
     from apaa_jax.config import build_config
-    from apaa_jax.trainer import act_fn, build_trainer, store
+    from apaa_jax.training.trainer import act_fn, build_trainer, store
 
     cfg = build_config(dict(preset="none", env="pendulum", algo="apaa", num_seeds=2, num_envs=3, episode_length=8,
                             warmup_steps=12, eval_every=36, updates_per_step=2, batch_size=8, buffer_size=64,

@@ -13,14 +13,16 @@ import numpy as np
 import pytest
 from scipy import stats as scipy_stats
 
-from apaa_jax import checkpoint, plots, reservoir, results, resume, rundir
+from apaa_jax.analysis import plots, results
+from apaa_jax.core import reservoir
+from apaa_jax.runs import checkpoint, resume, rundir
 from apaa_jax.agents import apaa, ddpg
 from apaa_jax.config import ConfigError, build_config
 from apaa_jax.envs import make_env
-from apaa_jax.loop import train, train_cohort
-from apaa_jax.memory import check_run_memory, run_memory
-from apaa_jax.trainer import TrainerState, TrainerStateWithReservoir, build_trainer, buffer_rollout_fn
-from apaa_jax.value_bias import buffer_value_bias
+from apaa_jax.runs.loop import train, train_cohort
+from apaa_jax.training.memory import check_run_memory, run_memory
+from apaa_jax.training.trainer import TrainerState, TrainerStateWithReservoir, build_trainer, buffer_rollout_fn
+from apaa_jax.training.value_bias import buffer_value_bias
 
 from conftest import TINY
 from test_checkpoint import assert_same_arrays

@@ -5,7 +5,7 @@ Every run is the same small pendulum config (10 epochs of 200 steps, a checkpoin
 persistent XLA compilation cache, so only the first one pays the full compile (a resumed
 run must hit it too: it runs the very same executable as the uninterrupted one).
 A test that kills or signals a run synchronises on the run's test-hook events (``Child``,
-``apaa_jax.testhooks``): the run is held at the point named, so the kill lands exactly there.
+``apaa_jax.runs.testhooks``): the run is held at the point named, so the kill lands exactly there.
 """
 
 from __future__ import annotations
@@ -29,10 +29,10 @@ import orbax.checkpoint as ocp
 import pytest
 import yaml
 
-from apaa_jax import checkpoint, resume, testhooks
-from apaa_jax.checkpoint import Checkpoints
+from apaa_jax.runs import checkpoint, resume, testhooks
+from apaa_jax.runs.checkpoint import Checkpoints
 from apaa_jax.config import ConfigError, build_config
-from apaa_jax.trainer import Trainer, build_trainer
+from apaa_jax.training.trainer import Trainer, build_trainer
 from apaa_jax.train import main as train_main
 
 ARGS = ["preset=none", "env=pendulum", "agent.hidden_sizes=32,32", "batch_size=64", "buffer_size=5000", "total_steps=2000",
@@ -65,7 +65,7 @@ def reference(env, tmp_path_factory) -> Path:
 
 
 class Child:
-    """A process under test whose test-hook events (``apaa_jax.testhooks``) come through a pipe:
+    """A process under test whose test-hook events (``apaa_jax.runs.testhooks``) come through a pipe:
     ``wait_for(event)`` blocks until the process reaches ``event``, and ``hold``/``pause`` name the
     event at which it stays until killed / until a signal's stop request, so that a kill or a
     signal lands exactly there. A context manager: the process is killed on leaving it."""
@@ -186,7 +186,7 @@ def test_killed_run_resumes_bit_identically(env, reference, tmp_path, event, sav
 
 def test_time_limited_run_chains_through_a_checkpoint(reference, tmp_path):
     """``time_limit_s`` stops after an epoch with a checkpoint; resuming finishes the very same run."""
-    from apaa_jax.loop import train
+    from apaa_jax.runs.loop import train
 
     run_dir = tmp_path / "run"
     first = train(build_config(ARGS), run_dir=run_dir, progress=False, time_limit_s=0.0)
@@ -209,7 +209,7 @@ def test_time_limit_starts_no_epoch_that_would_end_past_it(monkeypatch):
     import itertools
     import types
 
-    from apaa_jax import loop
+    from apaa_jax.runs import loop
 
     ticks = itertools.count()
     monkeypatch.setattr(loop, "time", types.SimpleNamespace(perf_counter=lambda: float(next(ticks))))

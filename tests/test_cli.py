@@ -57,7 +57,7 @@ def test_bad_input_exits_2_with_one_line_naming_the_key(args, message, tmp_path,
 
 
 def test_warp_physics_without_warp_installed_exits_2_saying_what_to_install(tmp_path, capsys):
-    from apaa_jax.physics import warp_missing
+    from apaa_jax.envs.physics import warp_missing
     if warp_missing() is None:
         pytest.skip("warp-lang is installed here")
     run_dir = tmp_path / "run"
@@ -113,7 +113,7 @@ def test_help_lists_every_key_with_its_default(capsys):
     """One row per key, named whole (``seed`` is not found inside ``num_seeds``), in field order; its bare
     column is the field's default and the default preset's column begins with what fast.yaml's ``defaults``
     set (read from the file)."""
-    from apaa_jax.agent_config import flatten_dotted
+    from apaa_jax.agents.agent_config import flatten_dotted
     from apaa_jax.config import DEFAULT_PRESET, PRESET_DIR
 
     assert main(["--help"]) == 0
@@ -210,7 +210,7 @@ def test_a_path_too_long_for_the_filesystem_exits_2(key, tmp_path, capsys):
 @pytest.fixture(scope="module")
 def pendulum_run(tmp_path_factory):
     """A one-epoch pendulum run with its checkpoint (to evaluate; none of the tests may change it)."""
-    from apaa_jax.loop import train
+    from apaa_jax.runs.loop import train
 
     run_dir = tmp_path_factory.mktemp("evaluate") / "run"
     train(build_config(["preset=none", "env=pendulum", "agent.hidden_sizes=16,16", "batch_size=32", "buffer_size=1000",

@@ -1,4 +1,4 @@
-"""apaa_jax.cohort: runs of one task stepped as one env batch are the runs alone, and mismatches are refused."""
+"""apaa_jax.training.cohort: runs of one task stepped as one env batch are the runs alone, and mismatches are refused."""
 
 import dataclasses
 
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from conftest import TINY
 
-from apaa_jax.cohort import build_cohort
+from apaa_jax.training.cohort import build_cohort
 from apaa_jax.config import ConfigError, build_config
-from apaa_jax.trainer import build_trainer
+from apaa_jax.training.trainer import build_trainer
 
 LOOP = dict(TINY, num_envs=2, total_steps=600, eval_every=300, warmup_steps=200)
 
@@ -70,7 +70,7 @@ def science(rows):
 
 @pytest.fixture(scope="module")
 def cohort_runs(tmp_path_factory):
-    from apaa_jax.loop import train_cohort
+    from apaa_jax.runs.loop import train_cohort
 
     root = tmp_path_factory.mktemp("cohort")
     dirs = [root / "apaa", root / "sac"]
@@ -78,8 +78,8 @@ def cohort_runs(tmp_path_factory):
 
 
 def test_train_cohort_writes_each_run_as_train_alone_would(cohort_runs, tmp_path):
-    from apaa_jax.loop import train
-    from apaa_jax.rundir import read_metrics
+    from apaa_jax.runs.loop import train
+    from apaa_jax.runs.rundir import read_metrics
 
     dirs, results = cohort_runs
     assert all(r.finished for r in results) and [r.run_dir for r in results] == dirs
@@ -93,7 +93,7 @@ def test_train_cohort_writes_each_run_as_train_alone_would(cohort_runs, tmp_path
 
 
 def test_train_cohort_stopped_by_its_time_limit_resumes_exactly(cohort_runs, tmp_path):
-    from apaa_jax.loop import train_cohort
+    from apaa_jax.runs.loop import train_cohort
 
     dirs, whole = cohort_runs
     cut = [tmp_path / "apaa", tmp_path / "sac"]
@@ -101,7 +101,7 @@ def test_train_cohort_stopped_by_its_time_limit_resumes_exactly(cohort_runs, tmp
     assert [len(r.rows) for r in first] == [1, 1] and not any(r.finished for r in first)
     resumed = train_cohort([dataclasses.replace(cfg, resume=str(d)) for cfg, d in zip(configs(), cut)])
     assert all(r.finished for r in resumed)
-    from apaa_jax.rundir import read_metrics
+    from apaa_jax.runs.rundir import read_metrics
 
     for done, again, d_whole, d_cut in zip(whole, resumed, dirs, cut):
         assert science(read_metrics(d_cut)) == science(read_metrics(d_whole))
@@ -110,7 +110,7 @@ def test_train_cohort_stopped_by_its_time_limit_resumes_exactly(cohort_runs, tmp
 
 
 def test_train_cohort_refuses_runs_at_different_epochs_before_writing(cohort_runs, tmp_path):
-    from apaa_jax.loop import train_cohort
+    from apaa_jax.runs.loop import train_cohort
 
     dirs, _ = cohort_runs
     before = sorted(p.name for p in dirs[0].iterdir())

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from conftest import load_experiment
 
-from apaa_jax.results import CellResult
+from apaa_jax.analysis.results import CellResult
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Compiling ahead (apaa_jax.compile_ahead): what a worker thread compiled, the real call reuses.
+"""Compiling ahead (apaa_jax.training.compile_ahead): what a worker thread compiled, the real call reuses.
 
 Compiles are counted from JAX's own log (``jax_log_compiles``), which names every XLA compile,
 also one answered by the persistent cache: a program compiled ahead from a wrong abstract
@@ -15,10 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from apaa_jax import resume
-from apaa_jax.compile_ahead import CompileAhead
+from apaa_jax.runs import resume
+from apaa_jax.training.compile_ahead import CompileAhead
 from apaa_jax.config import build_config
-from apaa_jax.loop import train, train_cohort
+from apaa_jax.runs.loop import train, train_cohort
 
 from conftest import TINY
 

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from apaa_jax.logger import ProgressLine
+from apaa_jax.runs.logger import ProgressLine
 
 
 class FakeStream(io.StringIO):
@@ -110,8 +110,8 @@ def test_a_resumed_runs_eta_counts_only_this_processs_steps():
 from pathlib import Path  # noqa: E402
 
 from apaa_jax.config import build_config  # noqa: E402
-from apaa_jax.logger import CPU_BUDGET_STEPS, cpu_budget_note, run_summary  # noqa: E402
-from apaa_jax.loop import TrainResult  # noqa: E402
+from apaa_jax.runs.logger import CPU_BUDGET_STEPS, cpu_budget_note, run_summary  # noqa: E402
+from apaa_jax.runs.loop import TrainResult  # noqa: E402
 
 
 def hand_rows(returns, rates, wall_per_epoch=10.0, steps_per_epoch=1000, first_epoch=0, scale=1.0):
@@ -175,7 +175,7 @@ def test_the_summary_says_when_the_policy_scale_diverged():
 
 
 def test_a_resumed_runs_diverged_flag_comes_from_the_rows_read_back():
-    from apaa_jax.health import DIVERGING_SCALE, rows_diverged
+    from apaa_jax.runs.health import DIVERGING_SCALE, rows_diverged
 
     assert not rows_diverged(hand_rows([1.0, 2.0], [1.0, 1.0]))
     assert rows_diverged(hand_rows([1.0], [1.0], scale=DIVERGING_SCALE * 2))
@@ -209,7 +209,7 @@ def test_a_gpu_sized_budget_on_a_cpu_gets_a_note():
 def test_a_tiny_run_prints_the_compile_line_progress_and_summary(tmp_path, capsys, monkeypatch):
     import jax
 
-    from apaa_jax import logger
+    from apaa_jax.runs import logger
     from apaa_jax.train import main
     from conftest import TINY
 
@@ -233,7 +233,7 @@ def test_a_tiny_run_prints_the_compile_line_progress_and_summary(tmp_path, capsy
 
 
 def test_no_compile_line_without_progress(tmp_path, capsys):
-    from apaa_jax import logger, loop
+    from apaa_jax.runs import logger, loop
     from conftest import TINY
 
     cfg = build_config({**TINY, "total_steps": 100, "warmup_steps": 50, "eval_every": 100})
@@ -246,7 +246,7 @@ def test_no_compile_line_without_progress(tmp_path, capsys):
 # overwrite=true leaves nothing of the old run.
 
 def test_overwrite_clears_the_old_runs_tensorboard_events(tmp_path):
-    from apaa_jax.rundir import prepare
+    from apaa_jax.runs.rundir import prepare
 
     run_dir = tmp_path / "run"
     (run_dir / "tensorboard").mkdir(parents=True)

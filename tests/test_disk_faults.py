@@ -23,9 +23,9 @@ from pathlib import Path
 
 import pytest
 
-from apaa_jax import atomic_write, resume
+from apaa_jax.runs import atomic_write, resume
 from apaa_jax.config import build_config
-from apaa_jax.loop import train
+from apaa_jax.runs.loop import train
 from apaa_jax.train import main as train_main
 from test_checkpoint import ARGS, assert_same_arrays, copy_run, env, restore, rows, steps  # noqa: F401
 

@@ -11,12 +11,12 @@ from absl.testing import parameterized
 from conftest import LEARN, LEARNED_RETURN, median_final_return
 from test_checkpoint import ARGS, assert_resumed_epoch_is_the_uninterrupted_one, assert_same_arrays
 
-from apaa_jax import losses
+from apaa_jax.core import losses
 from apaa_jax.agents import algorithm, get_agent
 from apaa_jax.agents.apaa import _nets as apaa_nets
 from apaa_jax.agents.common import critic_values
 from apaa_jax.config import ConfigError, build_config, describe_fields
-from apaa_jax.testing import random_transitions
+from apaa_jax.core.testing import random_transitions
 
 Z = jnp.array([0.0, 1.0, 2.0, 3.0, 4.0])  # Δz = 1
 FINE = jnp.array([-1.0, -0.5, 0.0, 0.5, 1.0])  # Δz = 0.5
@@ -206,7 +206,7 @@ def test_learns_pendulum_with_the_c51_critic(name):
     """conftest.LEARN's run (three seeds from ``stable_seed("LEARN")``, 10,000 pendulum steps) with c51 critics,
     the same for both learners: the median final return beats LEARNED_RETURN = -600, as every mse learner's
     does (a random policy's evaluation scores about -1,220, a constant torque's at best about -960)."""
-    from apaa_jax.loop import train
+    from apaa_jax.runs.loop import train
 
     result = train(build_config(dict(LEARN, algo=name, **PENDULUM_C51)), write=False, progress=False)
     returns = [[round(x) for x in row["eval_return"]] for row in result.rows]

@@ -14,7 +14,7 @@ from test_checkpoint import assert_same_arrays, rows
 from apaa_jax import envs
 from apaa_jax.config import ConfigError, build_config, config_from_dict, config_to_dict
 from apaa_jax.envs import EnvSpec, make_env, register_env, unregister_env
-from apaa_jax.resume import resume_config
+from apaa_jax.runs.resume import resume_config
 from apaa_jax.train import main
 
 TOY = "point_mass"
@@ -64,7 +64,7 @@ def toy():
 
 
 def test_a_registered_task_trains_under_a_preset_with_its_derived_target_entropy_and_resumes_exactly(toy, tmp_path):
-    from apaa_jax.loop import train
+    from apaa_jax.runs.loop import train
 
     cfg = build_config(dict(TINY, preset="fast", env=TOY, algo="sac_t", num_envs=2, updates_per_step=1,
                             total_steps=600, warmup_steps=200, eval_every=200, checkpoint_every=200))

@@ -132,7 +132,7 @@ def test_a_gpu_preset_gives_every_algorithm_of_a_task_the_same_loop_and_critics(
     a project-tuned variant such as the independent loss is a labelled cell of its own, never the
     default); only SAC-t's initial α and the exploration noise differ: the deterministic actors (DDPG,
     TD3) explore with N(0, 0.2²) added to μ(s), the stochastic ones by sampling, with no noise added."""
-    from apaa_jax.agent_config import GaussianPolicyConfig
+    from apaa_jax.agents.agent_config import GaussianPolicyConfig
     from apaa_jax.agents import ALGORITHMS
     from apaa_jax.config import build_config
     from apaa_jax.envs import ENV_NAMES
@@ -197,7 +197,7 @@ def test_line_search_cap_of_the_presets_leaves_the_physics_unchanged(name):
     not see a cap that bites)."""
     from apaa_jax.config import build_config
     from apaa_jax.envs import make_env
-    from apaa_jax.testing import step_deviations
+    from apaa_jax.core.testing import step_deviations
 
     assert {build_config([f"preset={p}", f"env={name}"]).ls_iterations for p in ("paper", "fast")} == {4}
     own, capped, tight = make_env(name), make_env(name, ls_iterations=4), make_env(name, ls_iterations=1)

@@ -6,7 +6,7 @@ Another grid is killed with SIGKILL once its first cell has a checkpoint, its se
 stopped by the time limit after one epoch over a directory left without a checkpoint, and then
 the same command is run again: it must continue both cells and end with the reference's results;
 a third is stopped by GNU timeout and continued the same way. A kill or a signal lands where the
-grid is held or paused by its test hooks (test_checkpoint's ``Child``, ``apaa_jax.testhooks``).
+grid is held or paused by its test hooks (test_checkpoint's ``Child``, ``apaa_jax.runs.testhooks``).
 The subprocesses and this process share the session's persistent XLA cache (conftest), so only
 the reference pays the compiles; what needs no subprocess runs ``main`` in this process.
 """
@@ -25,8 +25,9 @@ import yaml
 from conftest import load_experiment
 from test_checkpoint import Child
 
-from apaa_jax import results, rundir, stats
-from apaa_jax.resume import config_differences
+from apaa_jax.analysis import results, stats
+from apaa_jax.runs import rundir
+from apaa_jax.runs.resume import config_differences
 from apaa_jax.config import config_to_dict
 
 REPO = Path(__file__).resolve().parents[1]

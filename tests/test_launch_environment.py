@@ -1,5 +1,5 @@
 """What the command line reads from its environment before it trains: the persistent compilation cache
-(``apaa_jax.compile_cache``) and a multi-process launch (``apaa_jax.distributed``).
+(``apaa_jax.runs.compile_cache``) and a multi-process launch (``apaa_jax.runs.distributed``).
 
 The suite sets ``JAX_COMPILATION_CACHE_DIR`` for every process (conftest), which makes
 ``enable_persistent_cache`` return at its first line; its own branches run here in a fresh process
@@ -18,7 +18,7 @@ import sys
 import jax
 import pytest
 
-from apaa_jax import distributed
+from apaa_jax.runs import distributed
 from apaa_jax.config import ConfigError
 from apaa_jax.train import main as train_main
 
@@ -28,7 +28,7 @@ CACHE_BRANCHES = r"""
 import json, os, sys
 import jax
 import jax.numpy as jnp
-from apaa_jax import compile_cache
+from apaa_jax.runs import compile_cache
 
 def config():
     return [jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from absl.testing import parameterized
 
-from apaa_jax import losses
+from apaa_jax.core import losses
 
 Q1 = jnp.array([1.0, 2.0, -1.0])
 Q2 = jnp.array([3.0, 0.0, 1.0])

@@ -5,10 +5,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apaa_jax import normalization
+from apaa_jax.core import normalization
 from apaa_jax.agents.common import observe
 from apaa_jax.config import build_config
-from apaa_jax.trainer import build_trainer
+from apaa_jax.training.trainer import build_trainer
 
 from conftest import TINY
 

@@ -83,7 +83,7 @@ def check_quickstart(cells, tmp_path: Path) -> None:
     import imageio.v2 as imageio
     import numpy as np
 
-    from apaa_jax import checkpoint, rundir
+    from apaa_jax.runs import checkpoint, rundir
     from conftest import TINY_TASK
     from test_render import embedded_system
 
@@ -114,13 +114,13 @@ def check_quickstart(cells, tmp_path: Path) -> None:
 
 def check_reproduce_figures(cells, tmp_path: Path) -> None:
     """The synthetic results folder tiny mode made (under the kernel's TMPDIR), each figure a drawn image,
-    and the table exactly what apaa_jax.stats and apaa_jax.plots make of that folder's files."""
+    and the table exactly what apaa_jax.analysis.stats and apaa_jax.analysis.plots make of that folder's files."""
     import io
 
     import matplotlib.image
     import numpy as np
 
-    from apaa_jax import plots, results, stats
+    from apaa_jax.analysis import plots, results, stats
 
     folder = Path(re.search(r"^results: (.+)$", printed(cells[0]), re.M).group(1))
     assert folder.parent == tmp_path and folder.name.startswith("apaa-synthetic-results-")

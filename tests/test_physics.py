@@ -27,8 +27,8 @@ import jax
 import numpy as np
 import pytest
 
-from apaa_jax.physics import warp_missing
-from apaa_jax.private_apis import warp_impl
+from apaa_jax.envs.physics import warp_missing
+from apaa_jax.core.private_apis import warp_impl
 
 pytestmark = pytest.mark.skipif(warp_missing() is not None, reason=f"{warp_missing()}")
 
@@ -40,7 +40,7 @@ CONVERGED = {"opt.iterations": 100, "opt.ls_iterations": 50}
 def rollouts(name: str, converged: bool) -> dict:
     """Both implementations' ``random_rollout`` of ``name``, on the host, by physics."""
     from apaa_jax.envs import make_env
-    from apaa_jax.testing import random_rollout
+    from apaa_jax.core.testing import random_rollout
 
     out = {}
     for physics in ("jax", "warp"):
@@ -87,9 +87,9 @@ def test_a_training_run_on_warp_completes_and_resumes_bit_identically(tmp_path):
     import subprocess
     import sys
 
-    from apaa_jax import resume
+    from apaa_jax.runs import resume
     from apaa_jax.config import build_config
-    from apaa_jax.loop import train
+    from apaa_jax.runs.loop import train
     from conftest import TINY_TASK
     from test_checkpoint import assert_same_arrays, rows
 

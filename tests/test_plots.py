@@ -1,4 +1,4 @@
-"""apaa_jax.results (run directory → cells → files → cells) and apaa_jax.plots / experiments/plot.py,
+"""apaa_jax.analysis.results (run directory → cells → files → cells) and apaa_jax.analysis.plots / experiments/plot.py,
 on synthetic cells and a hand-written run directory (no training)."""
 
 import json
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from apaa_jax import results, stats
+from apaa_jax.analysis import results, stats
 from apaa_jax.agents import ALGORITHMS
 from apaa_jax.config import DEFAULT_PRESET, build_config, config_to_dict
 
@@ -162,7 +162,7 @@ def test_find_results_follows_the_environment(tmp_path, monkeypatch):
 
 
 def test_figures_keep_one_colour_per_algorithm_and_label_every_line(synthetic):
-    from apaa_jax import plots
+    from apaa_jax.analysis import plots
 
     cells = results.load_results(synthetic)
     fig = plots.learning_curves(cells)
@@ -178,7 +178,7 @@ def test_figures_keep_one_colour_per_algorithm_and_label_every_line(synthetic):
 
 
 def test_bands_are_the_bootstrap_of_the_seeds(synthetic):
-    from apaa_jax import plots
+    from apaa_jax.analysis import plots
 
     cells = results.load_results(synthetic)
     band = plots.curve_bands(cells[:1], "eval_return", n_boot=500, seed=3)[0]
@@ -188,7 +188,7 @@ def test_bands_are_the_bootstrap_of_the_seeds(synthetic):
 
 
 def test_value_bias_figure_marks_zero_and_empty_panels(tmp_path):
-    from apaa_jax import plots
+    from apaa_jax.analysis import plots
 
     cells = results.synthetic_cells(envs=("hopper", "pendulum"), algos=("apaa", "sac"), evaluations=5)
     for c in cells:
@@ -203,7 +203,7 @@ def test_value_bias_figure_marks_zero_and_empty_panels(tmp_path):
 
 
 def test_direct_labels_are_spread_apart():
-    from apaa_jax.plots import _spread
+    from apaa_jax.analysis.plots import _spread
 
     ys = [1.0, 1.01, 1.02, 5.0]
     placed = _spread(ys, 0.5)
@@ -213,7 +213,7 @@ def test_direct_labels_are_spread_apart():
 
 
 def test_table_markdown_bolds_significant_differences():
-    from apaa_jax import plots
+    from apaa_jax.analysis import plots
     import types
 
     def cell(algo, value):
@@ -226,7 +226,7 @@ def test_table_markdown_bolds_significant_differences():
 
 
 def test_core_modules_do_not_import_matplotlib():
-    code = ("import sys, apaa_jax, apaa_jax.results, apaa_jax.stats, apaa_jax.plots; "
+    code = ("import sys, apaa_jax, apaa_jax.analysis.results, apaa_jax.analysis.stats, apaa_jax.analysis.plots; "
             "assert 'matplotlib' not in sys.modules, 'matplotlib imported'")
     proc = subprocess.run([sys.executable, "-c", code], env=subprocess_env(), capture_output=True, text=True,
                           timeout=120)
@@ -277,7 +277,7 @@ def test_plot_cli_bad_input_exits_2_with_one_line(tmp_path, args, message):
 
 
 def test_long_curves_are_smoothed_and_say_so(tmp_path):
-    from apaa_jax import plots
+    from apaa_jax.analysis import plots
 
     cells = results.synthetic_cells(envs=("hopper",), algos=("apaa", "sac_t"), seeds=3, evaluations=450)
     assert plots.auto_smoothing(cells) == 4  # about 100 points per curve
@@ -346,7 +346,7 @@ def test_time_to_return_plot_draws_each_run_as_steps_and_first_time_finds_the_fi
     assert proc.returncode == 0, proc.stderr
     assert path.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
-    from apaa_jax import plots
+    from apaa_jax.analysis import plots
 
     ax = plots.time_to_return_figure(json.loads(path.read_text())["results"], [1000]).axes[0]
     runs = [line for line in ax.get_lines() if line.get_linestyle() == "-"]
@@ -396,7 +396,7 @@ def test_time_to_return_plot_joins_runs_of_one_task_from_several_calls_and_refus
     both = time_to_return.plot_results([second, pooled], ["hopper"])
     assert [(r["run"], r.get("variant", "")) for r in both] == [
         ("sac", ""), ("sac", "start_pool=8 n_step=1"), ("brax_sac", "")]
-    from apaa_jax import plots
+    from apaa_jax.analysis import plots
 
     ax = plots.time_to_return_figure(both, []).axes[0]
     assert [line.get_linestyle() for line in ax.get_lines()] == ["-", "--", "-"]
@@ -474,7 +474,7 @@ def test_a_ten_seed_grid_turns_into_every_table_and_figure(ten_seed_grid, tmp_pa
 
 
 def test_mechanism_figure_draws_a_line_per_seed_and_their_mean(ten_seed_grid):
-    from apaa_jax import plots
+    from apaa_jax.analysis import plots
 
     cells = results.load_results(ten_seed_grid)
     fig = plots.mechanism(cells)
@@ -489,7 +489,7 @@ def test_mechanism_figure_draws_a_line_per_seed_and_their_mean(ten_seed_grid):
 
 
 def test_iqm_markdown_bolds_what_survives_holm():
-    from apaa_jax import plots
+    from apaa_jax.analysis import plots
     import types
 
     def cell(algo, value):

@@ -15,11 +15,11 @@ import pytest
 import yaml
 from conftest import LEARN, LEARNED_RETURN
 
-from apaa_jax.agent_config import LearnerConfig
+from apaa_jax.agents.agent_config import LearnerConfig
 from apaa_jax.agents import ALGORITHMS, algorithm, apaa, get_agent
-from apaa_jax.networks import (MLP, APAAActor, Critic, DeterministicPolicy, EnsembleHead, EnsembleTrunk,
+from apaa_jax.core.networks import (MLP, APAAActor, Critic, DeterministicPolicy, EnsembleHead, EnsembleTrunk,
                                GaussianPolicy, TwinCritic, compute_dtype)
-from apaa_jax.testing import random_transitions
+from apaa_jax.core.testing import random_transitions
 
 OBS, ACT, B = 5, 2, 32
 # τ_a < 1 keeps a separate target actor and LayerNorm puts its parameters into the critics: more leaves to check.

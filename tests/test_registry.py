@@ -16,13 +16,14 @@ import pytest
 import yaml
 from conftest import TINY
 
-from apaa_jax import agents, plots
-from apaa_jax.agent_config import LearnerConfig
+from apaa_jax import agents
+from apaa_jax.analysis import plots
+from apaa_jax.agents.agent_config import LearnerConfig
 from apaa_jax.agents import Algorithm, register, unregister
 from apaa_jax.agents.common import observe, record_observations
-from apaa_jax.resume import resume_config
+from apaa_jax.runs.resume import resume_config
 from apaa_jax.config import ConfigError, build_config, config_from_dict, config_to_dict
-from apaa_jax.testing import random_transitions
+from apaa_jax.core.testing import random_transitions
 from apaa_jax.train import main
 
 TOY = "penalised_ddpg"
@@ -52,7 +53,7 @@ def _rows(run_dir):
 
 @pytest.mark.parametrize("name", [TOY, SAC_VARIANT])
 def test_a_registered_algorithm_trains_logs_its_own_metric_and_resumes_exactly(toy, name, tmp_path):
-    from apaa_jax.loop import train
+    from apaa_jax.runs.loop import train
 
     key, value, metric = OWN[name]
     spec = agents.algorithm(name)

@@ -4,7 +4,7 @@ anywhere, bad input, and messages a user can read.
 
 The runs are test_checkpoint's small pendulum config through the CLI in subprocesses sharing a
 persistent XLA cache; every resumed run must end bit-identical to one uninterrupted run. A signal or
-a kill lands where the run is held or paused by its test hooks (``Child``, ``apaa_jax.testhooks``):
+a kill lands where the run is held or paused by its test hooks (``Child``, ``apaa_jax.runs.testhooks``):
 no test waits on a clock. ``pytest -m slow tests/test_reliability.py`` runs the ten-kill version too
 (the default suite deselects ``slow``).
 """
@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from apaa_jax import checkpoint, resume, runlock
+from apaa_jax.runs import checkpoint, resume, runlock
 from apaa_jax.config import ConfigError
 from apaa_jax.train import main as train_main
 from test_checkpoint import (ARGS, FINAL, Child, assert_same_arrays, assert_same_final_state, cli,  # noqa: F401
@@ -136,7 +136,7 @@ def test_a_later_signal_exits_at_once_and_resume_then_says_to_start_again(env, t
 
 
 def test_a_burst_is_signals_of_the_first_ones_kind_within_the_window():
-    from apaa_jax.signals import BURST_S, same_request
+    from apaa_jax.runs.signals import BURST_S, same_request
 
     first = (signal.SIGTERM, 100.0)
     assert BURST_S == 1.0
@@ -200,7 +200,7 @@ def test_a_failed_save_exits_74_naming_the_path_and_resume_continues(reference, 
     monkeypatch.setattr(ocp.CheckpointManager, "save", real_save)
     restore(run_dir, 400)  # ... and intact
     resumed = resume.resume_config({"resume": str(run_dir)})
-    from apaa_jax.loop import train
+    from apaa_jax.runs.loop import train
 
     assert train(resumed, progress=False).finished
     assert rows(run_dir) == rows(reference)
@@ -237,7 +237,7 @@ def test_a_really_full_disk_exits_74_and_resume_continues_once_space_is_back(ref
 
 
 def test_a_torn_metrics_line_is_read_past_and_repaired_on_resume(reference, tmp_path):
-    from apaa_jax import results
+    from apaa_jax.analysis import results
 
     run_dir = copy_run(reference, tmp_path / "run")
     want = (reference / "metrics.jsonl").read_bytes()

@@ -21,7 +21,7 @@ import pytest
 
 from apaa_jax import render
 from apaa_jax.config import build_config
-from apaa_jax.loop import train
+from apaa_jax.runs.loop import train
 from conftest import TINY, TINY_TASK
 
 

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from apaa_jax import replay
-from apaa_jax.types import Transition
+from apaa_jax.core import replay
+from apaa_jax.core.types import Transition
 
 
 def numbered(start, n, obs_size=2):

@@ -1,4 +1,4 @@
-"""apaa_jax.report and experiments/report.py: README's results table and docs/results.md's opening are
+"""apaa_jax.analysis.report and experiments/report.py: README's results table and docs/results.md's opening are
 rendered from results/summary.json, which regenerates from the results folders it names; the comparison
 and verdict rules on hand-made cells and rows; the command's writes, --check, --render and bad input."""
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from apaa_jax import report, results, stats
+from apaa_jax.analysis import report, results, stats
 
 REPO = Path(__file__).resolve().parents[1]
 SUMMARY = REPO / "results" / report.SUMMARY_NAME

@@ -1,4 +1,4 @@
-"""The run directory (``apaa_jax.rundir``): one module names its files; taking, clearing and
+"""The run directory (``apaa_jax.runs.rundir``): one module names its files; taking, clearing and
 rewriting a directory leaves either a whole run or none; a run directory of an earlier version
 resumes bit-identically.
 """
@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 import yaml
 
-from apaa_jax import checkpoint, resume, rundir
+from apaa_jax.runs import checkpoint, resume, rundir
 from apaa_jax.config import build_config
-from apaa_jax.errors import ConfigError
-from apaa_jax.trainer import build_trainer
+from apaa_jax.core.errors import ConfigError
+from apaa_jax.training.trainer import build_trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 # A run directory written by the code of commit 171dbd1 (before the run directory had a module of
@@ -40,7 +40,7 @@ OLD_RUN = Path(__file__).parent / "fixtures" / "run-171dbd1"
 
 
 def test_only_rundir_spells_the_run_directorys_file_names():
-    """The package and the experiments reach the run directory's files through ``apaa_jax.rundir``."""
+    """The package and the experiments reach the run directory's files through ``apaa_jax.runs.rundir``."""
     names = re.compile(r"""["'](metrics\.jsonl|config\.yaml|run\.lock|checkpoints|corrupt_checkpoints|process_logs"""
                        r"""|process-|tensorboard)["/']""")
     spelled = []

@@ -24,7 +24,7 @@ FOUR_DEVICES = r"""
 import json, sys
 import jax, numpy as np
 from apaa_jax.config import build_config
-from apaa_jax.loop import train
+from apaa_jax.runs.loop import train
 
 args = json.loads(sys.argv[1])
 spread = train(build_config(args + ["num_seeds=4"]), write=False, progress=False)

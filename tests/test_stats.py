@@ -1,4 +1,4 @@
-"""apaa_jax.stats on synthetic curves whose answers are known: worked by hand, closed forms, coverage."""
+"""apaa_jax.analysis.stats on synthetic curves whose answers are known: worked by hand, closed forms, coverage."""
 
 import math
 import types
@@ -6,7 +6,7 @@ import types
 import numpy as np
 import pytest
 
-from apaa_jax import plots, stats
+from apaa_jax.analysis import plots, stats
 
 
 def student_t_sf_closed_form(t: float, df: int) -> float:

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from apaa_jax.resume import restore_newest
+from apaa_jax.runs.resume import restore_newest
 from conftest import TINY_TASK, train_tiny_task
 
 TASKS = ["ant", "halfcheetah", "hopper", "walker2d", "humanoid"]

@@ -14,16 +14,16 @@ import yaml
 from conftest import LEARN, LEARNED_RETURN, TINY, median_final_return, stable_seed
 
 from apaa_jax import envs as envs_module
-from apaa_jax import loop as loop_module
-from apaa_jax import replay
+from apaa_jax.runs import loop as loop_module
+from apaa_jax.core import replay
 from apaa_jax.agents import get_agent
 from apaa_jax.agents.common import observe
 from apaa_jax.config import ConfigError, build_config, config_from_dict
 from apaa_jax.envs import Pendulum, VectorEnv
-from apaa_jax.loop import NonFiniteError, train
-from apaa_jax.memory import check_run_memory, run_memory
-from apaa_jax.trainer import build_trainer, iteration_fn, learn_fn, sample_fn
-from apaa_jax.value_bias import returns_to_go, value_bias
+from apaa_jax.runs.loop import NonFiniteError, train
+from apaa_jax.training.memory import check_run_memory, run_memory
+from apaa_jax.training.trainer import build_trainer, iteration_fn, learn_fn, sample_fn
+from apaa_jax.training.value_bias import returns_to_go, value_bias
 
 
 @pytest.fixture(scope="module")
@@ -172,7 +172,7 @@ def test_the_soft_value_bias_leaves_the_evaluation_as_it_was(algo, monkeypatch):
 
 
 class EpochClock:
-    """The loop's clock (``apaa_jax.loop.time``, replaced), moved by the device alone: it reads one second more
+    """The loop's clock (``apaa_jax.runs.loop.time``, replaced), moved by the device alone: it reads one second more
     for each epoch whose results the device has finished computing (``jax.Array.is_ready``, which never
     waits), so it does not depend on how fast the machine is. A timer stopped once the epoch is done reads
     the epoch's whole second; one stopped at the epoch's asynchronous dispatch reads nothing."""
@@ -375,7 +375,7 @@ def test_trainer_init_is_type_stable(start_pool):
 
 
 def test_a_runaway_policy_scale_is_named_with_the_seeds_and_the_fix():
-    from apaa_jax.health import DIVERGING_SCALE, diverging_scale_warning
+    from apaa_jax.runs.health import DIVERGING_SCALE, diverging_scale_warning
 
     cfg = build_config(dict(TINY, num_seeds=3, **{"agent.squash": False}))  # the paper's literal head
     calm = dict(policy_scale=np.array([0.5, 2.0, DIVERGING_SCALE]))

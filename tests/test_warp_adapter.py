@@ -1,4 +1,4 @@
-"""``physics=warp``'s adapter (``apaa_jax.physics``) on any CPU, with a fake of the Warp side in place of warp-lang.
+"""``physics=warp``'s adapter (``apaa_jax.envs.physics``) on any CPU, with a fake of the Warp side in place of warp-lang.
 
 tests/test_physics.py runs MuJoCo Warp itself and skips where warp-lang is not installed (CI: a 150 MB
 wheel and minutes of kernel compiles). Here a fake stands in for exactly what the adapter calls of it:
@@ -36,10 +36,10 @@ from mujoco.mjx._src import dataclasses as mjx_dataclasses
 from mujoco.mjx._src import types as mjx_types
 from mujoco.mjx.warp import types as warp_types
 
-from apaa_jax import physics
+from apaa_jax.envs import physics
 from apaa_jax.envs import VectorEnv, make_env
-from apaa_jax.private_apis import brax_n_frames, brax_pipeline, warp_impl
-from apaa_jax.testing import random_rollout
+from apaa_jax.core.private_apis import brax_n_frames, brax_pipeline, warp_impl
+from apaa_jax.core.testing import random_rollout
 
 SEEDS, ENVS, STEPS, EPISODE = 2, 2, 8, 4
 CONTACTS_PER_WORLD = 6  # the fake's "own guess for the model" of MuJoCo Warp's contact rows per world

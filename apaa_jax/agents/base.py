@@ -15,8 +15,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import jax
 
-from apaa_jax.agent_config import LearnerConfig
-from apaa_jax.types import Transition
+from apaa_jax.agents.agent_config import LearnerConfig
+from apaa_jax.core.types import Transition
 
 __all__ = ["Agent", "Algorithm", "register", "unregister", "algorithm", "names"]
 
@@ -66,13 +66,13 @@ class Algorithm:
     """One registered algorithm: ``algo=name`` trains ``agent`` with a ``config``.
 
     - ``config``: the algorithm's agent config class, a frozen dataclass subclassing
-      ``LearnerConfig`` (``apaa_jax.agent_config``). Its fields are the agent keys (``agent.X``)
+      ``LearnerConfig`` (``apaa_jax.agents.agent_config``). Its fields are the agent keys (``agent.X``)
       the learner reads, with the algorithm's own defaults (the class itself decorated
       ``@dataclasses.dataclass(frozen=True)``, else its annotations would be no fields): the run's config holds an instance as
       its ``agent`` section, ``--help algo=NAME`` lists the fields, config.yaml saves them; a
       preset's or a shared setting's value of a key the class lacks is not taken, and a key=value
       override of one is refused.
-    - ``label`` and ``color``: its name and line colour in the figures (``apaa_jax.plots``); no colour
+    - ``label`` and ``color``: its name and line colour in the figures (``apaa_jax.analysis.plots``); no colour
       = the next of a fallback cycle.
     """
 

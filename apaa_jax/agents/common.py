@@ -9,9 +9,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from apaa_jax import losses, normalization
-from apaa_jax.agent_config import CriticHeadConfig, GaussianPolicyConfig, LearnerConfig
-from apaa_jax.networks import Critic, GaussianPolicy, TwinCritic, compute_dtype
+from apaa_jax.core import losses, normalization
+from apaa_jax.agents.agent_config import CriticHeadConfig, GaussianPolicyConfig, LearnerConfig
+from apaa_jax.core.networks import Critic, GaussianPolicy, TwinCritic, compute_dtype
 
 __all__ = ["AgentState", "observe", "record_observations", "gaussian_act", "init_state", "adam", "polyak", "sample_gaussian", "explore", "gaussian_policy", "critic_network", "apply_adam",
            "tree_select", "advance", "target_actor", "distributional", "critic_atoms", "critic_support",
@@ -26,7 +26,7 @@ class AgentState:
 
     ``extra_params`` holds what only some algorithms learn besides actor and critic (SAC-t's
     log α); ``steps`` counts gradient iterations done (the t of k_t = 1 − β^t); ``obs_stats``
-    are the running observation statistics (``apaa_jax.normalization``; unused unless
+    are the running observation statistics (``apaa_jax.core.normalization``; unused unless
     ``config.normalize_observations``). The algorithms see observations through ``observe``.
     ``target_actor_params`` is ``()`` when τ_a = 1 (the paper's choice): the target actor is
     then the actor itself, not a second copy carried through every update; read it with

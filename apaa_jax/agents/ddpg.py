@@ -38,13 +38,13 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from apaa_jax import losses
-from apaa_jax.agent_config import CriticHeadConfig, field, field_with_default
+from apaa_jax.core import losses
+from apaa_jax.agents.agent_config import CriticHeadConfig, field, field_with_default
 from apaa_jax.agents.common import (AgentState, advance, apply_adam, critic_atoms,
                                     critic_metrics, critic_network, critic_regression, critic_target, critic_values,
                                     distributional, explore, init_state, target_actor, tree_select)
-from apaa_jax.networks import DeterministicPolicy, compute_dtype
-from apaa_jax.types import Transition
+from apaa_jax.core.networks import DeterministicPolicy, compute_dtype
+from apaa_jax.core.types import Transition
 
 __all__ = ["init", "act", "update", "q_value", "critic_q_values", "DeterministicVariant", "DDPG", "TD3", "DdpgConfig",
            "Td3Config", "family_init", "family_update", "family_q_value", "family_critic_q_values"]

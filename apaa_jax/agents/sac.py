@@ -49,13 +49,13 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from apaa_jax import losses
-from apaa_jax.agent_config import CriticHeadConfig, EntropyConfig, GaussianPolicyConfig, field
+from apaa_jax.core import losses
+from apaa_jax.agents.agent_config import CriticHeadConfig, EntropyConfig, GaussianPolicyConfig, field
 from apaa_jax.agents.common import (AgentState, adam, advance, apply_adam,
                                     critic_atoms, critic_metrics, critic_network, critic_regression, critic_target,
                                     critic_values, distributional, gaussian_act, gaussian_policy, init_state,
                                     sample_gaussian, target_actor)
-from apaa_jax.types import Transition
+from apaa_jax.core.types import Transition
 
 __all__ = ["init", "act", "update", "q_value", "critic_q_values", "sample_action", "entropy_bonus", "SacVariant", "SAC",
            "SAC_T", "BRAC", "SacConfig", "SacTConfig", "BracConfig", "family_init", "family_update", "family_entropy_bonus",

@@ -1,0 +1,1 @@
+"""The pure layer: array types, the losses of the paper's equations, the networks, observation normalisation, the replay buffer and the reservoir (traced code, no I/O); beside them the exceptions every layer raises, every use of a library's private API (one function each), and fake transitions for tests."""

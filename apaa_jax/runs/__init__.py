@@ -1,0 +1,1 @@
+"""A run on disk and in a process: the loop's one pass, the run directory and its lock, checkpoints and resume, the metrics log, health checks, signals, disk faults and atomic writes, several hosts, the compile cache, the test hooks."""

@@ -1,0 +1,1 @@
+"""The device program: the jitted builders of one run (``trainer``), several runs in one program (``cohort``), the value biases' statistics, the run's memory estimate, the seed axis over devices, compiling ahead."""
