@@ -16,6 +16,7 @@ from typing import Any, Protocol, runtime_checkable
 import jax
 
 from apaa_jax.agents.agent_config import LearnerConfig
+from apaa_jax.core.registry import Registry
 from apaa_jax.core.types import Transition
 
 __all__ = ["Agent", "Algorithm", "register", "unregister", "algorithm", "names"]
@@ -98,31 +99,24 @@ class Algorithm:
         return tuple(f.name for f in dataclasses.fields(self.config))
 
 
-_REGISTRY: dict[str, Algorithm] = {}
+_REGISTRY: Registry[Algorithm] = Registry("algo", "algorithm", "unregister")
 
 
 def register(spec: Algorithm) -> Algorithm:
     """Make ``algo=spec.name`` train ``spec.agent``; ValueError if the name is taken."""
-    if spec.name in _REGISTRY:
-        raise ValueError(f"algo: {spec.name!r} is registered already; unregister it first")
-    _REGISTRY[spec.name] = spec
-    return spec
+    return _REGISTRY.add(spec.name, spec)
 
 
 def unregister(name: str) -> Algorithm:
     """Take algorithm ``name`` out of the registry; returns its registration."""
-    algorithm(name)
-    return _REGISTRY.pop(name)
+    return _REGISTRY.remove(name)
 
 
 def names() -> tuple[str, ...]:
     """The registered algorithms' names, in the order they were registered."""
-    return tuple(_REGISTRY)
+    return _REGISTRY.names()
 
 
 def algorithm(name: str) -> Algorithm:
     """The registration of ``name``; ValueError naming the registered ones if there is none."""
-    try:
-        return _REGISTRY[name]
-    except KeyError:
-        raise ValueError(f"algo: unknown algorithm {name!r}; allowed: {', '.join(_REGISTRY)}") from None
+    return _REGISTRY.get(name)

@@ -30,8 +30,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from apaa_jax.envs.physics import PHYSICS, use_physics, warp_missing
+from apaa_jax.core.registry import Registry
 from apaa_jax.core.types import Transition
+from apaa_jax.envs.physics import PHYSICS, use_physics, warp_missing
 
 # ENV_NAMES and MJX_ENV_NAMES come from the module's __getattr__, which the linter does not follow.
 __all__ = ["ENV_NAMES", "MJX_ENV_NAMES", "EnvSpec", "register_env", "unregister_env", "env_names", "mjx_env_names",  # noqa: F822
@@ -127,39 +128,32 @@ class EnvSpec:
                 raise ValueError(f"env {self.name!r}: {key} must be a positive integer; got {value!r}")
 
 
-_REGISTRY: dict[str, EnvSpec] = {}
+_REGISTRY: Registry[EnvSpec] = Registry("env", "env", "unregister_env")
 
 
 def register_env(spec: EnvSpec) -> EnvSpec:
     """Make ``env=spec.name`` train on ``spec.factory()``; ValueError if the name is taken."""
-    if spec.name in _REGISTRY:
-        raise ValueError(f"env: {spec.name!r} is registered already; unregister_env it first")
-    _REGISTRY[spec.name] = spec
-    return spec
+    return _REGISTRY.add(spec.name, spec)
 
 
 def unregister_env(name: str) -> EnvSpec:
     """Take task ``name`` out of the registry; returns its registration."""
-    env_spec(name)
-    return _REGISTRY.pop(name)
+    return _REGISTRY.remove(name)
 
 
 def env_names() -> tuple[str, ...]:
     """The registered tasks' names, in the order they were registered."""
-    return tuple(_REGISTRY)
+    return _REGISTRY.names()
 
 
 def mjx_env_names() -> tuple[str, ...]:
     """The registered Brax MJX tasks' names (``EnvSpec.mjx``), in the order they were registered."""
-    return tuple(spec.name for spec in _REGISTRY.values() if spec.mjx)
+    return tuple(spec.name for spec in _REGISTRY if spec.mjx)
 
 
 def env_spec(name: str) -> EnvSpec:
     """The registration of task ``name``; ValueError naming the registered ones if there is none."""
-    try:
-        return _REGISTRY[name]
-    except KeyError:
-        raise ValueError(f"env: unknown env {name!r}; allowed: {', '.join(_REGISTRY)}") from None
+    return _REGISTRY.get(name)
 
 
 def __getattr__(name: str):
@@ -397,7 +391,7 @@ def set_ls_iterations(env: Any, ls_iterations: int) -> None:
 
 def ls_iterations_error(name: str, ls_iterations: int) -> str | None:
     """Why ``ls_iterations`` cannot be set for the task ``name`` (a one-line message), or None."""
-    if ls_iterations and name in _REGISTRY and not _REGISTRY[name].mjx:
+    if ls_iterations and name in _REGISTRY and not _REGISTRY.get(name).mjx:
         return (f"ls_iterations: {name} has no MuJoCo solver; allowed only for "
                 f"{', '.join(mjx_env_names())} (0 keeps the task's own)")
     return None
@@ -407,7 +401,7 @@ def physics_error(name: str, physics: str) -> str | None:
     """Why the task ``name`` cannot run on ``physics`` (a one-line message), or None."""
     if physics not in PHYSICS:
         return f"physics: must be one of {', '.join(PHYSICS)}; got {physics!r}"
-    if physics == "warp" and name in _REGISTRY and not _REGISTRY[name].mjx:
+    if physics == "warp" and name in _REGISTRY and not _REGISTRY.get(name).mjx:
         return (f"physics: warp is MJX's Warp implementation; {name} has no MJX physics; allowed for "
                 f"{', '.join(mjx_env_names())}")
     if physics == "warp":
