@@ -62,9 +62,12 @@ FLAT_TOLERANCE = 0.05
 FLAT_EVALS = 3
 MIN_EVALS = 5  # fewer evaluations than this never count as flattened
 # Evaluation periods (env steps per seed): frequent enough for a curve inside one command, sparse enough that
-# evaluation (10 episodes of 1,000 steps per seed, each cell in turn) stays a small part of an epoch.
+# evaluation (10 episodes of 1,000 steps per seed, each cell in turn) stays a small part of an epoch. An epoch
+# is one evaluation period and a command stops before an epoch that would not fit, so the period also bounds the
+# time a command leaves unused: the 50 cells of a grid at ``fast`` step ~150 env steps per seed per second on an
+# H100, 16,384 steps an epoch of about two minutes.
 PILOT_EVAL_EVERY = {"fast": 131072, "throughput": 262144}
-GRID_EVAL_EVERY = {"fast": 65536, "throughput": 262144}
+GRID_EVAL_EVERY = {"fast": 16384, "throughput": 262144}
 # Why a task's grid stopped; each is final except "unfinished".
 STATUS_DONE = {"flattened": "SAC-t's curve flattened", "calls": f"its {MAX_CALLS} commands were used",
                "finished": "every cell reached total_steps"}
