@@ -22,6 +22,7 @@ from typing import Sequence
 from apaa_jax import agents, envs
 from apaa_jax.config.cli import HELP_WORDS, arguments, asks_for_help, fail
 from apaa_jax.config import DEFAULT_PRESET, NO_PRESET, available_presets, build_config, describe_fields, parse_overrides
+from apaa_jax.config.plugins import import_plugins
 from apaa_jax.core.errors import ConfigError, NonFiniteError
 
 USAGE = """usage: python -m apaa_jax.train [key=value ...]
@@ -46,6 +47,7 @@ Keys (type, the bare field value, the preset's, meaning){which}:
 def usage(overrides: dict[str, str]) -> str:
     """The help text; ``algo=NAME`` (and ``preset=NAME``) among ``overrides`` narrow the key table to
     the keys that algorithm reads, valued as it gets them under that preset."""
+    import_plugins(overrides.get("plugins"))  # their algorithms and tasks are listed too
     algo, preset = overrides.get("algo"), overrides.get("preset", DEFAULT_PRESET) or NO_PRESET
     if algo is not None and algo not in agents.ALGORITHMS:
         raise ConfigError(f"algo: unknown algorithm {algo!r}; allowed: {', '.join(agents.ALGORITHMS)}")

@@ -4,11 +4,9 @@ under a preset, gets the target entropy derived from its action size, resumes ex
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import pytest
 from conftest import TINY
-from flax import struct
+from point_mass import PointMass
 from test_checkpoint import assert_same_arrays, rows
 
 from apaa_jax import envs
@@ -18,39 +16,6 @@ from apaa_jax.runs.resume import resume_config
 from apaa_jax.train import main
 
 TOY = "point_mass"
-
-
-@struct.dataclass
-class PointState:
-    """The fields of ``brax.envs.base.State`` that ``apaa_jax.envs.VectorEnv`` reads."""
-
-    pipeline_state: jax.Array
-    obs: jax.Array
-    reward: jax.Array
-    done: jax.Array
-    metrics: dict = struct.field(default_factory=dict)
-    info: dict = struct.field(default_factory=dict)
-
-
-class PointMass:
-    """A unit mass on a plane pushed by a force in [−1, 1]² towards the origin: obs = (x, y, ẋ, ẏ), reward
-    −(|x|² + 0.1·|ẋ|²), no termination (the registered time limit truncates). Written as
-    ``apaa_jax.envs.Pendulum`` is, with nothing of the package."""
-
-    action_size = 2
-    dt = 0.1
-
-    def reset(self, key: jax.Array) -> PointState:
-        q = jnp.concatenate([jax.random.uniform(key, (2,), minval=-1.0, maxval=1.0), jnp.zeros(2)])
-        return PointState(q, q, jnp.zeros(()), jnp.zeros(()))
-
-    def step(self, state: PointState, action: jax.Array) -> PointState:
-        position, velocity = state.pipeline_state[:2], state.pipeline_state[2:]
-        velocity = velocity + self.dt * jnp.clip(action, -1.0, 1.0)
-        position = position + self.dt * velocity
-        q = jnp.concatenate([position, velocity])
-        reward = -(jnp.sum(position**2) + 0.1 * jnp.sum(velocity**2))
-        return state.replace(pipeline_state=q, obs=q, reward=reward, done=jnp.zeros(()))
 
 
 @pytest.fixture(scope="module")
@@ -103,8 +68,8 @@ def test_the_target_entropy_is_derived_only_where_the_preset_asks_for_it(toy):
 
 
 def test_a_registered_task_is_listed_by_help_and_in_the_errors(toy, capsys):
-    """``--help`` is checked in this process: a task registered by code (this module) exists only in the
-    process that ran that code, so ``python -m apaa_jax.train`` started anew would not list it."""
+    """``--help`` is checked in this process, where this module registered the task; a fresh
+    ``python -m apaa_jax.train`` lists it once ``plugins=`` names the registering module (test_plugins.py)."""
     assert main(["--help"]) == 0
     lines = capsys.readouterr().out.splitlines()
     tasks = lines[lines.index("Tasks (env=NAME):") + 1:][:len(envs.ENV_NAMES)]

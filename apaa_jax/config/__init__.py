@@ -38,6 +38,7 @@ import yaml
 
 from apaa_jax import agents, envs  # their registries are read at each call: a test may extend them
 from apaa_jax.agents.agent_config import CriticHeadConfig, LearnerConfig, field, flatten_dotted
+from apaa_jax.config.plugins import import_plugins, plugin_names
 from apaa_jax.core.errors import ConfigError
 from apaa_jax.envs.physics import PHYSICS
 
@@ -75,6 +76,10 @@ class TrainConfig:
     env: str = field("pendulum", "task name, one registered (apaa_jax.envs.register_env; --help lists them); "
                                  "pendulum, the default, is a CPU-sized demo")
     algo: str = field("apaa", "algorithm (see apaa_jax.agents.ALGORITHMS)")
+    plugins: tuple[str, ...] = field((), "modules imported before the config is built, each registering algorithms or "
+                                         "tasks of its own (apaa_jax.agents.register, apaa_jax.envs.register_env), "
+                                         "e.g. plugins=my_lab.algos; kept in config.yaml, so resume, evaluate and "
+                                         "render import them too (apaa_jax.config.plugins)", allow_empty=True)
     preset: str = field(DEFAULT_PRESET, "preset applied under the overrides (a file in apaa_jax/config/presets/): fast, the "
                                         "default recipe with a budget per task; throughput, thousands of envs and "
                                         "large batches; paper, the paper protocol; none")
@@ -205,7 +210,7 @@ def _field_type(cls, f):
 
 def _type_name(tp) -> str:
     if typing.get_origin(tp) is tuple:
-        return "list of int"
+        return "list of str" if typing.get_args(tp)[0] is str else "list of int"
     return getattr(tp, "__name__", str(tp))
 
 
@@ -255,6 +260,8 @@ def _coerce(key: str, tp, value: Any, meta: Mapping[str, Any] | None = None) -> 
         if isinstance(value, (str, int, float)) and not isinstance(value, bool):
             return str(value)
         raise ConfigError(f"{key}: expected a string, got {value!r}")
+    if typing.get_origin(tp) is tuple and typing.get_args(tp)[0] is str:  # module names: ``plugins``
+        return plugin_names(value)
     if typing.get_origin(tp) is tuple:
         item_low, allow_empty = meta.get("item_low", 1), meta.get("allow_empty", False)
         if value is None and allow_empty:
@@ -409,6 +416,7 @@ def build_config(overrides: Mapping[str, Any] | Sequence[str] = (), *,
     """
     flat, common = _as_flat(overrides), _as_flat(shared)
     given = {**common, **flat}
+    import_plugins(given.get("plugins"))  # before their algorithms and tasks are looked up
     algo = str(given.get("algo", TrainConfig.algo))
     derived: set[str] = set()  # the keys whose last value set is ``auto``
 
@@ -515,6 +523,7 @@ def config_from_dict(data: Mapping[str, Any], overrides: Mapping[str, Any] | Non
     every run's config held every algorithm's keys): they are passed over; ``overrides`` may not
     (``build_config``'s rule)."""
     flat, asked = flatten_dotted(data), flatten_dotted(overrides or {})
+    import_plugins(asked.get("plugins", flat.get("plugins")))  # a saved run's own algorithm or task, say
     algo = str(asked.get("algo", flat.get("algo", TrainConfig.algo)))
     derived: set[str] = set()
     cfg = _layer(_fresh(algo), flat, algo, derived, strict=False)
