@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from apaa_jax.analysis import answer, plots, results
+from apaa_jax.analysis import answer, layout, plots, results
 from apaa_jax.runs import signals
 from apaa_jax.agents import ALGORITHMS
 from apaa_jax.config.cli import OneLineParser
@@ -69,7 +69,8 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     what.add_argument("--pilot-child", metavar="TASK", help=argparse.SUPPRESS)  # one regime of a pilot
     p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                    help="wall-clock budget of --next, from its start (required with --next)")
-    p.add_argument("--results-root", type=Path, default=Path("results"), help="the committed results (read)")
+    p.add_argument("--results-root", type=Path, default=layout.ROOT,
+                   help="the committed results (read; default: results in the current directory)")
     p.add_argument("--out", type=Path, default=None, help="where --next writes its results (default: --results-root)")
     p.add_argument("--work", type=Path, default=Path("runs/answer"),
                    help="run directories and the state of a grid in progress (keep it on the machine between commands)")
@@ -329,10 +330,10 @@ def run_grid_command(args: argparse.Namespace, task: str, preset: str, deadline:
 
 def _publish(args: argparse.Namespace, task: str) -> None:
     """Copy what this command wrote of ``task`` from ``--work`` into ``--out``."""
-    for kind in ("pilot", "answer"):
-        src = args.work / "results" / kind / task
+    for folder in (layout.pilot_folder, layout.answer_folder):
+        src = folder(args.work / "results", task)
         if src.is_dir() and args.out.resolve() != (args.work / "results").resolve():
-            shutil.copytree(src, args.out / kind / task, dirs_exist_ok=True)
+            shutil.copytree(src, folder(args.out, task), dirs_exist_ok=True)
 
 
 def next_steps(args: argparse.Namespace) -> int:

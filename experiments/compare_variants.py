@@ -11,10 +11,11 @@ call and the comparison is per env step, not per second (each runs at about 1/n 
 alone; on the MJX tasks a variant's run is its run alone only up to float rounding, which
 a chaotic task grows, so the same variant in a cohort of another size is like another seed:
 ``apaa_jax.training.cohort``). Each variant is a normal run directory ``RUNS_ROOT/NAME/<label>/`` (resumable: the same
-command continues them) and is exported to ``RESULTS_ROOT/NAME/<label>/<env>-<algo>.json``
-(``apaa_jax.analysis.results``, so ``experiments/plot.py`` reads one folder per variant). At the end a
-table prints each variant's mean eval return at every evaluation and ``summary.json`` records it
-with the overrides and the device.
+command continues them) and is exported to ``RESULTS_ROOT/bench/<date>-<card>/NAME/<label>/<env>-<algo>.json``
+(``apaa_jax.analysis.results``, so ``experiments/plot.py`` reads one folder per variant; the day and the card
+of the export, ``apaa_jax.analysis.layout.bench_folder``). At the end a table prints each variant's mean
+eval return at every evaluation and ``summary.json`` beside the variants' folders records it with the
+overrides and the device.
 
 Exit codes: 0 all done, 2 bad input (nothing run or written), 3 a non-finite value stopped them,
 75 stopped by the time limit at a checkpoint (rerun to continue).
@@ -30,7 +31,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from apaa_jax.analysis import results
+from apaa_jax.analysis import layout, results
 from apaa_jax.runs import rundir
 from apaa_jax.config.cli import OneLineParser, fail
 from apaa_jax.config import ConfigError, build_config, parse_overrides
@@ -47,11 +48,12 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
                    help="overrides of every variant (as for python -m apaa_jax.train)")
     p.add_argument("--variant", nargs="+", action="append", required=True, metavar="LABEL [KEY=VALUE ...]",
                    help="a variant: its label, then its own overrides (repeat for each variant)")
-    p.add_argument("--name", required=True, help="RUNS_ROOT/NAME and RESULTS_ROOT/NAME")
+    p.add_argument("--name", required=True, help="RUNS_ROOT/NAME and RESULTS_ROOT/bench/<date>-<card>/NAME")
     p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                    help="stop all variants at a checkpoint once this wall-clock budget would be passed")
     p.add_argument("--runs-root", type=Path, default=Path("runs/variants"))
-    p.add_argument("--results-root", type=Path, default=Path("runs/variants-results"))
+    p.add_argument("--results-root", type=Path, default=layout.ROOT,
+                   help="the results folder (default: results in the current directory)")
     args = p.parse_args(argv)
     labels = [v[0] for v in args.variant]
     for label in labels:
@@ -124,11 +126,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except NonFiniteError as err:
         code = fail(err, 3)
     device = results.device_name()
+    folder = layout.bench_folder(args.results_root, card=layout.card_label(device)) / args.name
     cells = {}
     for label, run_dir in zip(labels, run_dirs):
         if rundir.read_metrics(run_dir):
-            cells[label] = results.export_run(run_dir, args.results_root / args.name / label,
-                                              grid=args.name, device=device)
+            cells[label] = results.export_run(run_dir, folder / label, grid=args.name, device=device)
     print(table(cells))
     summary = dict(env=args.env, preset=args.preset, sets=args.sets, device=device, versions=results.package_versions(),
                    seconds=round(time.perf_counter() - started, 1),
@@ -136,7 +138,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                          eval_return_mean=cells[label].eval_return.mean(axis=0).round(1).tolist(),
                                          wall_s=cells[label].wall_s.round(1).tolist())
                              for label, *sets in args.variant if label in cells})
-    path = args.results_root / args.name / "summary.json"
+    path = folder / "summary.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(summary, indent=1))
     print(f"wrote {path}")

@@ -23,9 +23,6 @@ from typing import Sequence
 from apaa_jax.analysis import report
 from apaa_jax.config.cli import OneLineParser
 
-REPO = Path(__file__).resolve().parents[1]
-
-
 def _source(text: str) -> report.Source:
     protocol, sep, path = text.partition("=")
     if not sep or not protocol or not path:
@@ -41,7 +38,9 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--render", action="store_true", help="only rewrite the documents' blocks from the summary")
     mode.add_argument("--check", action="store_true", help="write nothing; exit 1 if the summary or a block would change")
-    p.add_argument("--root", type=Path, default=REPO, help="the repository root (default: this checkout)")
+    p.add_argument("--root", type=Path, default=Path("."),
+                   help="the repository root, whose results/summary.json and documents are read and written "
+                        "(default: the current directory)")
     args = p.parse_args(argv)
     if args.render and args.source:
         p.error("--render: renders the summary as it is; --source recomputes it (give one or the other)")

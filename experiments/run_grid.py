@@ -4,7 +4,8 @@
         --set total_steps=50000 --name paper-2026-12 [--time-limit 500] [--parallel 2]
 
 Each cell (env, algo) trains in ``RUNS_ROOT/NAME/<env>-<algo>/`` (a normal run directory) and is
-exported to ``RESULTS_ROOT/NAME/<env>-<algo>.json`` and ``.csv`` (``apaa_jax.analysis.results``) after it
+exported to ``RESULTS_ROOT/grids/NAME/<env>-<algo>.json`` and ``.csv`` (``apaa_jax.analysis.results``;
+``apaa_jax.analysis.layout``) after it
 ends, also when it stops early. Every cell is resumable, so rerunning the same command continues
 an interrupted grid where it was:
 
@@ -59,7 +60,7 @@ import traceback
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
-from apaa_jax.analysis import results
+from apaa_jax.analysis import layout, results
 from apaa_jax.runs import atomic_write, rundir, signals
 from apaa_jax.agents import ALGORITHMS
 from apaa_jax.config.cli import OneLineParser
@@ -94,14 +95,16 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--preset", default="", help="preset of every cell, e.g. paper (default: the library's, fast)")
     p.add_argument("--set", dest="sets", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                    help="config overrides of every cell (as for python -m apaa_jax.train)")
-    p.add_argument("--name", required=True, help="the grid's name: RUNS_ROOT/NAME and RESULTS_ROOT/NAME")
+    p.add_argument("--name", required=True, help="the grid's name: RUNS_ROOT/NAME and RESULTS_ROOT/grids/NAME")
     p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                    help="wall-clock budget of this invocation; cells stop at a checkpoint (rerun to continue)")
     p.add_argument("--parallel", type=int, default=1, metavar="K", help="cells trained at once (subprocesses)")
     p.add_argument("--gpus", type=_gpu_ids, default=None, metavar="IDS",
                    help="comma-separated GPU ids: pin the --parallel workers to them, round robin, one GPU each")
     p.add_argument("--runs-root", type=Path, default=Path("runs/grid"))
-    p.add_argument("--results-root", type=Path, default=Path("results"))
+    p.add_argument("--results-root", type=Path, default=layout.ROOT,
+                   help="the results folder; the grid's results go to its grids/NAME (default: results in the "
+                        "current directory)")
     p.add_argument("--only", action="append", default=[], metavar="ENV:ALGO",
                    help="run only these cells of the grid (repeatable)")
     p.add_argument("--status", action="store_true", help="print every cell's state and exit")
@@ -161,7 +164,7 @@ def plan(args: argparse.Namespace) -> list[Cell]:
             # --set spans the algorithms: each cell takes the agent keys its algorithm reads
             cfg = build_config({"env": env, "algo": algo}, shared=base)  # names the allowed envs / algorithms
             cells.append(Cell(env, algo, cfg, args.runs_root / args.name / f"{env}-{algo}",
-                              args.results_root / args.name))
+                              layout.grid_folder(args.results_root, args.name)))
     if args.only:
         known = {f"{c.env}:{c.algo}": c for c in cells}
         unknown = [o for o in args.only if o not in known]
@@ -468,7 +471,8 @@ def _write_grid_json(args: argparse.Namespace, cells: Sequence[Cell]) -> None:
     spec = dict(name=args.name, envs=args.envs, algos=args.algos, seeds=args.seeds, preset=args.preset,
                 set=args.sets, runs=f"RUNS/{args.name}", cells=[c.name for c in cells],
                 command=_recorded_command(sys.argv), updated_at=time.strftime("%Y-%m-%d %H:%M:%S"))
-    atomic_write.write_text(args.results_root / args.name / "grid.json", json.dumps(spec, indent=1) + "\n")
+    atomic_write.write_text(layout.grid_folder(args.results_root, args.name) / layout.GRID_SPEC_NAME,
+                            json.dumps(spec, indent=1) + "\n")
 
 
 def _exit_code(statuses: dict[str, str]) -> int:
@@ -510,7 +514,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("interrupted; rerun the same command to continue", file=sys.stderr)
         return EXIT_INTERRUPTED
     print(f"grid {args.name}: {sum(s == 'done' for s in statuses.values())}/{len(statuses)} cells done "
-          f"in {time.time() - started:,.0f} s; results in {args.results_root / args.name}")
+          f"in {time.time() - started:,.0f} s; results in {layout.grid_folder(args.results_root, args.name)}")
     for name, status in statuses.items():
         if status != "done":
             print(f"  {name}: {status}")

@@ -25,7 +25,7 @@ import yaml
 from conftest import load_experiment
 from test_checkpoint import Child
 
-from apaa_jax.analysis import results, stats
+from apaa_jax.analysis import layout, results, stats
 from apaa_jax.runs import rundir
 from apaa_jax.runs.resume import config_differences
 from apaa_jax.config import config_to_dict
@@ -74,7 +74,7 @@ def reference(env, tmp_path_factory) -> Path:
 
 
 def assert_same_results(root: Path, reference: Path) -> None:
-    got, want = (results.load_results(r / "results" / "tiny") for r in (root, reference))
+    got, want = (results.load_results(layout.grid_folder(r / "results", "tiny")) for r in (root, reference))
     assert [c.name for c in got] == [c.name for c in want] == list(CELLS)
     for a, b in zip(got, want):
         assert a.finished and b.finished and a.seeds == b.seeds == [0, 1]
@@ -87,17 +87,17 @@ def assert_same_results(root: Path, reference: Path) -> None:
 
 
 def test_reference_results_hold_the_runs_curves(reference):
-    cells = results.load_results(reference / "results" / "tiny")
+    cells = results.load_results(layout.grid_folder(reference / "results", "tiny"))
     for cell in cells:
         rows = rundir.read_metrics(reference / "runs" / "tiny" / cell.name)
         np.testing.assert_allclose(cell.eval_return, np.array([r["eval_return"] for r in rows]).T, rtol=1e-5)
         assert cell.total_steps == 600 and cell.config["algo"] == cell.algo
-    spec = json.loads((reference / "results" / "tiny" / "grid.json").read_text())
+    spec = json.loads((layout.grid_folder(reference / "results", "tiny") / "grid.json").read_text())
     assert spec["cells"] == list(CELLS) and spec["seeds"] == 2
     # What lands in a results folder names no folder of this machine (results may be committed).
     assert spec["runs"] == "RUNS/tiny" and "--runs-root RUNS --results-root RESULTS" in spec["command"]
-    assert str(reference) not in (reference / "results" / "tiny" / "grid.json").read_text()
-    for path in (reference / "results" / "tiny").glob("*.json"):
+    assert str(reference) not in (layout.grid_folder(reference / "results", "tiny") / "grid.json").read_text()
+    for path in layout.grid_folder(reference / "results", "tiny").glob("*.json"):
         assert str(reference) not in path.read_text(), path.name
 
 
@@ -118,7 +118,7 @@ def test_interrupted_grid_continues_to_the_same_results(env, reference, tmp_path
     (runs / CELLS[1] / "metrics.jsonl").write_text('{"env_steps": 200, "eval_return": [0.0, 0.0]}\n')
     assert [run_grid.cell_state(c) for c in cells] == ["started", "new"]
     assert run_grid.run_cell(cells[1], 1e-9, grid="tiny", device="cpu:test") == "unfinished"
-    partial = results.read_cell(tmp_path / "results" / "tiny" / f"{CELLS[1]}.json")
+    partial = results.read_cell(layout.grid_folder(tmp_path / "results", "tiny") / f"{CELLS[1]}.json")
     assert not partial.finished and partial.env_steps.tolist() == [200] and partial.eval_return[0, 0] != 0.0
     assert run_grid.cell_state(cells[1]) == "started"
 
@@ -130,11 +130,11 @@ def test_interrupted_grid_continues_to_the_same_results(env, reference, tmp_path
     assert_same_results(tmp_path, reference)
 
     # 4. Once more: every cell is done, nothing trains and no results file is rewritten.
-    before = snapshot(tmp_path / "results" / "tiny")
+    before = snapshot(layout.grid_folder(tmp_path / "results", "tiny"))
     assert run_grid.main([*ARGS, *roots(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "continuing" not in out and "starting" not in out and "2/2 cells done" in out, out
-    after = snapshot(tmp_path / "results" / "tiny")
+    after = snapshot(layout.grid_folder(tmp_path / "results", "tiny"))
     assert {k: v for k, v in after.items() if k != "grid.json"} == {k: v for k, v in before.items()
                                                                     if k != "grid.json"}
 
@@ -178,7 +178,8 @@ def test_a_grid_stopped_by_timeout_continues_to_the_same_results(env, reference,
     assert "stopping the cells now" not in err and "stopped by SIGTERM; rerun the same command to continue" in err, err
     assert [run_grid.cell_state(c) for c in run_grid.plan(run_grid.parse_args([*ARGS, *roots(tmp_path)]))] == \
         ["started", "new"]
-    assert results.read_cell(tmp_path / "results" / "tiny" / f"{CELLS[0]}.json").env_steps.tolist() == [200, 400]
+    partial = results.read_cell(layout.grid_folder(tmp_path / "results", "tiny") / f"{CELLS[0]}.json")
+    assert partial.env_steps.tolist() == [200, 400]
     capsys.readouterr()
     assert run_grid.main([*ARGS, *roots(tmp_path)]) == 0
     out = capsys.readouterr().out
@@ -299,7 +300,7 @@ def test_a_finished_workers_gpu_goes_to_the_next_cell(tmp_path, monkeypatch, cap
 
 
 def test_plot_regenerates_figures_and_table_from_the_grid_results(env, reference, tmp_path):
-    folder = reference / "results" / "tiny"
+    folder = layout.grid_folder(reference / "results", "tiny")
     proc = subprocess.run([sys.executable, str(REPO / "experiments" / "plot.py"), str(folder), "--out", str(tmp_path)],
                           env=env, capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr

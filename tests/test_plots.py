@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from apaa_jax.analysis import results, stats
+from apaa_jax.analysis import layout, results, stats
 from apaa_jax.agents import ALGORITHMS
 from apaa_jax.config import DEFAULT_PRESET, build_config, config_to_dict
 
@@ -38,6 +38,7 @@ def assert_same_cell(a: results.CellResult, b: results.CellResult, rtol=1e-5):
     np.testing.assert_allclose(a.eval_return, b.eval_return, rtol=rtol)
     np.testing.assert_allclose(a.value_bias, b.value_bias, rtol=rtol, atol=1e-4)  # NaN where NaN
     np.testing.assert_allclose(a.value_bias_soft, b.value_bias_soft, rtol=rtol, atol=1e-4)
+    np.testing.assert_allclose(a.env_steps_per_s, b.env_steps_per_s, rtol=rtol)
     assert sorted(a.metrics) == sorted(b.metrics)
     for name in a.metrics:
         np.testing.assert_allclose(a.metrics[name], b.metrics[name], rtol=rtol, atol=1e-6)
@@ -97,9 +98,9 @@ def fake_run(run_dir: Path, rows: list[dict], **overrides) -> None:
 
 
 def test_read_run_turns_metrics_rows_into_per_seed_curves(tmp_path):
-    rows = [dict(env_steps=200, wall_s=5.0, eval_return=[-1500.0, -1400.0], value_bias=[None, 2.5],
+    rows = [dict(env_steps=200, wall_s=5.0, env_steps_per_s=40.0, eval_return=[-1500.0, -1400.0], value_bias=[None, 2.5],
                  value_bias_soft=[None, 1.5], per_seed=dict(critic_gap=[0.5, -0.5], alpha=[0.1, 0.2])),
-            dict(env_steps=400, wall_s=9.5, eval_return=[-900.0, -1000.0], value_bias=[1.0, None],
+            dict(env_steps=400, wall_s=9.5, env_steps_per_s=44.5, eval_return=[-900.0, -1000.0], value_bias=[1.0, None],
                  value_bias_soft=[0.25, None], per_seed=dict(critic_gap=[1.0, None], alpha=[0.3, 0.4]))]
     fake_run(tmp_path / "run", rows, algo="sac", seed=3)
     with (tmp_path / "run" / "metrics.jsonl").open("a") as fh:
@@ -110,24 +111,27 @@ def test_read_run_turns_metrics_rows_into_per_seed_curves(tmp_path):
     np.testing.assert_array_equal(cell.eval_return, [[-1500.0, -900.0], [-1400.0, -1000.0]])
     np.testing.assert_array_equal(cell.value_bias, [[np.nan, 1.0], [2.5, np.nan]])
     np.testing.assert_array_equal(cell.wall_s, [5.0, 9.5])
+    np.testing.assert_array_equal(cell.env_steps_per_s, [40.0, 44.5])
+    assert_same_cell(results.read_cell(results.write_cell(cell, tmp_path / "cells")), cell)
     np.testing.assert_array_equal(cell.value_bias_soft, [[np.nan, 0.25], [1.5, np.nan]])
     assert list(cell.metrics) == ["critic_gap", "alpha"]
     np.testing.assert_array_equal(cell.metrics["critic_gap"], [[0.5, 1.0], [-0.5, np.nan]])
     np.testing.assert_array_equal(cell.metrics["alpha"], [[0.1, 0.3], [0.2, 0.4]])
 
 
-def test_results_written_before_the_soft_bias_and_metrics_read_as_missing(tmp_path):
+def test_results_written_before_the_soft_bias_metrics_and_speed_read_as_missing(tmp_path):
     cell = results.synthetic_cells(envs=("hopper",), algos=("apaa",), seeds=2, evaluations=3)[0]
     path = results.write_cell(cell, tmp_path)
     data = json.loads(path.read_text())
-    del data["value_bias_soft"], data["metrics"]
+    del data["value_bias_soft"], data["metrics"], data["env_steps_per_s"]
     path.write_text(json.dumps(data))
     old = results.read_cell(path)
     assert np.isnan(old.value_bias_soft).all() and old.value_bias_soft.shape == (2, 3) and old.metrics == {}
+    assert np.isnan(old.env_steps_per_s).all() and old.env_steps_per_s.shape == (3,)
     rows = [dict(env_steps=200, eval_return=[1.0, 2.0], value_bias=[0.5, 0.5])]  # a run logged before them
     fake_run(tmp_path / "run", rows)
     run = results.read_run_curves(tmp_path / "run")
-    assert np.isnan(run.value_bias_soft).all() and run.metrics == {}
+    assert np.isnan(run.value_bias_soft).all() and run.metrics == {} and np.isnan(run.env_steps_per_s).all()
 
 
 def test_export_run_stamps_versions_and_commit(tmp_path):
@@ -146,16 +150,18 @@ def test_export_run_stamps_versions_and_commit(tmp_path):
 def test_find_results_follows_the_environment(tmp_path, monkeypatch):
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))  # tiny mode's folder goes there
     (tmp_path / "tmp").mkdir()
-    assert results.find_results({"APAA_RESULTS": str(tmp_path)}) == tmp_path
-    tiny = results.find_results({"APAA_NOTEBOOK_TINY": "1"})
+    root = tmp_path / "results"
+    assert results.find_results(root, {"APAA_RESULTS": str(tmp_path)}) == tmp_path
+    tiny = results.find_results(root, {"APAA_NOTEBOOK_TINY": "1"})
     cells = results.load_results(tiny)
     assert cells and all(c.synthetic for c in cells)
-    (tmp_path / "old").mkdir()
-    (tmp_path / "new").mkdir()
-    results.write_synthetic_results(tmp_path / "old", envs=("hopper",), algos=("apaa",), evaluations=2)
-    results.write_synthetic_results(tmp_path / "new", envs=("hopper",), algos=("apaa",), evaluations=2)
-    os.utime(tmp_path / "old" / "hopper-apaa.json", (1, 1))
-    assert results.newest_grid(tmp_path) == tmp_path / "new"
+    with pytest.raises(FileNotFoundError, match="no grid under"):
+        results.find_results(root, {})
+    old, new = layout.grid_folder(root, "old"), layout.grid_folder(root, "new")
+    results.write_synthetic_results(old, envs=("hopper",), algos=("apaa",), evaluations=2)
+    results.write_synthetic_results(new, envs=("hopper",), algos=("apaa",), evaluations=2)
+    os.utime(old / "hopper-apaa.json", (1, 1))
+    assert results.newest_grid(root) == new == results.find_results(root, {})
 
 
 # --------------------------------------------------------------------------- figures

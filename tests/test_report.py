@@ -11,7 +11,7 @@ import pytest
 from apaa_jax.analysis import report, results, stats
 
 REPO = Path(__file__).resolve().parents[1]
-SUMMARY = REPO / "results" / report.SUMMARY_NAME
+SUMMARY = report.summary_file(REPO)
 
 
 # --------------------------------------------------------------------------- the committed summary and documents
@@ -192,13 +192,15 @@ def _cli(*args):
         return exit_.code
 
 
-def test_the_command_writes_the_summary_and_blocks_then_checks_and_renders(checkout, capsys):
+def test_the_command_writes_the_summary_and_blocks_then_checks_and_renders(checkout, capsys, monkeypatch):
     assert _cli("--root", checkout, "--source", "paper=results/grid") == 0
-    sources, rows = report.read_summary(checkout / "results" / report.SUMMARY_NAME)
+    sources, rows = report.read_summary(report.summary_file(checkout))
     assert sources == [report.Source("paper", "results/grid")] and {r.algo for r in rows} == {"apaa", "sac"}
     readme = (checkout / "README.md").read_text()
     assert "stale" not in readme and report.readme_table(rows) in readme and readme.endswith("\n\nmore\n")
     assert _cli("--root", checkout, "--check") == 0
+    monkeypatch.chdir(checkout)
+    assert _cli("--check") == 0  # the repository root defaults to the current directory
     (checkout / "README.md").write_text(readme.replace("| hopper |", "| hopper (edited) |"))
     capsys.readouterr()
     assert _cli("--root", checkout, "--check") == 1
@@ -219,4 +221,4 @@ def test_the_command_refuses_bad_input_with_one_line_writing_nothing(checkout, c
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
     assert {p: p.read_text() for p in checkout.rglob("*.md")} == before
-    assert not (checkout / "results" / report.SUMMARY_NAME).exists()
+    assert not report.summary_file(checkout).exists()

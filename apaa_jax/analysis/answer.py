@@ -16,7 +16,8 @@ cohort, in at most ``MAX_CALLS`` commands that continue each other from checkpoi
 It stops once SAC-t's curve has flattened (``flattened``: the IQM over seeds of its last
 ``FLAT_EVALS`` evaluations each within ``FLAT_TOLERANCE`` of its best) or the commands are used.
 
-Everything lands under a results root (``results/`` in the repository) as compact files:
+Everything lands under a results folder (``results/`` in the repository; ``apaa_jax.analysis.layout``) as
+compact files:
 
 * ``pilot/<task>/<regime>/<task>-<algo>.json|.csv``: the pilot's cells (``apaa_jax.analysis.results``), and
   ``launch.json`` beside them: each evaluation's time from the arm's launch, its budget and ``--set``;
@@ -41,6 +42,7 @@ import numpy as np
 
 from apaa_jax.analysis import stats
 from apaa_jax.runs import atomic_write
+from apaa_jax.analysis.layout import answer_folder, pilot_folder
 from apaa_jax.analysis.results import CellResult, load_results
 
 __all__ = ["TASKS", "ALGOS", "REFERENCE", "PILOT_ALGOS", "PILOT_SEEDS", "PILOT_BUDGET_S", "REGIMES",
@@ -71,14 +73,6 @@ GRID_EVAL_EVERY = {"fast": 16384, "throughput": 262144}
 # Why a task's grid stopped; each is final except "unfinished".
 STATUS_DONE = {"flattened": "SAC-t's curve flattened", "calls": f"its {MAX_CALLS} commands were used",
                "finished": "every cell reached total_steps"}
-
-
-def pilot_folder(root: Path | str, task: str) -> Path:
-    return Path(root) / "pilot" / task
-
-
-def answer_folder(root: Path | str, task: str) -> Path:
-    return Path(root) / "answer" / task
 
 
 def read_json(path: Path | str) -> dict[str, Any] | None:

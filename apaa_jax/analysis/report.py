@@ -27,14 +27,13 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from apaa_jax.analysis import results, stats
+from apaa_jax.analysis import layout, results, stats
 from apaa_jax.runs import atomic_write, rundir
 
-__all__ = ["Row", "Source", "PROTOCOL_LABELS", "SUMMARY_NAME", "DOCUMENTS", "untrained_return", "comparison_rows",
+__all__ = ["Row", "Source", "PROTOCOL_LABELS", "DOCUMENTS", "summary_file", "untrained_return", "comparison_rows",
            "summary_rows", "verdict", "readme_table", "results_opening", "read_summary", "summary_text",
            "replace_block", "block", "rendered_documents", "updated_files", "differing", "write_files"]
 
-SUMMARY_NAME = "summary.json"  # under the repository's results/
 FORMAT = 1
 KIND = "apaa_jax.summary"
 LEVEL = 0.95  # the intervals' level
@@ -408,13 +407,18 @@ def rendered_documents(root: Path | str, rows: Sequence[Row]) -> dict[Path, str]
     return out
 
 
+def summary_file(root: Path | str) -> Path:
+    """The summary of the repository at ``root``: in its results folder (``apaa_jax.analysis.layout``)."""
+    return layout.summary_path(Path(root) / layout.ROOT)
+
+
 def updated_files(root: Path | str, sources: Sequence[Source] | None = None, *, recompute: bool = True,
                   **options: Any) -> dict[Path, str]:
     """What ``results/summary.json`` and each of ``DOCUMENTS`` under ``root`` should read, without writing:
     the summary's rows recomputed (``summary_rows``, ``options`` to ``comparison_rows``) from ``sources``
     (default: the summary's own), or with ``recompute=False`` taken as they are, and each document's block
     rendered from them. FileNotFoundError or ValueError (one line) on a missing or bad input."""
-    path = Path(root) / "results" / SUMMARY_NAME
+    path = summary_file(root)
     kept_sources, rows = read_summary(path) if path.exists() else (None, None)
     sources = list(sources or kept_sources or [])
     if not sources:

@@ -1,7 +1,7 @@
 """Compact results of training runs: read a run directory into per-seed curves, write and read them.
 
-One *cell* is one (env, algo) run with all its seeds. Its results are two files in a results
-folder (e.g. ``results/<grid name>/``):
+One *cell* is one (env, algo) run with all its seeds. Its results are two files in a folder of
+cells (e.g. ``results/grids/<grid name>/``; ``apaa_jax.analysis.layout`` says where what lies):
 
 * ``<env>-<algo>.json``: ``env``, ``algo``, ``seeds`` (the seed of each row), ``env_steps``
   ``[E]``, ``eval_return``, ``value_bias`` and ``value_bias_soft`` ``[seeds][E]`` (null = no step
@@ -10,7 +10,8 @@ folder (e.g. ``results/<grid name>/``):
   epoch means of ``metrics.jsonl``'s ``per_seed``), ``buffer_bias`` (the buffer-state value bias of runs
   that measured it, each of its figures ``{name: [seeds][E]}``: ``q``, ``return``, ``bias`` ...;
   docs/algorithm.md#value-bias; absent or empty otherwise), ``wall_s`` ``[E]`` (wall-clock seconds of
-  the run at each evaluation),
+  the run at each evaluation), ``env_steps_per_s`` ``[E]`` (the learner's env steps/s per seed over the
+  epoch's training time, evaluations and compiles left out; null where not logged),
   ``total_steps`` (the env steps per seed the run is to reach) and ``finished``, the run's
   full ``config``, the package ``versions``, the ``git`` commit of the code, the ``device``;
 * ``<env>-<algo>.csv``: the same curves as a tidy table, one row per (seed, evaluation).
@@ -37,16 +38,16 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from apaa_jax.analysis import layout
 from apaa_jax.runs import atomic_write, rundir
 
 __all__ = ["CellResult", "FORMAT", "read_run_curves", "final_env_steps", "export_run", "write_cell",
            "read_cell", "load_results", "cell_path", "write_csv", "package_versions", "git_info",
            "synthetic_cells", "write_synthetic_results", "newest_grid", "find_results", "overview", "device_name",
-           "order_key", "DEFAULT_RESULTS_ROOT"]
+           "order_key", "curves_from_metrics"]
 
 FORMAT = 1
 KIND = "apaa_jax.cell"
-DEFAULT_RESULTS_ROOT = Path(__file__).resolve().parents[2] / "results"
 _PACKAGES = ("apaa_jax", "jax", "jaxlib", "flax", "optax", "chex", "brax", "mujoco", "mujoco-mjx",
              "orbax-checkpoint", "numpy")
 
@@ -73,10 +74,13 @@ class CellResult:
     metrics: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # update metrics per seed, each [S, E]
     # the buffer-state value bias's figures per seed (q, return, bias, ...), each [S, E]; empty: not measured
     buffer_bias: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    env_steps_per_s: np.ndarray | None = None  # [E] training env steps/s per seed of each epoch; None: all NaN
 
     def __post_init__(self):
         if self.value_bias_soft is None:
             self.value_bias_soft = np.full(np.shape(self.eval_return), math.nan)
+        if self.env_steps_per_s is None:
+            self.env_steps_per_s = np.full(len(self.env_steps), math.nan)
 
     @property
     def name(self) -> str:
@@ -114,21 +118,29 @@ def _nested_per_seed(rows: Sequence[Mapping[str, Any]], key: str, num_seeds: int
     return {name: _per_seed(nested, name, num_seeds) for name in names}
 
 
+def _per_row(rows: Sequence[Mapping[str, Any]], key: str) -> np.ndarray:
+    """``[evaluations]`` of a scalar field of the rows, null (or a row without it) → NaN."""
+    return np.asarray([math.nan if row.get(key) is None else row[key] for row in rows], dtype=float)
+
+
 def read_run_curves(run_dir: Path | str) -> CellResult:
     """A run directory's ``config.yaml`` and ``metrics.jsonl`` (a torn last line left out) as a ``CellResult``:
     its curves, no versions yet. ConfigError (a ValueError) if it holds no config.yaml. Reads no checkpoint
     (``apaa_jax.evaluate.load_trained_agents`` loads the trained agents)."""
+    return curves_from_metrics(rundir.read_config(run_dir, key="run_dir"), rundir.read_metrics(run_dir))
+
+
+def curves_from_metrics(config: dict[str, Any], rows: Sequence[Mapping[str, Any]]) -> CellResult:
+    """A run's config (as ``config.yaml`` holds it) and its ``metrics.jsonl`` rows as a ``CellResult``."""
     from apaa_jax.config import config_from_dict
 
-    config = rundir.read_config(run_dir, key="run_dir")
     cfg = config_from_dict(config)
-    rows = rundir.read_metrics(run_dir)
     return CellResult(
         env=cfg.env, algo=cfg.algo, seeds=[cfg.seed + i for i in range(cfg.num_seeds)],
         env_steps=np.asarray([row["env_steps"] for row in rows], dtype=np.int64),
         eval_return=_per_seed(rows, "eval_return", cfg.num_seeds),
         value_bias=_per_seed(rows, "value_bias", cfg.num_seeds),
-        wall_s=np.asarray([math.nan if row.get("wall_s") is None else row["wall_s"] for row in rows], dtype=float),
+        wall_s=_per_row(rows, "wall_s"), env_steps_per_s=_per_row(rows, "env_steps_per_s"),
         total_steps=final_env_steps(cfg), config=config,
         value_bias_soft=_per_seed(rows, "value_bias_soft", cfg.num_seeds),
         metrics=_nested_per_seed(rows, "per_seed", cfg.num_seeds),
@@ -184,7 +196,7 @@ def write_cell(cell: CellResult, results_dir: Path | str) -> Path:
         value_bias=_matrix(cell.value_bias), value_bias_soft=_matrix(cell.value_bias_soft),
         metrics={name: _matrix(values) for name, values in cell.metrics.items()},
         buffer_bias={name: _matrix(values) for name, values in cell.buffer_bias.items()},
-        wall_s=[_num(float(w)) for w in cell.wall_s],
+        wall_s=[_num(float(w)) for w in cell.wall_s], env_steps_per_s=[_num(float(v)) for v in cell.env_steps_per_s],
         config=cell.config, versions=cell.versions, git=cell.git, device=cell.device, synthetic=cell.synthetic,
         exported_at=time.strftime("%Y-%m-%d %H:%M:%S"))
     path = cell_path(results_dir, cell.env, cell.algo)
@@ -237,6 +249,8 @@ def _cell_from_data(data: Mapping[str, Any], path: Path) -> CellResult:
             metrics={name: matrix(table) for name, table in (data.get("metrics") or {}).items()},
             buffer_bias={name: matrix(table) for name, table in (data.get("buffer_bias") or {}).items()},
             wall_s=np.asarray([math.nan if w is None else w for w in data["wall_s"]], dtype=float),
+            env_steps_per_s=(np.asarray([math.nan if v is None else v for v in data["env_steps_per_s"]], dtype=float)
+                             if "env_steps_per_s" in data else None),
             total_steps=int(data["total_steps"]), config=data["config"], versions=data.get("versions") or {},
             git=data.get("git"), device=data.get("device", ""), grid=data.get("grid", ""),
             synthetic=bool(data.get("synthetic", False)))
@@ -386,29 +400,30 @@ def write_synthetic_results(results_dir: Path | str, **kwargs: Any) -> Path:
     return results_dir
 
 
-def newest_grid(root: Path | str = DEFAULT_RESULTS_ROOT) -> Path:
-    """The folder under ``root`` whose newest results cell is the newest (ties: the last by name)."""
+def newest_grid(root: Path | str) -> Path:
+    """The grid under the results folder ``root`` (``layout.grid_folders``) whose newest results cell is the
+    newest (ties: the last by name)."""
     candidates = []
-    for folder in Path(root).iterdir() if Path(root).is_dir() else []:
-        stamps = [p.stat().st_mtime for p in folder.glob("*-*.json")] if folder.is_dir() else []
+    for folder in layout.grid_folders(root):
+        stamps = [p.stat().st_mtime for p in folder.glob("*-*.json")]
         if stamps:
             candidates.append((max(stamps), folder.name, folder))
     if not candidates:
-        raise FileNotFoundError(f"no results under {root}; run experiments/run_grid.py or set APAA_RESULTS")
+        raise FileNotFoundError(f"no grid under {root}; run experiments/run_grid.py or set APAA_RESULTS")
     return max(candidates)[2]
 
 
-def find_results(environ: Mapping[str, str] | None = None) -> Path:
+def find_results(root: Path | str, environ: Mapping[str, str] | None = None) -> Path:
     """The results folder the notebooks show: ``$APAA_RESULTS`` if set; else, with
     ``APAA_NOTEBOOK_TINY=1``, a fresh synthetic folder in a temporary directory; else the newest
-    grid under the repository's ``results/``."""
+    grid under the results folder ``root``."""
     environ = os.environ if environ is None else environ
     if environ.get("APAA_RESULTS"):
         return Path(environ["APAA_RESULTS"])
     if environ.get("APAA_NOTEBOOK_TINY") == "1":
         folder = Path(tempfile.mkdtemp(prefix="apaa-synthetic-results-"))
         return write_synthetic_results(folder, seeds=3, evaluations=8)
-    return newest_grid(DEFAULT_RESULTS_ROOT)
+    return newest_grid(root)
 
 
 def overview(cells: Iterable[CellResult]) -> str:
