@@ -1,8 +1,8 @@
 """Compare one pair of algorithms across protocols at the same env steps (CPU, seconds):
 
     python experiments/compare_protocols.py --env hopper \
-        --protocol paper=results/paper-hopper-2026-12-22 \
-        --protocol throughput=results/throughput-hopper-2026-12-22 --out results/paper-hopper-2026-12-22
+        --protocol paper=results/grids/paper-hopper-2026-12-22 \
+        --protocol throughput=results/grids/throughput-hopper-2026-12-22 --out results/grids/paper-hopper-2026-12-22
 
 Each ``--protocol LABEL=RESULTS_DIR`` is a results folder written by experiments/run_grid.py. Every
 cell of ``--reference`` and ``--baseline`` on ``--env`` is cut at ``--at`` env steps per seed (by

@@ -1,6 +1,6 @@
 """Regenerate the comparison figures and table from a results folder (CPU, seconds):
 
-    python experiments/plot.py results/paper-2026-12 [--out DIR]
+    python experiments/plot.py results/grids/paper-2026-12 [--out DIR]
 
 Writes into the folder (or ``--out``): ``fig2_learning_curves.png`` (return against env steps,
 every algorithm, one panel per env), ``fig3_apaa_vs_sac_t.png``, ``fig5_value_bias.png``

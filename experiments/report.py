@@ -4,7 +4,7 @@ render from it (CPU, seconds):
     python experiments/report.py                 # recompute the summary from its sources, rewrite the blocks
     python experiments/report.py --render        # rewrite the blocks from the summary as it is
     python experiments/report.py --check         # change nothing; exit 1 if anything would change
-    python experiments/report.py --source paper=results/paper-squashed-hopper-2026-12-13 --source ...
+    python experiments/report.py --source paper=results/grids/paper-squashed-hopper-2026-12-13 --source ...
 
 Each ``--source PROTOCOL=PATH`` (a results folder written by experiments/run_grid.py, or a run directory,
 by its path from the repository root) replaces the summary's list of sources; given none, the summary's

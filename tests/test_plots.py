@@ -300,19 +300,20 @@ def test_long_curves_are_smoothed_and_say_so(tmp_path):
     assert {line.split(",")[5] for line in lines[1:]} == {"4"}
 
 
-@pytest.mark.parametrize("grid", sorted(p.name for p in (REPO / "results").iterdir() if (p / "grid.json").exists()))
+@pytest.mark.parametrize("grid", layout.grid_folders(REPO / "results"), ids=lambda folder: folder.name)
 def test_committed_tables_regenerate_from_the_committed_results(grid, tmp_path):
-    """docs/results.md quotes results/<grid>/: one plot.py command on CPU rebuilds the same numbers."""
-    proc = plot_cli(REPO / "results" / grid, "--out", tmp_path)
+    """docs/results.md quotes results/grids/<grid>/: one plot.py command on CPU rebuilds the same numbers."""
+    proc = plot_cli(grid, "--out", tmp_path)
     assert proc.returncode == 0, proc.stderr
     for name in ("table_returns.md", "table_returns.csv", "fig2_learning_curves.csv", "fig5_value_bias.csv"):
-        assert (tmp_path / name).read_text() == (REPO / "results" / grid / name).read_text(), name
+        assert (tmp_path / name).read_text() == (grid / name).read_text(), name
 
 
 def test_committed_protocol_comparison_regenerates_and_bad_input_exits_2_writing_nothing(tmp_path):
-    """docs/results.md quotes results/paper-hopper-2026-12-22/protocols_hopper.md: the command in its header rebuilds it."""
+    """docs/results.md quotes results/grids/paper-hopper-2026-12-22/protocols_hopper.md: the command in its header rebuilds it."""
     script = REPO / "experiments" / "compare_protocols.py"
-    paper, fast = REPO / "results" / "paper-hopper-2026-12-22", REPO / "results" / "throughput-hopper-2026-12-22"
+    paper, fast = (layout.grid_folder(REPO / "results", name) for name in ("paper-hopper-2026-12-22",
+                                                                             "throughput-hopper-2026-12-22"))
 
     def run(*args):
         return subprocess.run([sys.executable, str(script), *args], env=subprocess_env(), capture_output=True,
