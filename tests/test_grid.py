@@ -1,5 +1,5 @@
-"""experiments/run_grid.py on a tiny pendulum grid (2 algorithms × 2 seeds × 3 evaluations), then
-experiments/plot.py on its results.
+"""experiments/run_grid.py (the command over apaa_jax.studies.grid) on a tiny pendulum grid (2 algorithms
+× 2 seeds × 3 evaluations), then experiments/plot.py on its results.
 
 One uninterrupted grid (run with --parallel 2, so through worker processes) is the reference.
 Another grid is killed with SIGKILL once its first cell has a checkpoint, its second cell is
@@ -22,13 +22,15 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import load_experiment
 from test_checkpoint import Child
 
 from apaa_jax.analysis import results, stats
 from apaa_jax.runs import rundir
 from apaa_jax.runs.resume import config_differences
 from apaa_jax.config import config_to_dict
+from apaa_jax.studies import grid as scheduler
+from apaa_jax.studies.spec import from_options
+from experiments import run_grid
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "experiments" / "run_grid.py"
@@ -38,7 +40,13 @@ ARGS = ["--envs", "pendulum", "--algos", "apaa,ddpg", "--seeds", "2", "--name", 
         "eval_every=200", "eval_episodes=2", "warmup_steps=200", "checkpoint_every=200", "tensorboard=false"]
 
 
-run_grid = load_experiment("run_grid")
+def planned(*argv: str) -> list[scheduler.Cell]:
+    """The cells of the grid the command line ``argv`` asks for."""
+    return scheduler.plan(grid_spec(*argv))
+
+
+def grid_spec(*argv: str) -> scheduler.GridSpec:
+    return from_options(scheduler.GridSpec, run_grid.parse_args(argv))
 
 
 @pytest.fixture(scope="module")
@@ -112,15 +120,15 @@ def test_interrupted_grid_continues_to_the_same_results(env, reference, tmp_path
 
     # 2. The second cell: a directory without a checkpoint (as a kill before the first save leaves
     #    it) is started afresh, and the time limit stops it after one epoch, with a checkpoint.
-    cells = run_grid.plan(run_grid.parse_args([*ARGS, *roots(tmp_path)]))
+    cells = planned(*ARGS, *roots(tmp_path))
     (runs / CELLS[1]).mkdir(parents=True)
     (runs / CELLS[1] / "config.yaml").write_text(yaml.safe_dump(config_to_dict(cells[1].cfg)))
     (runs / CELLS[1] / "metrics.jsonl").write_text('{"env_steps": 200, "eval_return": [0.0, 0.0]}\n')
-    assert [run_grid.cell_state(c) for c in cells] == ["started", "new"]
-    assert run_grid.run_cell(cells[1], 1e-9, grid="tiny", device="cpu:test") == "unfinished"
+    assert [scheduler.cell_state(c) for c in cells] == ["started", "new"]
+    assert scheduler.run_cell(cells[1], 1e-9, grid="tiny", device="cpu:test") == "unfinished"
     partial = results.read_cell(tmp_path / "results" / "tiny" / f"{CELLS[1]}.json")
     assert not partial.finished and partial.env_steps.tolist() == [200] and partial.eval_return[0, 0] != 0.0
-    assert run_grid.cell_state(cells[1]) == "started"
+    assert scheduler.cell_state(cells[1]) == "started"
 
     # 3. The same command again continues both cells and ends where the uninterrupted grid did.
     capsys.readouterr()
@@ -140,11 +148,11 @@ def test_interrupted_grid_continues_to_the_same_results(env, reference, tmp_path
 
 
 def test_cohort_grid_stops_and_continues_as_one_to_the_same_results(reference, tmp_path, capsys):
-    cells = run_grid.plan(run_grid.parse_args([*ARGS, *roots(tmp_path), "--cohort"]))
-    assert run_grid.cohort_groups(cells) == [cells]  # both new: one group
-    statuses = run_grid.run_cohort(cells, 1e-9, grid="tiny", device="cpu:test")  # one epoch, then the limit
+    cells = planned(*ARGS, *roots(tmp_path), "--cohort")
+    assert scheduler.cohort_groups(cells) == [cells]  # both new: one group
+    statuses = scheduler.run_cohort(cells, 1e-9, grid="tiny", device="cpu:test")  # one epoch, then the limit
     assert statuses == {c: "unfinished" for c in CELLS}
-    assert [run_grid.cell_state(c) for c in cells] == ["started", "started"]
+    assert [scheduler.cell_state(c) for c in cells] == ["started", "started"]
     capsys.readouterr()
     assert run_grid.main([*ARGS, *roots(tmp_path), "--cohort"]) == 0
     out = capsys.readouterr().out
@@ -155,7 +163,7 @@ def test_cohort_grid_stops_and_continues_as_one_to_the_same_results(reference, t
 def test_time_limit_leaves_cells_for_the_next_run_with_exit_75(tmp_path, capsys, monkeypatch):
     """Almost no time left whenever asked: the first cell runs its one epoch (a first epoch always runs)
     and stops at a checkpoint; the second, with less time left than that epoch took, is not started."""
-    monkeypatch.setattr(run_grid, "_time_left", lambda deadline: None if deadline is None else 1e-9)
+    monkeypatch.setattr(scheduler, "_time_left", lambda deadline: None if deadline is None else 1e-9)
     assert run_grid.main([*ARGS, *roots(tmp_path), "--time-limit", "10"]) == 75
     out = capsys.readouterr().out
     assert f"[{CELLS[0]}] unfinished" in out and f"{CELLS[1]}: not started (time limit)" in out, out
@@ -176,7 +184,7 @@ def test_a_grid_stopped_by_timeout_continues_to_the_same_results(env, reference,
     assert code == 75, err
     assert err.count("stopping every running cell after its epoch with a checkpoint") == 1, err
     assert "stopping the cells now" not in err and "stopped by SIGTERM; rerun the same command to continue" in err, err
-    assert [run_grid.cell_state(c) for c in run_grid.plan(run_grid.parse_args([*ARGS, *roots(tmp_path)]))] == \
+    assert [scheduler.cell_state(c) for c in planned(*ARGS, *roots(tmp_path))] == \
         ["started", "new"]
     assert results.read_cell(tmp_path / "results" / "tiny" / f"{CELLS[0]}.json").env_steps.tolist() == [200, 400]
     capsys.readouterr()
@@ -191,7 +199,7 @@ def test_no_cell_starts_with_less_time_left_than_a_first_epoch_took(tmp_path, mo
                                                                     second_starts):
     """A first epoch runs to its end past the limit, so run_here starts no cell once the time left
     is shorter than the first epoch (100 s here, reported by the cell before) took."""
-    cells = run_grid.plan(run_grid.parse_args([*ARGS, *roots(tmp_path)]))
+    cells = planned(*ARGS, *roots(tmp_path))
     clock = {"now": 1000.0}
     started = []
 
@@ -202,10 +210,10 @@ def test_no_cell_starts_with_less_time_left_than_a_first_epoch_took(tmp_path, mo
         return "unfinished"
 
     deadline = clock["now"] + 1000.0
-    monkeypatch.setattr(run_grid, "run_cell", fake_run_cell)
-    monkeypatch.setattr(run_grid, "_time_left", lambda d: d - clock["now"])
-    monkeypatch.setattr(run_grid.results, "device_name", lambda: "cpu:test")
-    statuses = run_grid.run_here(cells, deadline, "tiny")
+    monkeypatch.setattr(scheduler, "run_cell", fake_run_cell)
+    monkeypatch.setattr(scheduler, "_time_left", lambda d: d - clock["now"])
+    monkeypatch.setattr(scheduler.results, "device_name", lambda: "cpu:test")
+    statuses = scheduler.run_here(cells, deadline, "tiny")
     assert started == (list(CELLS) if second_starts else [CELLS[0]])
     assert statuses[CELLS[1]] == ("unfinished" if second_starts else "not started (time limit)")
 
@@ -261,7 +269,7 @@ def test_gpus_outside_the_visible_ones_are_refused(tmp_path, monkeypatch, capsys
     ({"CUDA_VISIBLE_DEVICES": "4,6"}, 2, [1, 0], 0, "0.750", "6"),  # an id counts within CUDA_VISIBLE_DEVICES
 ])
 def test_worker_environment_splits_memory_and_pins_one_gpu(environ, parallel, gpus, slot, fraction, visible):
-    env = run_grid.worker_environment(environ, parallel, gpus, slot)
+    env = scheduler.worker_environment(environ, parallel, gpus, slot)
     assert env["XLA_PYTHON_CLIENT_MEM_FRACTION"] == fraction
     assert env.get("CUDA_VISIBLE_DEVICES") == visible
     set_here = ("XLA_PYTHON_CLIENT_MEM_FRACTION", "CUDA_VISIBLE_DEVICES")
@@ -276,7 +284,8 @@ def test_a_finished_workers_gpu_goes_to_the_next_cell(tmp_path, monkeypatch, cap
 
     class FakeWorker:
         def __init__(self, cmd, env, stdout, stderr, start_new_session=False):
-            self.algo = cmd[cmd.index("--only") + 1].split(":")[1]
+            (only,) = json.loads(cmd[-1])["spec"]["only"]  # scheduler.worker_command: the grid with its one cell
+            self.algo = only.split(":")[1]
             self.pid, self.returncode, self.polls = len(started), None, 0
             started.append((self.algo, env["CUDA_VISIBLE_DEVICES"], env["XLA_PYTHON_CLIENT_MEM_FRACTION"]))
 
@@ -286,12 +295,12 @@ def test_a_finished_workers_gpu_goes_to_the_next_cell(tmp_path, monkeypatch, cap
                 self.returncode = 0
             return self.returncode
 
-    monkeypatch.setattr(run_grid.subprocess, "Popen", FakeWorker)
-    monkeypatch.setattr(run_grid.time, "sleep", lambda s: None)
+    monkeypatch.setattr(scheduler.subprocess, "Popen", FakeWorker)
+    monkeypatch.setattr(scheduler.time, "sleep", lambda s: None)
     monkeypatch.delenv("CUDA_VISIBLE_DEVICES", raising=False)
     monkeypatch.delenv("XLA_PYTHON_CLIENT_MEM_FRACTION", raising=False)
-    args = run_grid.parse_args([*ARGS, "--algos", "apaa,ddpg,sac", *roots(tmp_path), "--parallel", "2", "--gpus", "0,1"])
-    statuses = run_grid.run_workers(run_grid.plan(args), args, deadline=None)
+    spec = grid_spec(*ARGS, "--algos", "apaa,ddpg,sac", *roots(tmp_path), "--parallel", "2", "--gpus", "0,1")
+    statuses = scheduler.run_workers(scheduler.plan(spec), spec, deadline=None)
     assert started == [("apaa", "0", "0.750"), ("ddpg", "1", "0.750"), ("sac", "1", "0.750")]
     assert statuses == {"pendulum-apaa": "done", "pendulum-ddpg": "done", "pendulum-sac": "done"}
     out = capsys.readouterr().out
