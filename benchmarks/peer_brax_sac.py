@@ -4,7 +4,7 @@ Humanoid (backend mjx), 128 envs, 32 gradient updates per env step, batch 512, m
 8,192, lr 6e-4, observation normalisation. Prints launch-to-first-evaluation seconds,
 Brax's own steady training env steps/s ('training/sps', evaluation excluded) and the
 evaluation returns. Brax 0.14.2 calls jax.device_put_replicated, which JAX 0.11 removed:
-it is aliased to a stack along a new leading device axis first.
+it is aliased first (``apaa_jax.core.private_apis.restore_device_put_replicated``).
 
     python experiments/peer_brax_sac.py --env humanoid --steps 300000 --evals 6 --out peer.json
 """
@@ -16,12 +16,10 @@ import json
 import time
 
 import jax
-import jax.numpy as jnp
 
-if not hasattr(jax, "device_put_replicated"):
-    def _device_put_replicated(x, devices):
-        return jax.tree.map(lambda leaf: jax.device_put(jnp.broadcast_to(leaf, (len(devices), *jnp.shape(leaf)))), x)
-    jax.device_put_replicated = _device_put_replicated
+from apaa_jax.core.private_apis import restore_device_put_replicated
+
+restore_device_put_replicated()
 
 
 def run(env_name: str, steps: int, evals: int, seed: int, episode_length: int, discounting: float,

@@ -323,12 +323,11 @@ def test_committed_protocol_comparison_regenerates_and_bad_input_exits_2_writing
     assert one.returncode == 2 and "--protocol: give at least two" in one.stderr
 
 
-# --------------------------------------------------------------------------- experiments/time_to_return.py
+# --------------------------------------------------------------------------- time to return (apaa_jax.studies)
 
 
 def test_time_to_return_plot_draws_each_run_as_steps_and_first_time_finds_the_first_hit(tmp_path):
-    sys.path.insert(0, str(REPO / "experiments"))
-    import time_to_return
+    from apaa_jax.studies import time_to_return
 
     ours = [dict(wall_s=100.0, env_steps=131072, eval_return=300.0), dict(wall_s=150.0, env_steps=262144,
                                                                           eval_return=float("nan")),
@@ -357,8 +356,7 @@ def test_time_to_return_plot_draws_each_run_as_steps_and_first_time_finds_the_fi
 
 
 def test_time_to_return_plot_joins_runs_of_one_task_from_several_calls_and_refuses_a_run_found_twice(tmp_path):
-    sys.path.insert(0, str(REPO / "experiments"))
-    import time_to_return
+    from apaa_jax.studies import time_to_return
 
     def call(name, *rows):
         path = tmp_path / name
@@ -411,8 +409,7 @@ def test_time_to_return_plot_joins_runs_of_one_task_from_several_calls_and_refus
 
 
 def test_brax_eval_interval_maps_to_num_evals_and_keeps_the_notebooks_200_by_default():
-    sys.path.insert(0, str(REPO / "experiments"))
-    import time_to_return
+    from apaa_jax.studies import time_to_return
 
     assert time_to_return.brax_num_evals(500_000) == 200  # Brax's notebooks: 200 evaluations over 100M steps
     n = time_to_return.brax_num_evals(100_000)
@@ -502,8 +499,7 @@ def test_iqm_markdown_bolds_what_survives_holm():
 
 
 def test_time_to_return_seed_summary_gives_each_thresholds_median_range_and_seeds_that_reached_it():
-    sys.path.insert(0, str(REPO / "experiments"))
-    import time_to_return
+    from apaa_jax.studies import time_to_return
 
     def row(seed, best, t1000, t4000):
         return dict(env="hopper", run="apaa", seed=seed, best_return=best, time_to={"1000.0": t1000, "4000.0": t4000})

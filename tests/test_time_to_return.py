@@ -1,5 +1,6 @@
-"""experiments/time_to_return.py: what one of our runs records at each evaluation (a short real run on
-the cheap env). Its table's first-hit rule and its plots are tests/test_plots.py's."""
+"""apaa_jax.studies.time_to_return and its command, experiments/time_to_return.py: what one of our runs
+records at each evaluation (a short real run on the cheap env). Its table's first-hit rule and its plots are
+tests/test_plots.py's."""
 
 import json
 import os
@@ -9,9 +10,14 @@ import sys
 import threading
 import time
 import types
+from pathlib import Path
 
 import numpy as np
-from conftest import EXPERIMENTS, load_experiment
+
+from apaa_jax.studies import time_to_return as ttr
+from experiments import time_to_return as command
+
+SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "time_to_return.py"
 
 TINY_FAST = ["num_envs=2", "updates_per_step=1", "batch_size=64", "buffer_size=5000", "warmup_steps=100",
              "eval_every=200", "eval_episodes=2", "agent.hidden_sizes=32,32", "tensorboard=false",
@@ -21,9 +27,8 @@ TINY_FAST = ["num_envs=2", "updates_per_step=1", "batch_size=64", "buffer_size=5
 def test_each_of_our_points_keeps_the_learners_figures_of_its_metrics_row():
     """Our runs write no run directory, so a point carries the metrics row's scalars: a wall-clock run that
     rises and falls then says what Γ, Λ and the value bias did."""
-    script = load_experiment("time_to_return")
     launched = time.time() - 1000.0  # a budget of 1,000 s from a launch 1,000 s ago: spent before the run starts
-    points = script.ours("pendulum", "apaa", budget_s=1000.0, launched=launched, overrides=TINY_FAST)
+    points = ttr.ours("pendulum", "apaa", budget_s=1000.0, launched=launched, overrides=TINY_FAST)
     assert len(points) == 1  # the first epoch always runs; the spent budget stops the run after it
     (point,) = points
     assert point["env_steps"] == 200 and np.isfinite(point["eval_return"])
@@ -89,19 +94,18 @@ def test_a_run_past_its_deadline_is_killed_and_keeps_the_evaluations_it_printed(
     """Brax's runs stop only at an evaluation, which can come minutes past the budget: the parent kills a
     run at budget + grace, and the row keeps what it printed (a call of N runs then fits N x (budget + grace)).
     The deadline's timer is fired by the child's word that it is past its budget, not by a clock."""
-    script = load_experiment("time_to_return")
     ready = tmp_path / "ready"
     os.mkfifo(ready)
     deadline = DeadlineOnEvent(ready)
-    monkeypatch.setattr(script, "threading", types.SimpleNamespace(Timer=deadline))
-    cut = script._run_child([sys.executable, "-c", FAKE_CHILD, "hang", str(ready)], "fake", deadline_s=130.0)
+    monkeypatch.setattr(ttr, "threading", types.SimpleNamespace(Timer=deadline))
+    cut = ttr._run_child([sys.executable, "-c", FAKE_CHILD, "hang", str(ready)], "fake", deadline_s=130.0)
     assert deadline.interval == 130.0 and deadline.fired.is_set()
     assert cut.cut_off and not cut.finished and cut.returncode == -signal.SIGKILL
     assert [p["env_steps"] for p in cut.points] == [0, 100] and cut.info["device"] == "fake card"
 
     deadline = DeadlineOnEvent(ready)
-    monkeypatch.setattr(script, "threading", types.SimpleNamespace(Timer=deadline))
-    done = script._run_child([sys.executable, "-c", FAKE_CHILD, "finish"], "fake", deadline_s=60.0)
+    monkeypatch.setattr(ttr, "threading", types.SimpleNamespace(Timer=deadline))
+    done = ttr._run_child([sys.executable, "-c", FAKE_CHILD, "finish"], "fake", deadline_s=60.0)
     assert deadline.cancelled  # the run ended first: its deadline is called off
     deadline.release()
     assert not deadline.fired.is_set()
@@ -109,19 +113,17 @@ def test_a_run_past_its_deadline_is_killed_and_keeps_the_evaluations_it_printed(
 
 
 def test_a_cut_off_run_is_a_row_of_the_results_file_marked_so(tmp_path, monkeypatch):
-    script = load_experiment("time_to_return")
     seen = {}
 
     def fake_run_child(cmd, label, deadline_s=None):
         seen["deadline_s"] = deadline_s
         points = [dict(wall_s=50.0, env_steps=0, eval_return=-3.0), dict(wall_s=140.0, env_steps=9, eval_return=7.0)]
-        return script.ChildRun(-9, dict(device="fake card", versions={}), points, finished=False, cut_off=True, stderr="")
+        return ttr.ChildRun(-9, dict(device="fake card", versions={}), points, finished=False, cut_off=True, stderr="")
 
-    monkeypatch.setattr(script, "_run_child", fake_run_child)
+    monkeypatch.setattr(ttr, "_run_child", fake_run_child)
     out = tmp_path / "ttr.json"
-    monkeypatch.setattr(sys, "argv", ["time_to_return.py", "--envs", "hopper", "--runs", "brax_sac", "--budget-s", "100",
-                                      "--grace-s", "30", "--thresholds", "5", "--out", str(out)])
-    script.main()
+    command.main(["--envs", "hopper", "--runs", "brax_sac", "--budget-s", "100", "--grace-s", "30", "--thresholds", "5",
+                  "--out", str(out)])
     assert seen["deadline_s"] == 130.0
     (row,) = json.loads(out.read_text())["results"]
     assert row["cut_off"] == "killed 30 s past the budget (--grace-s)" and row["device"] == "fake card"
@@ -133,7 +135,7 @@ def test_a_whole_run_of_ours_through_the_parent_names_its_card_and_versions(tmp_
     out = tmp_path / "ttr.json"
     # A budget of 0 s is spent before the first epoch, which always runs; no deadline (--grace-s -1), so
     # nothing here depends on how long the child takes
-    subprocess.run([sys.executable, str(EXPERIMENTS / "time_to_return.py"), "--envs", "pendulum", "--runs", "apaa",
+    subprocess.run([sys.executable, str(SCRIPT), "--envs", "pendulum", "--runs", "apaa",
                     "--budget-s", "0", "--grace-s", "-1", "--thresholds=-1e9", "--out", str(out), "--set", *TINY_FAST],
                    check=True, capture_output=True, text=True, timeout=600)
     (row,) = json.loads(out.read_text())["results"]

@@ -1,4 +1,5 @@
-"""Every private API of a library the package reaches, each behind one small function here.
+"""Every private API of a library the package reaches, and the removed public one that Brax still calls,
+each behind one small function here.
 
 JAX, Brax and MuJoCo's MJX keep these names out of their public interfaces, so a release may change
 them without notice; keeping each access in one place means an upgrade that breaks one breaks here,
@@ -18,7 +19,7 @@ from typing import Any, Callable
 
 import jax
 
-__all__ = ["jit_cache_size", "brax_pipeline", "set_brax_pipeline", "brax_n_frames", "mjx_normalize",
+__all__ = ["jit_cache_size", "restore_device_put_replicated", "brax_pipeline", "set_brax_pipeline", "brax_n_frames", "mjx_normalize",
            "WARP_IMPL_FIELD", "warp_impl", "with_warp_impl"]
 
 
@@ -34,6 +35,24 @@ def jit_cache_size(jitted: Callable) -> int:
     it (the run's "compiles once" check and its tests), and ``experiments/bench_train.py`` asserts the
     epoch it times was traced once. If it goes, those raise AttributeError here."""
     return jitted._cache_size()
+
+
+def restore_device_put_replicated() -> None:
+    """Give jax back ``jax.device_put_replicated`` (where it lacks it) for Brax's own training functions.
+
+    Brax 0.14.2's ``brax.training`` (its SAC and PPO, the peers of ours) calls it, and jax 0.11 removed it
+    (jax 0.10.2 has it: nothing changes there). It is aliased to what it did: the tree put on the devices
+    stacked along a new leading device axis. ``apaa_jax.studies.time_to_return``'s Brax runs and
+    ``benchmarks/peer_brax_sac.py`` call this first; without it their first training step raises
+    AttributeError on jax 0.11."""
+    if hasattr(jax, "device_put_replicated"):
+        return
+    import jax.numpy as jnp
+
+    def device_put_replicated(x, devices):
+        return jax.tree.map(lambda leaf: jax.device_put(jnp.broadcast_to(leaf, (len(devices), *jnp.shape(leaf)))), x)
+
+    jax.device_put_replicated = device_put_replicated
 
 
 # --------------------------------------------------------------------------- brax
