@@ -118,12 +118,13 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
 
 def main(argv: Sequence[str] | None = None) -> int:
     started = time.time()
-    args = parse_args(sys.argv[1:] if argv is None else argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parse_args(argv)
     spec = from_options(grid.GridSpec, args)
     if args.status:
         return grid.status(spec)
     deadline = None if args.time_limit is None else started + args.time_limit
-    return grid.run(spec, deadline, started=started, command=sys.argv)
+    return grid.run(spec, deadline, started=started, command=[sys.argv[0], *argv])
 
 
 if __name__ == "__main__":
