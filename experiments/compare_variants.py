@@ -23,17 +23,14 @@ Exit codes: 0 all done, 2 bad input (nothing run or written), 3 a non-finite val
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import sys
-import time
 from pathlib import Path
 from typing import Sequence
 
-from apaa_jax.analysis import results
-from apaa_jax.runs import rundir
-from apaa_jax.config.cli import OneLineParser, fail
-from apaa_jax.config import ConfigError, build_config, parse_overrides
+from apaa_jax.config.cli import OneLineParser
+from apaa_jax.studies import variants
+from apaa_jax.studies.spec import from_options
 
 LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 
@@ -45,7 +42,8 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--preset", default=None, help="preset of every variant, e.g. fast")
     p.add_argument("--set", dest="sets", nargs="+", default=[], metavar="KEY=VALUE",
                    help="overrides of every variant (as for python -m apaa_jax.train)")
-    p.add_argument("--variant", nargs="+", action="append", required=True, metavar="LABEL [KEY=VALUE ...]",
+    p.add_argument("--variant", dest="variants", nargs="+", action="append", required=True,
+                   metavar="LABEL [KEY=VALUE ...]",
                    help="a variant: its label, then its own overrides (repeat for each variant)")
     p.add_argument("--name", required=True, help="RUNS_ROOT/NAME and RESULTS_ROOT/NAME")
     p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
@@ -53,7 +51,7 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--runs-root", type=Path, default=Path("runs/variants"))
     p.add_argument("--results-root", type=Path, default=Path("runs/variants-results"))
     args = p.parse_args(argv)
-    labels = [v[0] for v in args.variant]
+    labels = [v[0] for v in args.variants]
     for label in labels:
         if not LABEL.match(label):
             p.error(f"--variant: a label is a name like apaa-lr6e-4 (letters, digits, _ . + -); got {label!r}")
@@ -64,83 +62,9 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     return args
 
 
-def variant_configs(args: argparse.Namespace) -> list:
-    """One ``TrainConfig`` per variant: preset, then the common ``--set`` (each variant takes the agent keys
-    its algorithm reads), then the variant's own."""
-    base = {"env": args.env, **({"preset": args.preset} if args.preset else {}), **parse_overrides(args.sets)}
-    cfgs = []
-    for label, *sets in args.variant:
-        try:
-            cfgs.append(build_config(parse_overrides(sets), shared=base))
-        except ConfigError as err:
-            raise ConfigError(f"variant {label}: {err}") from None
-    return cfgs
-
-
-def table(cells: dict[str, results.CellResult]) -> str:
-    """Mean eval return of each variant (columns) at each evaluation (rows)."""
-    labels = list(cells)
-    width = max(12, *(len(label) + 2 for label in labels))
-    steps = sorted({int(s) for c in cells.values() for s in c.env_steps})
-    lines = ["env steps".rjust(12) + "".join(label.rjust(width) for label in labels)]
-    for step in steps:
-        row = f"{step:>12,}"
-        for c in cells.values():
-            hit = [i for i, s in enumerate(c.env_steps) if int(s) == step]
-            row += (f"{c.eval_return[:, hit[0]].mean():>{width},.1f}" if hit else " " * (width - 1) + "-")
-        lines.append(row)
-    return "\n".join(lines)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    try:
-        cfgs = variant_configs(args)
-    except ConfigError as err:
-        return fail(err, 2)
-    from apaa_jax.runs.checkpoint import has_checkpoint
-    from apaa_jax.runs.loop import NonFiniteError, train_cohort
-    from apaa_jax.runs.resume import check_same_config, runs_in_dirs
-
-    labels = [v[0] for v in args.variant]
-    run_dirs = [args.runs_root / args.name / label for label in labels]
-    resume = [has_checkpoint(d) for d in run_dirs]
-    if any(resume) and not all(resume):
-        return fail(f"--variant: all variants or none continue a checkpoint; these have one: "
-                    f"{[label for label, r in zip(labels, resume) if r]} (use another --name)", 2)
-    try:
-        for label, cfg, d, r in zip(labels, cfgs, run_dirs, resume):
-            if r:
-                check_same_config(d, cfg, f"--variant {label}")
-    except ConfigError as err:
-        return fail(err, 2)
-    cohort_cfgs, cohort_dirs = runs_in_dirs(cfgs, run_dirs, resume=all(resume))
-    started, code = time.perf_counter(), 0
-    try:
-        done = train_cohort(cohort_cfgs, run_dirs=cohort_dirs, time_limit_s=args.time_limit)
-        code = 0 if all(r.finished for r in done) else 75
-    except ConfigError as err:
-        return fail(err, 2)
-    except NonFiniteError as err:
-        code = fail(err, 3)
-    device = results.device_name()
-    cells = {}
-    for label, run_dir in zip(labels, run_dirs):
-        if rundir.read_metrics(run_dir):
-            cells[label] = results.export_run(run_dir, args.results_root / args.name / label,
-                                              grid=args.name, device=device)
-    print(table(cells))
-    summary = dict(env=args.env, preset=args.preset, sets=args.sets, device=device, versions=results.package_versions(),
-                   seconds=round(time.perf_counter() - started, 1),
-                   variants={label: dict(overrides=sets, env_steps=cells[label].env_steps.tolist(),
-                                         eval_return_mean=cells[label].eval_return.mean(axis=0).round(1).tolist(),
-                                         wall_s=cells[label].wall_s.round(1).tolist())
-                             for label, *sets in args.variant if label in cells})
-    path = args.results_root / args.name / "summary.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(summary, indent=1))
-    print(f"wrote {path}")
-    return code
+    return variants.compare(from_options(variants.VariantsSpec, args))
 
 
 if __name__ == "__main__":

@@ -1,16 +1,14 @@
-"""experiments/compare_variants.py: its input checks (before anything is compiled or written) and its
-table. Training a cohort is tests/test_cohort.py's; the script only builds its configs and reports."""
+"""experiments/compare_variants.py over apaa_jax.studies.variants: its input checks (before anything is
+compiled or written) and its table. Training a cohort is tests/test_cohort.py's; the comparison only builds
+its configs and reports."""
 
 import numpy as np
 import pytest
-from conftest import load_experiment
 
 from apaa_jax.analysis.results import CellResult
-
-
-@pytest.fixture(scope="module")
-def script():
-    return load_experiment("compare_variants")
+from apaa_jax.studies import variants
+from apaa_jax.studies.spec import from_options
+from experiments import compare_variants as script
 
 
 def _args(tmp_path, *extra):
@@ -23,7 +21,7 @@ def _args(tmp_path, *extra):
     (["--variant", "a/b", "algo=apaa"], "a label is a name"),
     (["--variant", "a", "algo=apaa", "--time-limit", "0"], "--time-limit: must be positive"),
 ])
-def test_bad_arguments_exit_2_with_one_line(script, tmp_path, capsys, extra, says):
+def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys, extra, says):
     with pytest.raises(SystemExit) as exit_:
         script.main(_args(tmp_path, *extra))
     assert exit_.value.code == 2
@@ -37,7 +35,7 @@ def test_bad_arguments_exit_2_with_one_line(script, tmp_path, capsys, extra, say
     (["b", "agent.beta=2"], "variant b: agent.beta"),
     (["c", "nokey=1"], "variant c: nokey"),
 ])
-def test_a_bad_variant_is_named_and_nothing_is_written(script, tmp_path, capsys, variant, says):
+def test_a_bad_variant_is_named_and_nothing_is_written(tmp_path, capsys, variant, says):
     code = script.main(_args(tmp_path, "--variant", "ok", "algo=sac", "--variant", *variant))
     assert code == 2
     err = capsys.readouterr().err.strip()
@@ -45,11 +43,11 @@ def test_a_bad_variant_is_named_and_nothing_is_written(script, tmp_path, capsys,
     assert not (tmp_path / "runs").exists() and not (tmp_path / "res").exists()
 
 
-def test_each_variant_gets_preset_then_common_then_its_own_overrides(script, tmp_path):
+def test_each_variant_gets_preset_then_common_then_its_own_overrides(tmp_path):
     args = script.parse_args(_args(tmp_path, "--set", "batch_size=64", "agent.alpha=0.3",
                                    "--variant", "base", "algo=apaa",
                                    "--variant", "lr", "algo=sac", "agent.alpha=0.05", "agent.critic_lr=1e-3"))
-    base, lr = script.variant_configs(args)
+    base, lr = variants.variant_configs(from_options(variants.VariantsSpec, args))
     assert (base.algo, lr.algo) == ("apaa", "sac")
     assert base.batch_size == lr.batch_size == 64
     assert (base.agent.alpha, lr.agent.alpha) == (0.3, 0.05)
@@ -63,8 +61,8 @@ def _cell(algo, steps, returns):
                       wall_s=np.zeros(len(steps)), total_steps=steps[-1], config={})
 
 
-def test_table_gives_each_variants_seed_mean_per_evaluation(script):
-    text = script.table({"a": _cell("apaa", [100, 200], [[1.0, 10.0], [3.0, 30.0]]),
+def test_table_gives_each_variants_seed_mean_per_evaluation():
+    text = variants.table({"a": _cell("apaa", [100, 200], [[1.0, 10.0], [3.0, 30.0]]),
                          "b-long": _cell("sac", [100, 200, 300], [[-5.0, 0.0, 7.0]])})
     lines = text.splitlines()
     assert lines[0].split() == ["env", "steps", "a", "b-long"]
