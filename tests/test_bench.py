@@ -1,13 +1,21 @@
-"""experiments/bench_train.py: ``kernel_count`` (what BENCHMARKS' "device operations per update" counts) and
-``select_instead_of_conds`` (the ``conds`` part's loop must compute what the loop itself does) and
-``overlap_collection`` (the ``overlap`` part's)."""
+"""benchmarks/bench_train.py's loops and counts (apaa_jax.studies.loop_variants): ``kernel_count`` (what
+BENCHMARKS' "device operations per update" counts) and ``select_instead_of_conds`` (the ``conds`` part's loop
+must compute what the loop itself does) and ``overlap_collection`` (the ``overlap`` part's); its ``trace``
+and ``compile`` parts, run as the command."""
 
+import json
 import re
+import subprocess
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import pytest
-from conftest import load_experiment
+
+from apaa_jax.studies import loop_variants
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_train.py"
 
 HLO = """HloModule jit_f, entry_computation_layout={(f32[4,4]{1,0}, f32[4,4]{1,0})->(f32[], f32[4,4]{1,0})}
 
@@ -29,22 +37,17 @@ ENTRY %main.2 (x.1: f32[4,4], y.1: f32[4,4]) -> (f32[], f32[4,4]) {
 """
 
 
-@pytest.fixture(scope="module")
-def bench():
-    return load_experiment("bench_train")
-
-
-def test_counts_the_entry_computations_fusions_and_library_calls_only(bench):
+def test_counts_the_entry_computations_fusions_and_library_calls_only():
     # two fusions and one cuBLAS call; parameters, the tuple element and the tuple are plumbing,
     # and the fused computation's own instructions run inside its fusion
-    assert bench.kernel_count(HLO) == 3
+    assert loop_variants.kernel_count(HLO) == 3
 
 
-def test_a_program_with_more_work_compiles_to_more_operations(bench):
+def test_a_program_with_more_work_compiles_to_more_operations():
     x = jnp.ones((8, 8))
 
     def count(fn):
-        return bench.kernel_count(jax.jit(fn).lower(x).compile().as_text())
+        return loop_variants.kernel_count(jax.jit(fn).lower(x).compile().as_text())
 
     assert count(lambda x: x) <= 1  # at most the copy of the input that a non-donated output needs
     one = count(lambda x: jnp.tanh(x @ x).sum())
@@ -52,7 +55,7 @@ def test_a_program_with_more_work_compiles_to_more_operations(bench):
     assert count(lambda x: (jnp.tanh(x @ x).sum(), jnp.exp(x.T @ (x + 1)).max())) > one
 
 
-def test_the_loop_with_selects_for_its_conds_gives_the_conds_results(bench):
+def test_the_loop_with_selects_for_its_conds_gives_the_conds_results():
     # what the ``conds`` part times must be the same computation: reset and learn both ways and
     # select, against the loop's conds; 8-step episodes reset within the epoch, warm-up ends in it
     from apaa_jax.config import build_config
@@ -62,7 +65,7 @@ def test_the_loop_with_selects_for_its_conds_gives_the_conds_results(bench):
                             warmup_steps=12, eval_every=36, updates_per_step=2, batch_size=8, buffer_size=64,
                             total_steps=36))
     results = []
-    for trainer, conds in ((build_trainer(cfg), 2), (bench.select_instead_of_conds(build_trainer(cfg)), 0)):
+    for trainer, conds in ((build_trainer(cfg), 2), (loop_variants.select_instead_of_conds(build_trainer(cfg)), 0)):
         state = trainer.init()
         assert trainer.run_epoch.lower(state).compile().as_text().count(" conditional(") == conds
         results.append(trainer.run_epoch(state))
@@ -74,7 +77,7 @@ def test_the_loop_with_selects_for_its_conds_gives_the_conds_results(bench):
     assert jnp.allclose(summary_c["critic_loss"], summary_s["critic_loss"], rtol=1e-5)
 
 
-def test_the_overlapped_loop_learns_from_the_steps_before_and_stores_every_transition(bench):
+def test_the_overlapped_loop_learns_from_the_steps_before_and_stores_every_transition():
     # what the ``overlap`` part times: each step's updates draw from the buffer as it was before
     # that step's transitions, which end up stored all the same; the reference does exactly that
     # one step at a time (learn without storing, then store), with the selects loop's selects
@@ -85,12 +88,12 @@ def test_the_overlapped_loop_learns_from_the_steps_before_and_stores_every_trans
                             warmup_steps=12, eval_every=36, updates_per_step=2, batch_size=8, buffer_size=64,
                             total_steps=36))
     reference = build_trainer(cfg)
-    act, advance = act_fn(cfg, reference.env, reference.agent), bench.advance_by_select(cfg, reference.agent)
+    act, advance = act_fn(cfg, reference.env, reference.agent), loop_variants.advance_by_select(cfg, reference.agent)
 
     @jax.jit
     def learn_then_store(state):
         agent, action, keys = act(state)
-        env_state, transition, info = bench.step_resetting_by_select(reference.env, state.env, action)
+        env_state, transition, info = loop_variants.step_resetting_by_select(reference.env, state.env, action)
         state, out = advance(state, agent, env_state, info, keys)
         return store(state, transition), out["metrics"]["critic_loss"]
 
@@ -99,7 +102,7 @@ def test_the_overlapped_loop_learns_from_the_steps_before_and_stores_every_trans
         expected, loss = learn_then_store(expected)
         losses.append(loss)
 
-    overlapped = bench.overlap_collection(build_trainer(cfg))
+    overlapped = loop_variants.overlap_collection(build_trainer(cfg))
     state = overlapped.init()
     compiled = overlapped.run_epoch.lower(state).compile().as_text()
     assert " conditional(" not in compiled and '_xla_stream_annotation="1"' in compiled
@@ -114,16 +117,23 @@ def test_the_overlapped_loop_learns_from_the_steps_before_and_stores_every_trans
     assert jnp.allclose(summary["critic_loss"], late, rtol=1e-5)
 
 
-def test_the_trace_part_times_each_host_side_phase_in_a_fresh_process(bench):
-    row = bench.part_trace("pendulum")
+def bench_rows(*args: str) -> list[dict]:
+    """The rows ``benchmarks/bench_train.py ARGS`` prints, one JSON object a line."""
+    proc = subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
+
+
+def test_the_trace_part_times_each_host_side_phase_in_a_fresh_process():
+    (row,) = bench_rows("--env", "pendulum", "--parts", "trace")
     phases = {k: v for k, v in row.items() if k.endswith("_s") and k != "total_s"}
     assert set(phases) == {"build_env_and_trainer_s", "lower_init_s", "lower_epoch_s", "lower_evaluate_s"}
     assert all(v > 0 for v in phases.values())
     assert row["total_s"] == pytest.approx(sum(phases.values()))
 
 
-def test_the_compile_part_also_compiles_the_epoch_outside_the_trace_total(bench):
-    row = bench.part_trace("pendulum", compile_epoch=True)
+def test_the_compile_part_also_compiles_the_epoch_outside_the_trace_total():
+    (row,) = bench_rows("--env", "pendulum", "--parts", "compile")
     assert row["part"] == "compile" and row["compile_epoch_s"] > 0 and row["epoch_hlo_chars"] > 1000
     traced = {k: v for k, v in row.items() if k.endswith("_s") and k not in ("total_s", "compile_epoch_s")}
     assert row["total_s"] == pytest.approx(sum(traced.values()))
