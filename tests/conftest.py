@@ -4,13 +4,10 @@ runs, and the persistent XLA cache every test (and every subprocess a test start
 import atexit
 import dataclasses
 import functools
-import importlib.util
 import os
 import shutil
-import sys
 import tempfile
 import zlib
-from pathlib import Path
 
 # One persistent XLA cache per test session, inherited by the subprocesses the tests start:
 # a program compiled by one test (or process) is not compiled again by the next. A cache
@@ -29,18 +26,6 @@ if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
 
 import jax  # noqa: E402  (after the environment, which jax reads at import)
 import pytest  # noqa: E402
-
-EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
-
-
-def load_experiment(name: str):
-    """The script ``experiments/<name>.py`` imported as module ``name`` (registered in sys.modules,
-    where dataclasses look their module up)."""
-    spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
 
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs",

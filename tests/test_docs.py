@@ -74,7 +74,8 @@ def test_the_manuals_stay_short():
 
 
 def test_nothing_cites_the_specification_the_repo_does_not_ship():
-    sources = [p for folder in ("apaa_jax", "docs", "experiments", "notebooks", "tests") for p in (REPO / folder).rglob("*")
+    folders = ("apaa_jax", "benchmarks", "docs", "experiments", "notebooks", "tests")
+    sources = [p for folder in folders for p in (REPO / folder).rglob("*")
                if p.suffix in (".py", ".md", ".yaml", ".ipynb")] + DOCS
     citing = sorted({str(p.relative_to(REPO)) for p in sources if "SPEC §" in p.read_text()} - {"tests/test_docs.py"})
     assert not citing, citing

@@ -3,7 +3,6 @@ rendered from results/summary.json, which regenerates from the results folders i
 and verdict rules on hand-made cells and rows; the command's writes, --check, --render and bad input."""
 
 import dataclasses
-import sys
 from pathlib import Path
 
 import pytest
@@ -181,11 +180,8 @@ def checkout(tmp_path):
 
 
 def _cli(*args):
-    sys.path.insert(0, str(REPO / "experiments"))
-    try:
-        import report as cli
-    finally:
-        sys.path.remove(str(REPO / "experiments"))
+    from experiments import report as cli
+
     try:
         return cli.main([str(a) for a in args])
     except SystemExit as exit_:

@@ -40,11 +40,13 @@ OLD_RUN = Path(__file__).parent / "fixtures" / "run-171dbd1"
 
 
 def test_only_rundir_spells_the_run_directorys_file_names():
-    """The package and the experiments reach the run directory's files through ``apaa_jax.runs.rundir``."""
+    """The package, the experiments and the benchmarks reach the run directory's files through
+    ``apaa_jax.runs.rundir``."""
     names = re.compile(r"""["'](metrics\.jsonl|config\.yaml|run\.lock|checkpoints|corrupt_checkpoints|process_logs"""
                        r"""|process-|tensorboard)["/']""")
     spelled = []
-    for path in sorted([*(ROOT / "apaa_jax").rglob("*.py"), *(ROOT / "experiments").glob("*.py")]):
+    for path in sorted([*(ROOT / "apaa_jax").rglob("*.py"), *(ROOT / "experiments").glob("*.py"),
+                        *(ROOT / "benchmarks").glob("*.py")]):
         if path.name == "rundir.py":
             continue
         for number, line in enumerate(path.read_text().splitlines(), 1):
