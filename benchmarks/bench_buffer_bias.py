@@ -7,7 +7,7 @@ calls of ``Trainer.buffer_bias`` and of ``Trainer.evaluate`` (the evaluation epi
 of each after a first call that compiles it; and the epoch's best seconds with the reservoir and
 without it (``--repeats`` epochs each after the first). One JSON row per algorithm.
 
-    python experiments/bench_buffer_bias.py --env hopper --algos apaa td3 --states 1000 --out bias.json
+    python benchmarks/bench_buffer_bias.py --env hopper --algos apaa td3 --states 1000 --out bias.json
 """
 
 from __future__ import annotations

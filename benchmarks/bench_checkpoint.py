@@ -6,7 +6,7 @@ reuses the donated buffers), so a save stalls training for its whole duration: t
 also times one training epoch, to state the stall as a fraction of the training time
 between two checkpoints at the default ``checkpoint_every``.
 
-    python experiments/bench_checkpoint.py --env humanoid --seeds 10 --buffer 1000000 --out ckpt.json
+    python benchmarks/bench_checkpoint.py --env humanoid --seeds 10 --buffer 1000000 --out ckpt.json
 """
 
 from __future__ import annotations

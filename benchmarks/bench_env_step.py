@@ -2,9 +2,9 @@
 lower line-search cap (``ls_iterations=``) saves and changes, and MJX's two implementations
 (``physics=``) side by side.
 
-    python experiments/bench_env_step.py --envs hopper walker2d humanoid --num-envs 10 \
+    python benchmarks/bench_env_step.py --envs hopper walker2d humanoid --num-envs 10 \
         --ls-iterations 0 8 4 --out step.json
-    python experiments/bench_env_step.py --envs hopper walker2d halfcheetah ant humanoid \
+    python benchmarks/bench_env_step.py --envs hopper walker2d halfcheetah ant humanoid \
         --num-envs 1 128 4096 --physics jax warp --out step_warp.json
 
 Random actions in ``--num-envs`` envs with auto-reset, a jitted ``lax.scan`` of ``--steps``

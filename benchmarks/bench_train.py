@@ -2,12 +2,12 @@
 
 Parts (run all by default, in one process, same card):
   paper    10 seeds x 1 env, UTD 1, batch 256 (the paper protocol): env steps/s per seed, and
-           its ratio to the bare update (experiments/bench_update.py) measured here too.
+           its ratio to the bare update (benchmarks/bench_update.py) measured here too.
   collect  the paper protocol's collection alone (act, env step, store; no update).
            Both take the ``paper`` preset's env settings (hopper's and walker2d's MJX
            line-search cap, ``ls_iterations``) under the values above.
   fast     1 seed, 128 envs, 32 updates per vectorised step, batch 512 (Brax SAC's humanoid
-           settings, see experiments/peer_brax_sac.py): steady env steps/s, for each of
+           settings, see benchmarks/peer_brax_sac.py): steady env steps/s, for each of
            ``--fast-algos`` (APAA and our SAC: the same loop, SAC's smaller update).
   seeds    the paper protocol with 1, 10, 30, 60 seeds (``--seed-counts``), sharded over
            all visible devices (``--devices 0`` pins one):
@@ -62,7 +62,7 @@ settings are Brax SAC's loop shape with fresh resets per episode; the ``fast`` p
 starts episodes from a pool (``start_pool: 8``), so a launch of ``preset=fast env=humanoid`` is
 ``--parts startup --set start_pool=8`` (BENCHMARKS.md).
 
-    python experiments/bench_train.py --env humanoid --out train.json
+    python benchmarks/bench_train.py --env humanoid --out train.json
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Humanoid sizes by default (obs 244, act 17, batch 256), to compare with the update floor in
 the project's anchors. Prints one row per seed count and writes JSON if --out is given.
 
-    python experiments/bench_update.py --seeds 1 10 60 --updates 2000 --out update.json
+    python benchmarks/bench_update.py --seeds 1 10 60 --updates 2000 --out update.json
 """
 
 from __future__ import annotations

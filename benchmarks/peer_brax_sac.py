@@ -6,7 +6,7 @@ Brax's own steady training env steps/s ('training/sps', evaluation excluded) and
 evaluation returns. Brax 0.14.2 calls jax.device_put_replicated, which JAX 0.11 removed:
 it is aliased first (``apaa_jax.core.private_apis.restore_device_put_replicated``).
 
-    python experiments/peer_brax_sac.py --env humanoid --steps 300000 --evals 6 --out peer.json
+    python benchmarks/peer_brax_sac.py --env humanoid --steps 300000 --evals 6 --out peer.json
 """
 
 from __future__ import annotations

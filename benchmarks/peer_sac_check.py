@@ -15,7 +15,7 @@ sharing the GPU), the envs one after another: more processes at once make Brax's
 much slower. The wall times say little; the returns are the point.
 ``--workdir`` must be empty or new: our run refuses a run directory that already holds one.
 
-    python experiments/peer_sac_check.py --envs hopper walker2d --seeds 3 --steps 300000 --out peer_sac.json
+    python benchmarks/peer_sac_check.py --envs hopper walker2d --seeds 3 --steps 300000 --out peer_sac.json
 """
 
 from __future__ import annotations

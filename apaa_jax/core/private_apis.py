@@ -32,7 +32,7 @@ def jit_cache_size(jitted: Callable) -> int:
 
     Reaches ``_cache_size()``, a private method of jax's ``PjitFunction`` (jax 0.10.2, 0.11.2). No
     public API counts a function's traces; ``Trainer.trace_counts`` and ``Cohort.trace_counts`` report
-    it (the run's "compiles once" check and its tests), and ``experiments/bench_train.py`` asserts the
+    it (the run's "compiles once" check and its tests), and ``benchmarks/bench_train.py`` asserts the
     epoch it times was traced once. If it goes, those raise AttributeError here."""
     return jitted._cache_size()
 
@@ -82,7 +82,7 @@ def brax_n_frames(env: Any) -> int:
     """Physics steps a Brax ``PipelineEnv`` takes per env step.
 
     Reaches ``PipelineEnv._n_frames`` (brax 0.14.2: the ``n_frames`` argument; the public ``dt`` is
-    ``sys.opt.timestep * _n_frames``, a traced float). Only ``experiments/bench_env_step.py``'s rows
+    ``sys.opt.timestep * _n_frames``, a traced float). Only ``benchmarks/bench_env_step.py``'s rows
     record it; if it goes, that benchmark raises AttributeError."""
     return int(env._n_frames)
 

@@ -283,7 +283,7 @@ class VectorEnv:
         One jitted function per batch rank, so that each program that resets or steps a batch of
         one shape (init, the epoch's auto-reset, a cohort's programs) reuses one trace of MJX's
         reset or step instead of tracing and batching it anew (~4 s of host time each for humanoid
-        on a CPU: ``experiments/bench_train.py --parts trace``). Inside a jitted program it is an
+        on a CPU: ``benchmarks/bench_train.py --parts trace``). Inside a jitted program it is an
         inlined call. The task is read when first traced: change ``env.sys`` only before that."""
         if (fn, batch_ndim) not in self._batched:
             self._batched[fn, batch_ndim] = jax.jit(_vmap_n(fn, batch_ndim))
@@ -349,7 +349,7 @@ class VectorEnv:
         """``stepped`` with its ``done`` envs replaced by fresh episodes from ``keys``.
 
         A ``cond`` on whether any env is done, so that the steps where none is skip the reset's
-        work (on a GPU the host reads the predicate: ``experiments/bench_train.py --parts conds``
+        work (on a GPU the host reads the predicate: ``benchmarks/bench_train.py --parts conds``
         times this against resetting on every step). With a start pool the new episode starts
         from one of the env's pooled initial states, picked uniformly (``restart``), and the
         task's reset is not part of the program at all.
@@ -383,7 +383,7 @@ def set_ls_iterations(env: Any, ls_iterations: int) -> None:
     MJX runs its line search as a ``scan`` of ``ls_iterations`` steps whose finished steps are
     no-ops; under ``vmap`` every step is computed for every env, so the cap, not the steps a
     line search needs, sets the cost (MuJoCo's default is 50; Brax's ant and humanoid use 4). A cap
-    above what the line search needs changes nothing: ``experiments/bench_env_step.py``
+    above what the line search needs changes nothing: ``benchmarks/bench_env_step.py``
     measures both the cost and the one-step deviation from the task's own setting.
     """
     env.sys = env.sys.tree_replace({"opt.ls_iterations": int(ls_iterations)})

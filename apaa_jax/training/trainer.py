@@ -10,7 +10,7 @@ updates), ``epoch_fn`` (a ``lax.scan`` of ``iterations_per_epoch`` iterations, t
 the reservoir's states, the paper's Fig. 5); the value-bias statistics of those rollouts are
 ``apaa_jax.training.value_bias``'s. The seed axis is vmapped inside each. ``build_trainer`` jits them for
 one run into a frozen ``Trainer`` (what its run holds in memory: ``apaa_jax.training.memory``);
-``apaa_jax.training.cohort`` and ``experiments/bench_train.py`` compose other epochs from the same
+``apaa_jax.training.cohort`` and ``benchmarks/bench_train.py`` compose other epochs from the same
 builders. The Python loop in ``apaa_jax.runs.loop`` only evaluates, logs and checkpoints between
 epochs; both programs compile once per run (the carried state is type-stable and donated,
 so the buffers are updated in place).
@@ -230,7 +230,7 @@ def advance_fn(cfg: TrainConfig, agent: Agent) -> Callable:
     then ``end_iteration``.
 
     A ``lax.cond`` picks the branch, so no update runs during warm-up (on a GPU the host reads the
-    predicate: ``experiments/bench_train.py --parts conds`` times it against computing both and
+    predicate: ``benchmarks/bench_train.py --parts conds`` times it against computing both and
     selecting, an advance it composes from the same pieces)."""
     learn, skipped_metrics = learn_fn(cfg, agent), skipped_metrics_fn(cfg, agent)
 
