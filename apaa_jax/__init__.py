@@ -10,6 +10,8 @@ The package's folders are its layers, each importing only those below it:
 * ``training``: the device program: one run's jitted builders, cohorts, value-bias statistics, memory.
 * ``runs``: a run on disk and in a process: the loop's one pass, run directory, checkpoints, resume, logs.
 * ``analysis``: results of runs read into curves, statistics, figures, reports, the answer's protocol.
+* ``studies``: what the commands of ``experiments/`` and ``benchmarks/`` run: the grid, the answer's
+  steps, config variants, time to a return, the benchmarks' loop variants.
 
 The commands are ``python -m apaa_jax.train``, ``apaa_jax.evaluate`` and ``apaa_jax.render``. Here:
 ``train``, ``load_policy``, the registries and config types, and ``stats``, ``results`` and ``plots``

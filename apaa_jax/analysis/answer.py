@@ -26,8 +26,8 @@ Everything lands under a results root (``results/`` in the repository) as compac
 * ``answer/<task>/task.json``: the protocol (preset, keys, seeds), the commands it took, why it
   stopped (``status``), and the untrained return of each cell's initial policies.
 
-``experiments/answer.py`` is the command over these functions (``--status``, ``--next``,
-``--report``).
+``apaa_jax.studies.answer`` runs the protocol (the pilot's arms, the grid's commands) and
+``experiments/answer.py`` is its command (``--status``, ``--next``, ``--report``).
 """
 
 from __future__ import annotations

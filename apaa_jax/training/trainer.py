@@ -10,8 +10,8 @@ updates), ``epoch_fn`` (a ``lax.scan`` of ``iterations_per_epoch`` iterations, t
 the reservoir's states, the paper's Fig. 5); the value-bias statistics of those rollouts are
 ``apaa_jax.training.value_bias``'s. The seed axis is vmapped inside each. ``build_trainer`` jits them for
 one run into a frozen ``Trainer`` (what its run holds in memory: ``apaa_jax.training.memory``);
-``apaa_jax.training.cohort`` and ``benchmarks/bench_train.py`` compose other epochs from the same
-builders. The Python loop in ``apaa_jax.runs.loop`` only evaluates, logs and checkpoints between
+``apaa_jax.training.cohort`` and ``apaa_jax.studies.loop_variants`` (which ``benchmarks/bench_train.py``
+times) compose other epochs from the same builders. The Python loop in ``apaa_jax.runs.loop`` only evaluates, logs and checkpoints between
 epochs; both programs compile once per run (the carried state is type-stable and donated,
 so the buffers are updated in place).
 """
