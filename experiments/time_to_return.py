@@ -53,7 +53,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--thresholds", type=float, nargs="+", default=[1000, 4000, 8000])
     parser.add_argument("--preset", default="", help="our runs' preset (default: the library's default, "
                                                      "apaa_jax.config.DEFAULT_PRESET)")
-    parser.add_argument("--set", dest="sets", nargs="*", default=[], help="extra key=value overrides for our runs")
+    parser.add_argument("--set", dest="sets", nargs="*", default=[], metavar="SET",
+                        help="extra key=value overrides for our runs")
     parser.add_argument("--brax-eval-every", type=int, default=500_000, metavar="STEPS",
                         help="env steps between Brax's evaluations (default 500,000: its notebooks' 200 over 100M); "
                              "a short budget needs fewer to see more than its first")
