@@ -22,6 +22,7 @@ from apaa_jax.analysis import results
 from apaa_jax.config import build_config
 from apaa_jax.training.trainer import build_trainer, rollout_policies
 from apaa_jax.training.value_bias import discount_horizon
+from record import out_path, provenance
 
 
 def _best(call, repeats: int) -> tuple[float, float]:
@@ -79,16 +80,17 @@ def main() -> None:
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="more config overrides")
-    p.add_argument("--out", default=None, help="also append the rows to this JSON-lines file")
+    p.add_argument("--out", default=None,
+                   help="the JSON-lines file the rows are appended to (default: "
+                        "results/bench/<date>-<card>/bench_buffer_bias.json in the current directory)")
     args = p.parse_args()
     overrides = dict(item.split("=", 1) for item in args.set)
     for algo in args.algos:
         row = bench(args.env, algo, args.states, args.seeds, args.num_envs, args.steps, args.eval_episodes,
                     args.repeats, overrides)
         print(json.dumps(row), flush=True)
-        if args.out:
-            with open(args.out, "a") as fh:
-                fh.write(json.dumps(row) + "\n")
+        with open(out_path(args.out, "bench_buffer_bias"), "a") as fh:
+            fh.write(json.dumps(dict(row, **provenance())) + "\n")
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from apaa_jax.runs import resume, rundir
 from apaa_jax.runs.checkpoint import Checkpoints
 from apaa_jax.config import build_config
 from apaa_jax.training.trainer import build_trainer
+from record import OUT_HELP, out_path, provenance
 
 
 def _dir_bytes(path: Path) -> int:
@@ -69,7 +70,7 @@ def main():
     parser.add_argument("--buffer", type=int, default=1_000_000)
     parser.add_argument("--iterations", type=int, default=500)
     parser.add_argument("--dir", default="", help="where to write (default: a temporary folder, removed after)")
-    parser.add_argument("--out", default="")
+    parser.add_argument("--out", default="", help=OUT_HELP)
     args = parser.parse_args()
     directory = Path(args.dir or tempfile.mkdtemp(prefix="apaa-ckpt-bench-"))
     try:
@@ -79,8 +80,7 @@ def main():
             shutil.rmtree(directory, ignore_errors=True)
     row.update(device=jax.devices()[0].device_kind, jax=jax.__version__)
     print(json.dumps(row))
-    if args.out:
-        Path(args.out).write_text(json.dumps(row, indent=1))
+    out_path(args.out, "bench_checkpoint").write_text(json.dumps(dict(row, **provenance()), indent=1))
 
 
 if __name__ == "__main__":

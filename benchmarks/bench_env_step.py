@@ -40,6 +40,7 @@ import numpy as np
 from apaa_jax.envs import make_env
 from apaa_jax.core.private_apis import brax_n_frames
 from apaa_jax.core.testing import random_rollout, step_deviations
+from record import OUT_HELP, out_path, provenance
 
 
 def _best_time(fn, *, repeats: int = 3) -> tuple[float, float]:
@@ -115,7 +116,7 @@ def main():
                    help="MJX implementations to time (both: also their drift)")
     p.add_argument("--drift-envs", type=int, default=4)
     p.add_argument("--drift-steps", type=int, default=100)
-    p.add_argument("--out", default="")
+    p.add_argument("--out", default="", help=OUT_HELP)
     args = p.parse_args()
     rows, drift = [], []
     for name in args.envs:
@@ -130,10 +131,9 @@ def main():
             if {"jax", "warp"} <= set(args.physics):
                 drift.append(physics_drift(name, args.drift_envs, args.drift_steps, ls))
                 print(json.dumps({k: v for k, v in drift[-1].items() if not k.endswith("_per_step")}), flush=True)
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(dict(device=str(jax.devices()[0].device_kind), jax=jax.__version__, rows=rows, drift=drift),
-                      f, indent=1)
+    with open(out_path(args.out, "bench_env_step"), "w") as f:
+        json.dump(dict(device=str(jax.devices()[0].device_kind), jax=jax.__version__, **provenance(), rows=rows,
+                       drift=drift), f, indent=1)
 
 
 if __name__ == "__main__":

@@ -87,6 +87,7 @@ from apaa_jax.training.trainer import Trainer, build_trainer, draw_batch_fn, lea
 
 sys.path.insert(0, os.path.dirname(__file__))
 from bench_update import bench_update  # noqa: E402
+from record import OUT_HELP, out_path, provenance  # noqa: E402
 
 
 def _timed(run_epoch, state, epochs: int):
@@ -470,7 +471,7 @@ def main():
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                         help="overrides of the fast settings (fast, profile, trace, compile, startup parts), "
                              "e.g. start_pool=8")
-    parser.add_argument("--out", default="")
+    parser.add_argument("--out", default="", help=OUT_HELP)
     args = parser.parse_args()
     FAST_SET[:] = args.set
     if args.startup_child:
@@ -493,6 +494,15 @@ def main():
         rows.append(part_trace(args.env, compile_epoch=True))
         print(json.dumps(rows[-1]), flush=True)
     print(f"device: {jax.devices()[0].device_kind}  jax {jax.__version__}", flush=True)
+    out = out_path(args.out, "bench_train")  # this process holds the GPU now: its card names the default
+
+    def save():  # after every row, so a call cut off at its limit keeps what it measured
+        with open(out, "w") as fh:
+            json.dump(dict(device=jax.devices()[0].device_kind, jax=jax.__version__, **provenance(), rows=rows), fh,
+                      indent=1)
+
+    if rows:  # the startup and compile parts'
+        save()
     jobs = {"paper": lambda: [part_paper(args.env, args.paper_iterations)],
             "collect": lambda: [part_collect(args.env, args.paper_iterations)],
             "fast": lambda: (part_fast(args.env, args.fast_iterations, a) for a in args.fast_algos),
@@ -511,9 +521,7 @@ def main():
         for row in jobs[part]():
             rows.append(row)
             print(json.dumps(row), flush=True)
-            if args.out:  # after every row, so a call cut off at its limit keeps what it measured
-                with open(args.out, "w") as fh:
-                    json.dump(dict(device=jax.devices()[0].device_kind, jax=jax.__version__, rows=rows), fh, indent=1)
+            save()
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Bare update throughput: a scan of N jitted updates, vmapped over S seeds, no env, no sampling.
 
 Humanoid sizes by default (obs 244, act 17, batch 256), to compare with the update floor in
-the project's anchors. Prints one row per seed count and writes JSON if --out is given.
+the project's anchors. Prints one row per seed count and writes them as JSON (``--out``, ``record.py``).
 
     python benchmarks/bench_update.py --seeds 1 10 60 --updates 2000 --out update.json
 """
@@ -17,6 +17,7 @@ import jax
 from apaa_jax.agents.agent_config import LearnerConfig
 from apaa_jax.agents import algorithm, get_agent
 from apaa_jax.core.testing import random_transitions
+from record import OUT_HELP, out_path, provenance
 
 
 def bench_update(seeds: int, updates: int, obs_size: int = 244, action_size: int = 17, batch: int = 256,
@@ -56,7 +57,7 @@ def main():
     parser.add_argument("--updates", type=int, default=2000)
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--algo", default="apaa")
-    parser.add_argument("--out", default="")
+    parser.add_argument("--out", default="", help=OUT_HELP)
     args = parser.parse_args()
     rows = []
     print(f"device: {jax.devices()[0].device_kind}  jax {jax.__version__}")
@@ -66,9 +67,8 @@ def main():
         rows.append(row)
         print(f"{row['algo']:<6} {s:>5} {row['updates_per_s']:>12,.0f} {row['seed_updates_per_s']:>15,.0f} "
               f"{row['first_call_s']:>13.1f}", flush=True)
-    if args.out:
-        with open(args.out, "w") as fh:
-            json.dump(dict(device=jax.devices()[0].device_kind, jax=jax.__version__, rows=rows), fh, indent=1)
+    with open(out_path(args.out, "bench_update"), "w") as fh:
+        json.dump(dict(device=jax.devices()[0].device_kind, jax=jax.__version__, **provenance(), rows=rows), fh, indent=1)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ import time
 import jax
 
 from apaa_jax.core.private_apis import restore_device_put_replicated
+from record import OUT_HELP, out_path, provenance
 
 restore_device_put_replicated()
 
@@ -66,16 +67,16 @@ def main():
     parser.add_argument("--lr", type=float, default=6e-4)
     parser.add_argument("--eval-envs", type=int, default=128)
     parser.add_argument("--no-normalize", action="store_true", help="normalize_observations=False")
-    parser.add_argument("--out", default="")
+    parser.add_argument("--out", default="", help=OUT_HELP)
     args = parser.parse_args()
     print(f"device: {jax.devices()[0].device_kind}  jax {jax.__version__}", flush=True)
     result = run(args.env, args.steps, args.evals, args.seed, args.episode_length, args.discounting,
                  num_envs=args.num_envs, updates=args.updates, batch=args.batch, min_replay=args.min_replay,
                  learning_rate=args.lr, normalize_observations=not args.no_normalize, eval_envs=args.eval_envs)
     print(json.dumps({k: v for k, v in result.items() if k != "points"}), flush=True)
-    if args.out:
-        with open(args.out, "w") as fh:
-            json.dump(dict(device=jax.devices()[0].device_kind, jax=jax.__version__, **result), fh, indent=1)
+    with open(out_path(args.out, "peer_brax_sac"), "w") as fh:
+        json.dump(dict(device=jax.devices()[0].device_kind, jax=jax.__version__, **provenance(), **result), fh,
+                  indent=1)
 
 
 if __name__ == "__main__":

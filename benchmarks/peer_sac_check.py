@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from apaa_jax.runs.rundir import read_metrics
+from record import OUT_HELP, device_in_child, out_path, provenance
 
 HERE = Path(__file__).parent
 
@@ -108,7 +109,7 @@ def main():
     parser.add_argument("--warmup", type=int, default=8192)
     parser.add_argument("--mem", type=float, default=0.9, help="GPU memory fraction shared by the runs of one env")
     parser.add_argument("--workdir", default="")
-    parser.add_argument("--out", default="")
+    parser.add_argument("--out", default="", help=OUT_HELP)
     args = parser.parse_args()
     unknown = [env for env in args.envs if env not in ACTION_SIZE]
     if unknown:
@@ -117,6 +118,8 @@ def main():
     if workdir.is_dir() and any(workdir.iterdir()):
         parser.error(f"--workdir: {workdir} is not empty (an earlier check's runs are there); give a new one")
     workdir.mkdir(parents=True, exist_ok=True)
+    # the runs hold the GPU, this process never does: a fresh one names the card of the default --out
+    out = out_path(args.out, "peer_sac_check", device=None if args.out else device_in_child())
     fraction = args.mem / (args.seeds + 1)
     results = []
     for env in args.envs:
@@ -126,8 +129,7 @@ def main():
         print(f"{env}: ours (sac_t matched) {r['ours']['final_mean']:.0f} ± {r['ours']['final_std']:.0f}   "
               f"Brax SAC {r['brax']['final_mean']:.0f} ± {r['brax']['final_std']:.0f}   "
               f"({args.seeds} seeds, {args.steps:,} steps, mean ± sd of the final evaluation)", flush=True)
-        if args.out:
-            Path(args.out).write_text(json.dumps(dict(results=results), indent=1))
+        out.write_text(json.dumps(dict(**provenance(), results=results), indent=1))
 
 
 if __name__ == "__main__":

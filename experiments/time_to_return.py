@@ -24,7 +24,7 @@ and adds a ``summary`` per task and run: per threshold the median first time ove
 reached it, its range, and how many seeds reached it (``seed_summary``), printed as a table at the end.
 
 The JSON holds every run's points, the card and the package versions (read in the runs' own
-processes, so that this parent never takes the GPU); ``--plot ttr.json`` draws it as
+processes, so that this parent never takes the GPU) and the code's ``git`` commit; ``--plot ttr.json`` draws it as
 ``ttr.png`` (return against wall-clock, ``apaa_jax.analysis.plots.time_to_return_figure``), on a CPU.
 Runs of one task measured in several calls are drawn together from their files, with no merged
 copy: ``--plot a.json b.json --envs hopper --png ttr_hopper.png`` (``--envs`` keeps those tasks).

@@ -1,7 +1,7 @@
 """benchmarks/bench_train.py's loops and counts (apaa_jax.studies.loop_variants): ``kernel_count`` (what
 BENCHMARKS' "device operations per update" counts) and ``select_instead_of_conds`` (the ``conds`` part's loop
 must compute what the loop itself does) and ``overlap_collection`` (the ``overlap`` part's); its ``trace``
-and ``compile`` parts, run as the command."""
+and ``compile`` parts, run as the command, and the JSON it writes by default (where, and the commit in it)."""
 
 import json
 import re
@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
+from apaa_jax.analysis import layout, results
 from apaa_jax.studies import loop_variants
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_train.py"
@@ -117,23 +118,33 @@ def test_the_overlapped_loop_learns_from_the_steps_before_and_stores_every_trans
     assert jnp.allclose(summary["critic_loss"], late, rtol=1e-5)
 
 
-def bench_rows(*args: str) -> list[dict]:
-    """The rows ``benchmarks/bench_train.py ARGS`` prints, one JSON object a line."""
-    proc = subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=600)
+def bench_rows(cwd: Path, *args: str) -> list[dict]:
+    """The rows ``benchmarks/bench_train.py ARGS`` prints, one JSON object a line, run in ``cwd`` (where its
+    JSON goes, under results/)."""
+    proc = subprocess.run([sys.executable, str(SCRIPT), *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
 
 
-def test_the_trace_part_times_each_host_side_phase_in_a_fresh_process():
-    (row,) = bench_rows("--env", "pendulum", "--parts", "trace")
+def test_the_trace_part_times_each_host_side_phase_in_a_fresh_process(tmp_path):
+    (row,) = bench_rows(tmp_path, "--env", "pendulum", "--parts", "trace")
     phases = {k: v for k, v in row.items() if k.endswith("_s") and k != "total_s"}
     assert set(phases) == {"build_env_and_trainer_s", "lower_init_s", "lower_epoch_s", "lower_evaluate_s"}
     assert all(v > 0 for v in phases.values())
     assert row["total_s"] == pytest.approx(sum(phases.values()))
+    # Without --out its JSON is today's file of this card under the current directory's results/, with the commit.
+    (written,) = (tmp_path / "results").rglob("*.json")
+    bench = layout.bench_folder(tmp_path / layout.ROOT, card=layout.card_label(results.device_name()))
+    assert written == bench / "bench_train.json"
+    data = json.loads(written.read_text())
+    assert data["rows"] == [row] and data["versions"]["jax"] == jax.__version__
+    assert (data["git"] or {}).get("commit") == (results.code_git() or {}).get("commit")
 
 
-def test_the_compile_part_also_compiles_the_epoch_outside_the_trace_total():
-    (row,) = bench_rows("--env", "pendulum", "--parts", "compile")
+def test_the_compile_part_also_compiles_the_epoch_outside_the_trace_total(tmp_path):
+    (row,) = bench_rows(tmp_path, "--env", "pendulum", "--parts", "compile", "--out", str(tmp_path / "compile.json"))
+    assert json.loads((tmp_path / "compile.json").read_text())["rows"] == [row]  # written though no later part ran
     assert row["part"] == "compile" and row["compile_epoch_s"] > 0 and row["epoch_hlo_chars"] > 1000
     traced = {k: v for k, v in row.items() if k.endswith("_s") and k not in ("total_s", "compile_epoch_s")}
     assert row["total_s"] == pytest.approx(sum(traced.values()))

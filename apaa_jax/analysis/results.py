@@ -42,7 +42,7 @@ from apaa_jax.analysis import layout
 from apaa_jax.runs import atomic_write, rundir
 
 __all__ = ["CellResult", "FORMAT", "read_run_curves", "final_env_steps", "export_run", "write_cell",
-           "read_cell", "load_results", "cell_path", "write_csv", "package_versions", "git_info",
+           "read_cell", "load_results", "cell_path", "write_csv", "package_versions", "git_info", "code_git",
            "synthetic_cells", "write_synthetic_results", "newest_grid", "find_results", "overview", "device_name",
            "order_key", "curves_from_metrics"]
 
@@ -158,7 +158,7 @@ def export_run(run_dir: Path | str, results_dir: Path | str, *, grid: str = "", 
     the package versions and the git commit of this code."""
     cell = read_run_curves(run_dir)
     cell = dataclasses.replace(cell, config=portable_config(cell.config), versions=package_versions(),
-                               git=git_info(Path(__file__).parent), device=device, grid=grid)
+                               git=code_git(), device=device, grid=grid)
     write_cell(cell, results_dir)
     return cell
 
@@ -343,6 +343,12 @@ def git_info(path: Path | str) -> dict[str, Any] | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return dict(commit=commit, dirty=dirty)
+
+
+def code_git() -> dict[str, Any] | None:
+    """``git_info`` of the checkout this package's code lies in: the commit a result records as its ``git``
+    (a cell, a benchmark's JSON)."""
+    return git_info(Path(__file__).parent)
 
 
 # --------------------------------------------------------------------------- synthetic results and lookup

@@ -66,6 +66,12 @@ class AnswerSpec:
     work: Path
     stop_after_epochs: int | None
 
+    @property
+    def work_results(self) -> Path:
+        """The results folder inside ``work`` (laid out as the committed one, ``apaa_jax.analysis.layout``):
+        what this machine's commands wrote, before ``next_steps`` copies a task's part into ``out``."""
+        return self.work / layout.ROOT
+
 
 # --------------------------------------------------------------------------- configs
 
@@ -124,7 +130,7 @@ def pilot_child(spec: AnswerSpec, task: str, regime: str, launched: float, same_
 
     budget_left = spec.budget_s - (time.time() - launched)
     train_cohort(cfgs, run_dirs=run_dirs, time_limit_s=budget_left, on_epoch=[recorder(c.algo) for c in cfgs])
-    folder = layout.pilot_folder(spec.work / "results", task) / regime
+    folder = layout.pilot_folder(spec.work_results, task) / regime
     device = results.device_name()
     for d in run_dirs:
         results.export_run(d, folder, grid=f"pilot-{task}-{regime}", device=device)
@@ -140,8 +146,8 @@ def _arm_device(folder: Path) -> str:
 def run_pilot(spec: AnswerSpec, task: str, deadline: float) -> int:
     """Each regime of ``task``'s pilot not yet run (an arm: ``protocol.pilot_arm``) while the time lasts,
     then, once every arm is there, the pilot's table and winner (``pilot.json``)."""
-    roots = [spec.work / "results", spec.results_root]
-    folder = layout.pilot_folder(spec.work / "results", task)
+    roots = [spec.work_results, spec.results_root]
+    folder = layout.pilot_folder(spec.work_results, task)
     asked = dict(budget_s=spec.budget_s, algos=spec.pilot_algos, seeds=spec.pilot_seeds, sets=spec.sets)
     kept = {r: protocol.pilot_arm(roots, task, r, **asked) for r in spec.regimes}
     todo = [r for r in spec.regimes if kept[r] is None]
@@ -210,7 +216,7 @@ def run_grid_command(spec: AnswerSpec, task: str, preset: str, deadline: float) 
     from apaa_jax.runs.loop import NonFiniteError, train_cohort
     from apaa_jax.runs.resume import runs_in_dirs
 
-    folder = layout.answer_folder(spec.work / "results", task)
+    folder = layout.answer_folder(spec.work_results, task)
     state = protocol.read_json(folder / "task.json") or {}
     calls = list(state.get("calls", []))
     if len(calls) >= spec.max_calls:
@@ -281,8 +287,8 @@ def run_grid_command(spec: AnswerSpec, task: str, preset: str, deadline: float) 
 def _publish(spec: AnswerSpec, task: str) -> None:
     """Copy what this command wrote of ``task`` from ``spec.work`` into ``spec.out``."""
     for folder in (layout.pilot_folder, layout.answer_folder):
-        src = folder(spec.work / "results", task)
-        if src.is_dir() and spec.out.resolve() != (spec.work / "results").resolve():
+        src = folder(spec.work_results, task)
+        if src.is_dir() and spec.out.resolve() != spec.work_results.resolve():
             shutil.copytree(src, folder(spec.out, task), dirs_exist_ok=True)
 
 
@@ -294,7 +300,7 @@ def next_steps(spec: AnswerSpec, time_limit: float) -> int:
         for regime in dict.fromkeys([*spec.regimes, *([spec.preset] if spec.preset else [])]):
             pilot_configs(spec, task, regime)
             grid_configs(spec, task, regime)
-    roots = [spec.work / "results", spec.results_root]
+    roots = [spec.work_results, spec.results_root]
     code = EXIT_DONE
     with signals.graceful_stop():
         for task in spec.tasks:
@@ -321,7 +327,7 @@ def untrained(spec: AnswerSpec, task: str) -> int:
 
     from apaa_jax.training.trainer import build_trainer
 
-    roots = [spec.work / "results", spec.results_root]
+    roots = [spec.work_results, spec.results_root]
     pilot = protocol.pilot_done(roots, task)
     preset = spec.preset or (pilot or {}).get("winner")
     if not preset:
@@ -358,7 +364,7 @@ def report(spec: AnswerSpec) -> int:
 def status(spec: AnswerSpec) -> int:
     """``--status``: where each task stands, in ``spec.work`` and the committed results."""
     for task in spec.tasks:
-        print(protocol.task_status([spec.work / "results", spec.results_root], task))
+        print(protocol.task_status([spec.work_results, spec.results_root], task))
     return EXIT_DONE
 
 

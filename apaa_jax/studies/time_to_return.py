@@ -320,8 +320,10 @@ class TimeToReturnSpec:
 def measure(spec: TimeToReturnSpec, command: Sequence[str] = ()) -> list[dict]:
     """Every (task, run, seed) of ``spec`` in turn, each in a fresh process; each run's row (its points,
     first times, card and versions) printed as it ends and, with ``spec.out``, written with the summary
-    over seeds and ``command`` (the command line, whose ``--set`` ``set_overrides`` reads back); the
+    over seeds, the ``git`` commit of the code and ``command`` (the command line, whose ``--set``
+    ``set_overrides`` reads back); the
     summary's table printed at the end. The rows."""
+    from apaa_jax.analysis.results import code_git
     from apaa_jax.config import DEFAULT_PRESET  # the parent never imports jax's GPU side: config is plain Python
 
     preset = spec.preset or DEFAULT_PRESET
@@ -347,7 +349,7 @@ def measure(spec: TimeToReturnSpec, command: Sequence[str] = ()) -> list[dict]:
         print(json.dumps({k: v for k, v in row.items() if k not in ("points", "versions")}), flush=True)
         summary = seed_summary(results, spec.thresholds)
         if spec.out:
-            spec.out.write_text(json.dumps(dict(date=time.strftime("%Y-%m-%d"), command=list(command),
+            spec.out.write_text(json.dumps(dict(date=time.strftime("%Y-%m-%d"), command=list(command), git=code_git(),
                                                 results=results, summary=summary), indent=1))
     if results:
         print(summary_markdown(seed_summary(results, spec.thresholds), spec.thresholds), flush=True)
