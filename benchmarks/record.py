@@ -33,7 +33,7 @@ def out_path(out: str | Path | None, script: str, device: str | None = None) -> 
     if out:
         path = Path(out)
     else:
-        card = layout.card_label(device) if device else None
+        card = layout.card_label(device or results.device_name())
         path = layout.bench_folder(layout.ROOT, card=card) / f"{script}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     return path

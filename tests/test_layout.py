@@ -21,8 +21,8 @@ DOCUMENTS = ["README.md", "BENCHMARKS.md", "docs/*.md", "apaa_jax/config/presets
 def test_each_kind_of_result_has_its_folder_under_the_root(tmp_path):
     assert layout.summary_path(tmp_path) == tmp_path / "summary.json"
     assert layout.grid_folder(tmp_path, "paper-1") == tmp_path / "grids" / "paper-1"
-    assert layout.bench_folder(tmp_path, "2026-12-13", "h100") == tmp_path / "bench" / "2026-12-13-h100"
-    assert layout.bench_folder(tmp_path, datetime.date(2026, 1, 2), "cpu") == tmp_path / "bench" / "2026-01-02-cpu"
+    assert layout.bench_folder(tmp_path, "2026-12-13", card="h100") == tmp_path / "bench" / "2026-12-13-h100"
+    assert layout.bench_folder(tmp_path, datetime.date(2026, 1, 2), card="cpu") == tmp_path / "bench" / "2026-01-02-cpu"
     today = datetime.datetime.now(datetime.timezone.utc).date().isoformat()
     assert layout.bench_folder(tmp_path, card="cpu") == tmp_path / "bench" / f"{today}-cpu"
     assert layout.pilot_folder(tmp_path, "hopper") == tmp_path / "pilot" / "hopper" == answer.pilot_folder(tmp_path, "hopper")
@@ -33,8 +33,8 @@ def test_each_kind_of_result_has_its_folder_under_the_root(tmp_path):
 @pytest.mark.parametrize("call, says", [
     (lambda: layout.grid_folder("r", "a/b"), "grid name: a plain folder name is needed; got 'a/b'"),
     (lambda: layout.grid_folder("r", ""), "grid name: a plain folder name is needed; got ''"),
-    (lambda: layout.bench_folder("r", "13 Dec 2026", "cpu"), "date: expected YYYY-MM-DD; got '13 Dec 2026'"),
-    (lambda: layout.bench_folder("r", "2026-12-13", "../x"), "card: a plain folder name is needed"),
+    (lambda: layout.bench_folder("r", "13 Dec 2026", card="cpu"), "date: expected YYYY-MM-DD; got '13 Dec 2026'"),
+    (lambda: layout.bench_folder("r", "2026-12-13", card="../x"), "card: a plain folder name is needed"),
     (lambda: layout.pilot_folder("r", ".hidden"), "task: a plain folder name is needed"),
 ])
 def test_a_name_that_is_not_one_plain_folder_is_refused_with_one_line(call, says):

@@ -69,18 +69,14 @@ def card_label(device: str) -> str:
     return (named.group(1) if named else re.sub(r"[^a-z0-9]+", "-", model.lower()).strip("-")).lower()
 
 
-def bench_folder(root: Path | str, date: datetime.date | str | None = None, card: str | None = None) -> Path:
-    """The folder of what was measured on ``card`` (``card_label``'s name; default: this machine's first
-    device) on ``date`` (a date or ``YYYY-MM-DD``; default: today, UTC)."""
+def bench_folder(root: Path | str, date: datetime.date | str | None = None, *, card: str) -> Path:
+    """The folder of what was measured on ``card`` (``card_label``'s name, e.g. of this machine's
+    ``apaa_jax.analysis.results.device_name()``) on ``date`` (a date or ``YYYY-MM-DD``; default: today, UTC)."""
     if date is None:
         date = datetime.datetime.now(datetime.timezone.utc).date()
     day = date.isoformat() if isinstance(date, datetime.date) else str(date)
     if not re.fullmatch(r"\d{4}-\d{2}-\d{2}", day):
         raise ValueError(f"date: expected YYYY-MM-DD; got {day!r}")
-    if card is None:
-        from apaa_jax.analysis.results import device_name
-
-        card = card_label(device_name())
     return Path(root) / _BENCH / f"{day}-{_plain(card, 'card')}"
 
 
