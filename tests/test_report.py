@@ -73,6 +73,26 @@ def test_a_folder_without_the_reference_gives_no_rows_but_its_untrained_evaluati
     assert all(r.untrained == close(want) for r in rows)
 
 
+def test_an_answer_grids_recorded_untrained_return_is_its_tasks_untrained_in_the_summary(tmp_path):
+    """An answer grid evaluates first after its warm-up, so its untrained return is the one ``--untrained`` records
+    beside the cells (``layout.ANSWER_SPEC_NAME``): APAA's IQM over seeds of those figures, not a cell's evaluation."""
+    import json
+
+    from apaa_jax.analysis import layout
+
+    folder = tmp_path / "results" / "answer" / "hopper"
+    for cell in _cells(6, ("apaa", "sac"), seed=3):
+        results.write_cell(cell, folder)
+    figures = [5.0, 40.0, 12.0, 300.0, 22.0, 31.0]
+    (folder / layout.ANSWER_SPEC_NAME).write_text(json.dumps(dict(task="hopper", untrained_return=dict(
+        apaa=figures, sac=[1.0] * 6))))
+    assert report.recorded_untrained(folder) == {"hopper": close(stats.iqm(figures))}
+    assert report.recorded_untrained(tmp_path) == {}
+    rows = report.summary_rows([report.Source("default", "results/answer/hopper")], tmp_path, n_boot=200)
+    assert rows and all(r.untrained == close(stats.iqm(figures)) for r in rows)
+    assert {r.protocol for r in rows} == {"default"} and "the task's default" in report.readme_table(rows)
+
+
 # --------------------------------------------------------------------------- rendering hand-made rows
 
 

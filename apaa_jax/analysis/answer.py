@@ -40,7 +40,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from apaa_jax.analysis import stats
+from apaa_jax.analysis import layout, stats
 from apaa_jax.runs import atomic_write
 from apaa_jax.analysis.layout import answer_folder, pilot_folder
 from apaa_jax.analysis.results import CellResult, load_results
@@ -66,8 +66,8 @@ MIN_EVALS = 5  # fewer evaluations than this never count as flattened
 # Evaluation periods (env steps per seed): frequent enough for a curve inside one command, sparse enough that
 # evaluation (10 episodes of 1,000 steps per seed, each cell in turn) stays a small part of an epoch. An epoch
 # is one evaluation period and a command stops before an epoch that would not fit, so the period also bounds the
-# time a command leaves unused: the 50 cells of a grid at ``fast`` step ~150 env steps per seed per second on an
-# H100, 16,384 steps an epoch of about two minutes.
+# time a command leaves unused: hopper's 50 cells at ``fast`` took ~42 s an epoch of 16,384 env steps per seed on
+# an H100, its five evaluations included (results/answer/hopper).
 PILOT_EVAL_EVERY = {"fast": 131072, "throughput": 262144}
 GRID_EVAL_EVERY = {"fast": 16384, "throughput": 262144}
 # Why a task's grid stopped; each is final except "unfinished".
@@ -191,7 +191,7 @@ def grid_done(roots: Sequence[Path | str], task: str) -> dict[str, Any] | None:
     """The task's ``task.json`` from the first of ``roots`` whose grid has stopped for good
     (``STATUS_DONE``), else None."""
     for root in roots:
-        data = read_json(answer_folder(root, task) / "task.json")
+        data = read_json(layout.answer_spec_path(root, task))
         if data is not None and data.get("status") in STATUS_DONE:
             return data
     return None
@@ -205,7 +205,7 @@ def task_status(roots: Sequence[Path | str], task: str) -> str:
         return f"{task:<12} pilot: " + (f"arm(s) {', '.join(arms)} run, the table not yet" if arms else "not run")
     head = f"{task:<12} pilot: {pilot['winner']} (SAC-t, {pilot['budget_s']:g} s)"
     for root in roots:
-        data = read_json(answer_folder(root, task) / "task.json")
+        data = read_json(layout.answer_spec_path(root, task))
         if data is not None:
             reason = STATUS_DONE.get(data.get("status"), "unfinished: --next continues it on the same machine")
             return (f"{head}; grid: {len(data.get('algos', []))} algorithms x {data.get('seeds')} seeds on "

@@ -26,11 +26,12 @@ import re
 from pathlib import Path
 
 __all__ = ["ROOT", "SUMMARY_NAME", "GRID_SPEC_NAME", "summary_path", "grid_folder", "grid_folders", "bench_folder",
-           "card_label", "pilot_folder", "answer_folder"]
+           "card_label", "pilot_folder", "answer_folder", "ANSWER_SPEC_NAME", "answer_spec_path"]
 
 ROOT = Path("results")  # the scripts' default results folder, relative to the current directory
 SUMMARY_NAME = "summary.json"
 GRID_SPEC_NAME = "grid.json"  # what experiments/run_grid.py records of a grid beside its cells
+ANSWER_SPEC_NAME = "task.json"  # what experiments/answer.py records of a task's grid beside its cells
 _GRIDS, _BENCH, _PILOT, _ANSWER = "grids", "bench", "pilot", "answer"
 
 
@@ -88,3 +89,8 @@ def pilot_folder(root: Path | str, task: str) -> Path:
 def answer_folder(root: Path | str, task: str) -> Path:
     """The answer's grid of ``task``: its cells and ``task.json``."""
     return Path(root) / _ANSWER / _plain(task, "task")
+
+
+def answer_spec_path(root: Path | str, task: str) -> Path:
+    """The answer grid's record of ``task`` (protocol, commands, status, untrained return)."""
+    return answer_folder(root, task) / ANSWER_SPEC_NAME

@@ -30,7 +30,8 @@ import numpy as np
 from apaa_jax.analysis import layout, results, stats
 from apaa_jax.runs import atomic_write, rundir
 
-__all__ = ["Row", "Source", "PROTOCOL_LABELS", "DOCUMENTS", "summary_file", "untrained_return", "comparison_rows",
+__all__ = ["Row", "Source", "PROTOCOL_LABELS", "DOCUMENTS", "summary_file", "untrained_return", "recorded_untrained",
+           "comparison_rows",
            "summary_rows", "verdict", "readme_table", "results_opening", "read_summary", "summary_text",
            "replace_block", "block", "rendered_documents", "updated_files", "differing", "write_files"]
 
@@ -39,7 +40,9 @@ KIND = "apaa_jax.summary"
 LEVEL = 0.95  # the intervals' level
 ALPHA = 0.05  # a difference counts where its Holm-adjusted p is below this (1 − LEVEL)
 # How the documents name a protocol; a label not listed is printed as it is.
-PROTOCOL_LABELS = {"paper": "paper protocol", "throughput": "throughput regime", "fast": "`fast` settings"}
+# "default": the answer's grid of a task, on the task's pilot-chosen default (``apaa_jax.analysis.answer``).
+PROTOCOL_LABELS = {"default": "the task's default", "paper": "paper protocol", "throughput": "throughput regime",
+                   "fast": "`fast` settings"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,14 +171,33 @@ def _load(path: Path) -> list[results.CellResult]:
     return results.load_results(path)
 
 
+def recorded_untrained(folder: Path | str, reference: str = "apaa") -> dict[str, float]:
+    """``{task: IQM over seeds}`` of ``reference``'s untrained return that an answer grid's record beside its
+    cells holds (``layout.ANSWER_SPEC_NAME``, written by ``experiments/answer.py --untrained``: the grid's
+    initial policies evaluated as the grid evaluates); ``{}`` for a folder without one."""
+    path = Path(folder) / layout.ANSWER_SPEC_NAME
+    if not path.is_file():
+        return {}
+    data = json.loads(path.read_text())
+    figures = (data.get("untrained_return") or {}).get(reference)
+    return {data["task"]: float(stats.iqm(np.asarray(figures, dtype=float)))} if figures else {}
+
+
 def summary_rows(sources: Sequence[Source], root: Path | str, **options: Any) -> list[Row]:
     """``comparison_rows`` of each protocol's ``sources`` (paths from ``root``), the protocols in their
-    order of first appearance; ``options`` go to ``comparison_rows``."""
+    order of first appearance; ``options`` go to ``comparison_rows``. A task's untrained return is the one its
+    answer grid records (``recorded_untrained``) where a source holds one, else ``untrained_return`` of the
+    protocol's cells."""
     root = Path(root)
     rows: list[Row] = []
     for protocol in dict.fromkeys(s.protocol for s in sources):
-        folders = {s.path: _load(root / s.path) for s in sources if s.protocol == protocol}
-        rows += comparison_rows(folders, protocol=protocol, **options)
+        paths = [s.path for s in sources if s.protocol == protocol]
+        folders = {path: _load(root / path) for path in paths}
+        untrained = untrained_return([c for cells in folders.values() for c in cells],
+                                     options.get("reference", "apaa"))
+        for path in paths:
+            untrained.update(recorded_untrained(root / path, options.get("reference", "apaa")))
+        rows += comparison_rows(folders, protocol=protocol, **{"untrained": untrained, **options})
     return rows
 
 

@@ -217,7 +217,7 @@ def run_grid_command(spec: AnswerSpec, task: str, preset: str, deadline: float) 
     from apaa_jax.runs.resume import runs_in_dirs
 
     folder = layout.answer_folder(spec.work_results, task)
-    state = protocol.read_json(folder / "task.json") or {}
+    state = protocol.read_json(folder / layout.ANSWER_SPEC_NAME) or {}
     calls = list(state.get("calls", []))
     if len(calls) >= spec.max_calls:
         return EXIT_DONE
@@ -230,7 +230,7 @@ def run_grid_command(spec: AnswerSpec, task: str, preset: str, deadline: float) 
     saved = [has_checkpoint(d) for d in run_dirs]
     if calls and not all(saved):
         raise ConfigError(f"--work: {task}'s grid ran {len(calls)} command(s) but its checkpoints are not all in "
-                          f"{spec.work} (a new machine?); remove {folder / 'task.json'} to start it again")
+                          f"{spec.work} (a new machine?); remove {folder / layout.ANSWER_SPEC_NAME} to start it again")
     for d in run_dirs if not calls else []:
         shutil.rmtree(d, ignore_errors=True)
     cfgs, dirs = runs_in_dirs(cfgs, run_dirs, resume=bool(calls))
@@ -268,7 +268,7 @@ def run_grid_command(spec: AnswerSpec, task: str, preset: str, deadline: float) 
     if status in protocol.STATUS_DONE:  # the grid's budget is what its stop rule gave it
         for cell in cells:
             results.write_cell(dataclasses.replace(cell, total_steps=int(cell.env_steps[-1])), folder)
-    protocol.write_json(folder / "task.json", dict(
+    protocol.write_json(folder / layout.ANSWER_SPEC_NAME, dict(
         {**state}, task=task, preset=preset, algos=spec.algos, seeds=spec.seeds, set=spec.sets,
         eval_every=cfgs[0].eval_every, env_steps=calls[-1]["env_steps"], calls=calls, status=status,
         failure=failure, wall_s=round(max(float(c.wall_s[-1]) for c in cells if len(c.wall_s)), 1),
@@ -341,7 +341,7 @@ def untrained(spec: AnswerSpec, task: str) -> int:
         figures[cfg.algo] = [round(float(x), 2) for x in evaluation["eval_return"]]
         print(f"{task}-{cfg.algo}: untrained return {sum(figures[cfg.algo]) / len(figures[cfg.algo]):,.1f} "
               f"(seeds {min(figures[cfg.algo]):,.1f} to {max(figures[cfg.algo]):,.1f})", flush=True)
-    path = layout.answer_folder(spec.results_root, task) / "task.json"
+    path = layout.answer_spec_path(spec.results_root, task)
     data = protocol.read_json(path) or dict(task=task)
     protocol.write_json(path, dict(data, untrained_return=figures, untrained_device=jax.devices()[0].platform))
     return EXIT_DONE
