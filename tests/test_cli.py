@@ -9,7 +9,8 @@ import pytest
 import yaml
 
 from apaa_jax import agents
-from apaa_jax.config import ConfigError, TrainConfig, _config_fields, available_presets, build_config
+from apaa_jax.config import ConfigError, TrainConfig, available_presets, build_config
+from apaa_jax.config.fields import _config_fields
 from apaa_jax.train import main
 
 BAD = [
@@ -164,14 +165,14 @@ def test_a_presets_algorithm_section_applies_to_that_algorithm_only(tmp_path, mo
     """defaults < algos[algo] < envs[env] < envs[env].algos[algo] < overrides: the fast preset starts
     SAC-t at Brax's α = 1 and leaves APAA's fixed α = 0.1 (the paper's) alone; a preset of one's own
     layers its env section over its algorithm section, and that env's own algorithm section over both."""
-    from apaa_jax import config
+    from apaa_jax.config import build
 
     assert build_config(["preset=fast", "algo=sac_t"]).agent.alpha == 1.0
     assert build_config(["preset=fast", "algo=apaa"]).agent.alpha == 0.1
     assert build_config(["preset=fast", "algo=sac_t", "agent.alpha=0.3"]).agent.alpha == 0.3
     (tmp_path / "mine.yaml").write_text("defaults: {batch_size: 64}\nalgos: {sac: {batch_size: 32, total_steps: 7}}\n"
                                         "envs: {hopper: {batch_size: 16, algos: {sac: {warmup_steps: 5}}}}\n")
-    monkeypatch.setattr(config, "PRESET_DIR", tmp_path)
+    monkeypatch.setattr(build, "PRESET_DIR", tmp_path)  # the module that reads the presets
     assert build_config(["preset=mine", "algo=sac", "env=ant"]).batch_size == 32
     on_hopper = build_config(["preset=mine", "algo=sac", "env=hopper"])
     assert (on_hopper.batch_size, on_hopper.total_steps, on_hopper.warmup_steps) == (16, 7, 5)  # env after algo

@@ -33,7 +33,8 @@ from typing import Any, Mapping, Sequence
 from apaa_jax.runs import checkpoint, rundir
 from apaa_jax.runs.checkpoint import Checkpoints
 from apaa_jax.agents.agent_config import flatten_dotted
-from apaa_jax.config import TrainConfig, _check_path, config_from_dict, config_to_dict
+from apaa_jax.config import TrainConfig, config_from_dict, config_to_dict
+from apaa_jax.config.coerce import _check_path
 from apaa_jax.runs.distributed import barrier, is_primary
 from apaa_jax.core.errors import ConfigError, CorruptCheckpoint
 from apaa_jax.training.trainer import Trainer, TrainerState
