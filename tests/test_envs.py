@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from apaa_jax.envs import Pendulum, PooledEnvState, VectorEnv, _SimpleState
+from apaa_jax.envs import Pendulum, PooledEnvState, VectorEnv
+from apaa_jax.envs.pendulum import _SimpleState
 
 
 class FallsOver:
