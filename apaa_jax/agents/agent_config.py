@@ -18,7 +18,7 @@ Each algorithm owns its config: a frozen dataclass whose fields are exactly the 
 The run's config (``apaa_jax.config.TrainConfig``) holds the algorithm's config as its ``agent``
 section; a key another algorithm's config has is not the run's (``apaa_jax.config``'s rule). All
 are frozen and hashable: a learner's state carries its config as static data under ``jit``. This
-module imports nothing of the package, so the learners need not import the config module (which
+module imports nothing of the package, so the learners need not import ``apaa_jax.config`` (which
 looks the learners up by name).
 """
 
