@@ -17,7 +17,9 @@ leaves them complete. Copy them under ``results/`` (the same layout) and commit 
 
 ``--report`` (CPU, seconds) regenerates from the committed results: each task's tables and figures
 (``experiments/plot.py``'s) in ``results/answer/<task>/``, the pilot's table
-``results/pilot/<task>/pilot.md``, and prints the verdict per task. ``--untrained TASK`` (CPU)
+``results/pilot/<task>/pilot.md``, ``results/summary.json`` with the done tasks' grids as its "default"
+sources (and README's table and docs/results.md's opening rendered from it, as ``experiments/report.py``
+renders them), and prints the verdict per task, the opening's sentence. ``--untrained TASK`` (CPU)
 evaluates the grid's initial policies (seeds as the grid's, 10 episodes of the policy mean) and
 records their return in the task's ``task.json``: the figure every cell must have learnt past.
 

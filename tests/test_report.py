@@ -238,3 +238,30 @@ def test_the_command_refuses_bad_input_with_one_line_writing_nothing(checkout, c
     assert message in err and len(err.splitlines()) == 1
     assert {p: p.read_text() for p in checkout.rglob("*.md")} == before
     assert not report.summary_file(checkout).exists()
+
+
+def test_the_answers_report_brings_the_summary_to_its_grids_and_prints_one_sentence_per_task(checkout):
+    """``experiments/answer.py --report``'s verdict: in a repository the summary's answer sources become the
+    done tasks' grids (its other sources kept), the documents are rendered from it, and the sentence printed is
+    the opening's own; elsewhere nothing is written and the sentences come from the grids alone."""
+    from apaa_jax.analysis import layout
+    from apaa_jax.studies.answer import verdict
+
+    root = checkout / "results"
+    for cell in _cells(8, ("apaa", "sac_t"), seed=4):
+        results.write_cell(cell, layout.answer_folder(root, "hopper"))
+    grid = report.Source("paper", "results/grid")
+    (root / "summary.json").write_text(report.summary_text([grid], report.summary_rows([grid], checkout, n_boot=200)))
+    lines = verdict(root, ["hopper"])
+    sources, rows = report.read_summary(root / "summary.json")
+    assert sources == [report.Source("default", "results/answer/hopper"), grid]
+    assert len(lines) == 1 and lines[0].startswith("- **hopper.** The task's default (5 seeds each, 4,000 env steps")
+    assert lines[0] in (checkout / "docs" / "results.md").read_text()
+    assert "the task's default" in (checkout / "README.md").read_text()
+    before = {p: p.read_text() for p in (root / "summary.json", checkout / "README.md")}
+    assert verdict(root, ["hopper"]) == lines and all(p.read_text() == text for p, text in before.items())
+    elsewhere = checkout / "copy"
+    for cell in _cells(8, ("apaa", "sac_t"), seed=4):
+        results.write_cell(cell, layout.answer_folder(elsewhere, "hopper"))
+    assert verdict(elsewhere, ["hopper"]) == lines and not (elsewhere / "summary.json").exists()
+    assert verdict(root, []) == []

@@ -30,7 +30,7 @@ import numpy as np
 from apaa_jax.analysis import layout, results, stats
 from apaa_jax.runs import atomic_write, rundir
 
-__all__ = ["Row", "Source", "PROTOCOL_LABELS", "DOCUMENTS", "summary_file", "untrained_return", "recorded_untrained",
+__all__ = ["Row", "Source", "ANSWER_PROTOCOL", "PROTOCOL_LABELS", "DOCUMENTS", "summary_file", "untrained_return", "recorded_untrained",
            "comparison_rows",
            "summary_rows", "verdict", "readme_table", "results_opening", "read_summary", "summary_text",
            "replace_block", "block", "rendered_documents", "updated_files", "differing", "write_files"]
@@ -40,8 +40,9 @@ KIND = "apaa_jax.summary"
 LEVEL = 0.95  # the intervals' level
 ALPHA = 0.05  # a difference counts where its Holm-adjusted p is below this (1 − LEVEL)
 # How the documents name a protocol; a label not listed is printed as it is.
-# "default": the answer's grid of a task, on the task's pilot-chosen default (``apaa_jax.analysis.answer``).
-PROTOCOL_LABELS = {"default": "the task's default", "paper": "paper protocol", "throughput": "throughput regime",
+# The protocol of the answer's grids: each task on its pilot-chosen default (``apaa_jax.analysis.answer``).
+ANSWER_PROTOCOL = "default"
+PROTOCOL_LABELS = {ANSWER_PROTOCOL: "the task's default", "paper": "paper protocol", "throughput": "throughput regime",
                    "fast": "`fast` settings"}
 
 

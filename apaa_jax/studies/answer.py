@@ -358,7 +358,38 @@ def report(spec: AnswerSpec) -> int:
         plots.write_figures(results.load_results(folder), folder)
     for task in spec.tasks:
         print(protocol.task_status([spec.results_root], task))
+    for line in verdict(spec.results_root, done):
+        print(line)
     return EXIT_DONE
+
+
+def verdict(results_root: Path, tasks: Sequence[str]) -> list[str]:
+    """The answer's verdict, one sentence per task of ``tasks`` (docs/results.md's, ``report.results_opening``),
+    after the repository's summary and the documents it renders are brought up to date: the summary's
+    ``report.ANSWER_PROTOCOL`` sources become the grids of ``tasks``, its other sources stay. Where
+    ``results_root`` is no repository's results folder (one named ``results`` holding ``summary.json``, beside
+    the documents ``report.DOCUMENTS``), nothing is written and the sentences come from the grids alone."""
+    from apaa_jax.analysis import report
+
+    if not tasks:
+        return []
+    summary = layout.summary_path(results_root)
+    folder = Path(results_root).resolve()
+    repository = (summary.is_file() and folder.name == layout.ROOT.name
+                  and all((folder.parent / name).is_file() for name in report.DOCUMENTS))
+    if not repository:
+        grids = [report.Source(report.ANSWER_PROTOCOL, str(layout.answer_folder(folder, t))) for t in tasks]
+        rows = report.summary_rows(grids, folder)  # absolute paths: read where they are
+    else:
+        kept, _ = report.read_summary(summary)
+        answers = [report.Source(report.ANSWER_PROTOCOL, str(layout.answer_folder(layout.ROOT, t))) for t in tasks]
+        files = report.updated_files(folder.parent, answers + [s for s in kept if s.protocol != report.ANSWER_PROTOCOL])
+        for path in report.write_files(files):
+            print(f"wrote {path}")
+        _, rows = report.read_summary(summary)
+    rows = [r for r in rows if r.protocol == report.ANSWER_PROTOCOL and r.task in tasks]
+    opening = report.results_opening(rows, tasks=tasks, protocols=[report.ANSWER_PROTOCOL])
+    return [line for line in opening.splitlines() if line.startswith("- **")]
 
 
 def status(spec: AnswerSpec) -> int:
